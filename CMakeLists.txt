@@ -1,0 +1,71 @@
+cmake_minimum_required(VERSION 3.20)
+project(flywheel LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(Ceres REQUIRED)
+find_package(SUNDIALS REQUIRED COMPONENTS cvodes nvecserial sunmatrixdense sunlinsoldense)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+
+# ---- model/: physics only (no Ceres, no JSON) --------------------------------
+add_library(flywheel_model
+  model/parameters.cc
+  model/pressure.cc
+  model/engine.cc
+  model/simulator.cc
+  model/modal.cc
+  model/orders.cc
+)
+target_include_directories(flywheel_model PUBLIC ${CMAKE_SOURCE_DIR})
+target_link_libraries(flywheel_model PUBLIC Eigen3::Eigen Ceres::ceres
+  SUNDIALS::cvodes_shared SUNDIALS::nvecserial_shared
+  SUNDIALS::sunmatrixdense_shared SUNDIALS::sunlinsoldense_shared)
+target_compile_options(flywheel_model PRIVATE -Wall -Wextra)
+
+# ---- io/: the only code that touches JSON and files -------------------------
+add_library(flywheel_io
+  io/errors.cc
+  io/json_reader.cc
+  io/config.cc
+  io/output.cc
+)
+target_link_libraries(flywheel_io PUBLIC flywheel_model nlohmann_json::nlohmann_json)
+target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
+
+# ---- CLI --------------------------------------------------------------------
+add_executable(flywheel
+  cli/main.cc
+  cli/common.cc
+  cli/cmd_simulate.cc
+  cli/cmd_modal.cc
+  cli/cmd_orders.cc
+  cli/cmd_print_config.cc
+)
+target_link_libraries(flywheel PRIVATE flywheel_io)
+target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+# ---- tests ------------------------------------------------------------------
+enable_testing()
+file(GLOB FLYWHEEL_TEST_SOURCES ${CMAKE_SOURCE_DIR}/tests/*_test.cc)
+add_executable(flywheel_tests ${FLYWHEEL_TEST_SOURCES})
+target_link_libraries(flywheel_tests PRIVATE flywheel_io GTest::gtest_main)
+target_compile_definitions(flywheel_tests PRIVATE
+  FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+  FLYWHEEL_CLI="$<TARGET_FILE:flywheel>")
+add_dependencies(flywheel_tests flywheel)
+include(GoogleTest)
+gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
+  DISCOVERY_TIMEOUT 60)
+
+# ---- benchmarks -------------------------------------------------------------
+add_executable(flywheel_bench benchmarks/bench_simulator.cc)
+target_link_libraries(flywheel_bench PRIVATE flywheel_io benchmark::benchmark)
+target_compile_definitions(flywheel_bench PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

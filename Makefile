@@ -1,0 +1,35 @@
+# The two README commands. Both install what is missing (as root), configure and build.
+#   make demo   simulate the bundled D12 default and print its flywheel speed and modes
+#   make test   build and run the whole test suite through ctest
+BUILD ?= build
+JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
+DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
+         libgtest-dev libbenchmark-dev python3-scipy python3-numpy
+
+.PHONY: all deps configure build demo test bench clean
+
+all: build
+
+deps:
+	@./.ci/install-deps $(DEBS)
+
+$(BUILD)/CMakeCache.txt: | deps
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release
+
+configure: deps $(BUILD)/CMakeCache.txt
+
+build: configure
+	cmake --build $(BUILD) -j $(JOBS)
+
+demo: build
+	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 10
+	./$(BUILD)/flywheel modal configs/d12_simple.json
+
+test: build
+	cd $(BUILD) && ctest --output-on-failure -j $(JOBS)
+
+bench: build
+	./benchmarks/run_benchmarks.sh
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,85 @@
+// flywheel simulate: periodic steady state at an operating point.
+#include <cstdio>
+#include <iostream>
+
+#include "cli/common.h"
+#include "io/output.h"
+
+namespace flywheel::cli {
+
+namespace {
+const char* kHelp = R"(usage: flywheel simulate ENGINE.json [options]
+
+Finds the periodic steady state of the engine at the operating point and prints the
+encoder body's (flywheel's) speed over crank angle.
+
+options:
+  --op FILE          operating point (default: the engine's default_operating_point)
+  --solver FILE      solver settings (default: built-in, see print-config solver)
+  --step-deg X       output grid step in crank degrees (default 1; must divide 720)
+  --out PREFIX       write PREFIX.json (full result) and PREFIX.csv (trace), atomically
+  --export-model F   write the resolved model for the SciPy peer (benchmarks/)
+  --json             print the full result as JSON on stdout instead of the table
+  --help             this text
+
+exit codes: 0 success, 2 bad input, 3 numerical failure (nothing written)
+)";
+}  // namespace
+
+int RunSimulate(int argc, char** argv) {
+  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model"}, {"json", "help"});
+  if (a.Has("help")) {
+    std::cout << kHelp;
+    return kOk;
+  }
+  Loaded L = LoadCase(a, true);
+  const EngineModel& m = L.engine.model;
+  const PeriodicResult r = SolvePeriodic(m, L.engine.params, L.op, L.solver);
+  if (!r.status.ok) {
+    std::cerr << "flywheel simulate: numerical failure: " << r.status.message;
+    if (r.status.cvode_flag) std::cerr << " (CVODES flag " << r.status.cvode_flag << ")";
+    std::cerr << "\n";
+    return kNumerical;
+  }
+  OperatingInputs in{&L.op.pressure, r.load_torque, r.friction_scale};
+  const TraceSignals s = ComputeSignals(m, L.engine.params, in, r.trace);
+  const auto j = SimulationJson(L.engine, L.op, r, s);
+  if (a.Has("out")) {
+    WriteFileAtomic(a.Get("out") + ".json", j.dump(1) + "\n");
+    WriteFileAtomic(a.Get("out") + ".csv", SimulationCsv(L.engine, r, s));
+  }
+  if (a.Has("export-model"))
+    WriteFileAtomic(a.Get("export-model"), ExportModel(L.engine, L.op, r, L.solver).dump() + "\n");
+  if (a.Has("json")) {
+    std::cout << j.dump(1) << "\n";
+    return kOk;
+  }
+  constexpr double kRpm = 30.0 / M_PI;
+  std::printf("engine %s at %s: %.1f rpm, load %.1f N m (%s balance)\n", m.name.c_str(),
+              L.op.name.c_str(), r.mean_speed * kRpm, r.load_torque, BalanceName(L.op.balance));
+  std::printf("pressure: %s\n", L.op.pressure.source.c_str());
+  std::printf("friction scale %.5g -> absolute damping per element:", r.friction_scale);
+  for (const Mass& ms : m.masses)
+    if (L.engine.params[ms.absolute_damping] > 0)
+      std::printf(" %s %.4g", ms.name.c_str(), r.friction_scale * L.engine.params[ms.absolute_damping]);
+  std::printf(" N m s/rad\n");
+  std::printf("energy per cycle: gas %.1f J = load %.1f + absolute %.2f + relative %.2f J (imbalance %.2e J)\n",
+              r.gas_work, r.load_work, r.dissipated_absolute, r.dissipated_relative,
+              r.gas_work - r.load_work - r.dissipated_absolute - r.dissipated_relative);
+  std::printf("periodic steady state in %d cycles (residual", r.iterations);
+  for (double v : r.residual_history) std::printf(" %.2e", v * kRpm);
+  std::printf(" rpm); %ld steps, %ld rhs evals\n", r.stats.steps, r.stats.rhs_evals);
+  const int e = m.encoder_mass;
+  double mn = 1e300, mx = -1e300;
+  for (int k = 0; k < s.omega.rows(); ++k) {
+    mn = std::min(mn, s.omega(k, e) * kRpm);
+    mx = std::max(mx, s.omega(k, e) * kRpm);
+  }
+  std::printf("%s speed: min %.3f, max %.3f, peak-to-peak %.3f rpm\n", m.masses[e].name.c_str(), mn, mx, mx - mn);
+  std::printf("%10s %12s\n", "theta_deg", "speed_rpm");
+  for (size_t k = 0; k < r.trace.theta.size(); ++k)
+    std::printf("%10.2f %12.4f\n", r.trace.theta[k] * 180.0 / M_PI, s.omega(k, e) * kRpm);
+  return kOk;
+}
+
+}  // namespace flywheel::cli

@@ -1,0 +1,50 @@
+// Shared helpers for the thin CLI subcommands: argument parsing, exit codes, loading.
+#pragma once
+
+#include <iostream>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "io/config.h"
+#include "io/errors.h"
+
+namespace flywheel::cli {
+
+enum ExitCode { kOk = 0, kGateFailed = 1, kBadInput = 2, kNumerical = 3 };
+
+// Thrown for usage errors (exit 2).
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// --key value / --flag parser. `flags` take no value.
+struct Args {
+  std::vector<std::string> positional;
+  std::map<std::string, std::string> options;
+  bool Has(const std::string& k) const { return options.count(k) > 0; }
+  std::string Get(const std::string& k, const std::string& d = "") const {
+    auto it = options.find(k);
+    return it == options.end() ? d : it->second;
+  }
+  double GetDouble(const std::string& k, double d) const;
+};
+Args ParseArgs(int argc, char** argv, const std::vector<std::string>& value_options,
+               const std::vector<std::string>& flags);
+
+// Loads the engine, the operating point (--op, else the engine's default) and the
+// solver settings (--solver, else defaults; --step-deg overrides the output step).
+struct Loaded {
+  EngineConfig engine;
+  OperatingPoint op;
+  SolverOptions solver;
+};
+Loaded LoadCase(const Args& a, bool need_op);
+
+int RunSimulate(int argc, char** argv);
+int RunModal(int argc, char** argv);
+int RunOrders(int argc, char** argv);
+int RunPrintConfig(int argc, char** argv);
+
+}  // namespace flywheel::cli

@@ -1,0 +1,46 @@
+// build/flywheel: the command-line front end. Each subcommand lives in cmd_*.cc.
+#include <cstring>
+#include <iostream>
+
+#include "cli/common.h"
+
+namespace {
+const char* kUsage = R"(flywheel - crankshaft dynamics from cylinder pressure to flywheel speed
+
+usage: flywheel <command> [options]      (flywheel <command> --help for details)
+
+commands:
+  simulate       periodic steady state of an engine at an operating point
+  modal          natural frequencies, mode shapes and damping ratios
+  orders         order analysis (0.5, 1, 1.5, ...) of an angle-domain signal
+  print-config   annotated config templates, or the parameter registry of a config
+
+exit codes: 0 success, 1 a check gate failed, 2 bad input or usage, 3 numerical failure
+)";
+}  // namespace
+
+int main(int argc, char** argv) {
+  using namespace flywheel::cli;
+  if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h")) {
+    std::cout << kUsage;
+    return argc < 2 ? kBadInput : kOk;
+  }
+  const std::string cmd = argv[1];
+  try {
+    if (cmd == "simulate") return RunSimulate(argc - 1, argv + 1);
+    if (cmd == "modal") return RunModal(argc - 1, argv + 1);
+    if (cmd == "orders") return RunOrders(argc - 1, argv + 1);
+    if (cmd == "print-config") return RunPrintConfig(argc - 1, argv + 1);
+    std::cerr << "flywheel: unknown command '" << cmd << "'\n\n" << kUsage;
+    return kBadInput;
+  } catch (const flywheel::InputError& e) {
+    std::cerr << "flywheel: error: " << e.what() << "\n";
+    return kBadInput;
+  } catch (const UsageError& e) {
+    std::cerr << "flywheel " << cmd << ": " << e.what() << " (see --help)\n";
+    return kBadInput;
+  } catch (const std::exception& e) {
+    std::cerr << "flywheel: error: " << e.what() << "\n";
+    return kBadInput;
+  }
+}

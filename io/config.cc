@@ -1,0 +1,465 @@
+#include "io/config.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+
+#include "io/json_reader.h"
+
+namespace flywheel {
+
+namespace fs = std::filesystem;
+
+std::string ResolvePath(const std::string& base_file, const std::string& rel) {
+  fs::path p(rel);
+  if (p.is_absolute()) return p.string();
+  return (fs::path(base_file).parent_path() / p).lexically_normal().string();
+}
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+ParameterInfo LogParam(const std::string& name, const std::string& unit, double v,
+                       const std::string& doc) {
+  ParameterInfo p;
+  p.name = name;
+  p.unit = unit;
+  p.default_value = v;
+  p.lower = v * 1e-3;
+  p.upper = v * 1e3;
+  p.scale = v;
+  p.param = Parametrisation::kLog;
+  p.has_null = false;
+  p.doc = doc;
+  return p;
+}
+
+ParameterInfo LinearParam(const std::string& name, const std::string& unit, double v, double lo,
+                          double hi, double scale, const std::string& doc) {
+  ParameterInfo p;
+  p.name = name;
+  p.unit = unit;
+  p.default_value = v;
+  p.lower = lo;
+  p.upper = hi;
+  p.scale = scale;
+  p.param = Parametrisation::kLinear;
+  p.has_null = true;
+  p.null_value = 0.0;
+  p.doc = doc;
+  return p;
+}
+
+}  // namespace
+
+EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file) {
+  EngineConfig cfg;
+  cfg.file = file;
+  JsonNode root(j, file, "");
+  root.ExpectObject({"name", "description", "note", "geometry", "masses", "elements", "cylinders",
+                     "firing_order", "firing_interval_deg", "load_mass", "encoder_mass",
+                     "default_operating_point"});
+  EngineModel& m = cfg.model;
+  m.name = root.String("name");
+  m.description = root.String("description", "");
+  ParameterRegistry& reg = m.registry;
+
+  // Masses.
+  JsonNode masses = root.Child("masses");
+  const size_t nm = masses.ArraySize();
+  if (nm == 0) masses.Fail("", "at least one mass", "an empty array");
+  std::map<std::string, int> mass_index;
+  for (size_t i = 0; i < nm; ++i) {
+    JsonNode mj = masses.At(i);
+    mj.ExpectObject({"name", "inertia", "absolute_damping", "note"});
+    Mass ms;
+    ms.name = mj.String("name");
+    if (ms.name.empty()) mj.Fail("name", "a non-empty name", "an empty string");
+    if (mass_index.count(ms.name)) mj.Fail("name", "a unique mass name", "a duplicate \"" + ms.name + "\"");
+    const double J = mj.Number("inertia");
+    if (!(J > 0.0)) mj.Fail("inertia", "a positive inertia [kg m^2]", Describe(mj.json()["inertia"]));
+    const double ca = mj.NonNegative("absolute_damping", 0.0);
+    ms.inertia = reg.Add(LogParam("mass." + ms.name + ".inertia", "kg m^2", J,
+                                  "rotating inertia of mass " + ms.name));
+    ms.absolute_damping =
+        reg.Add(LinearParam("mass." + ms.name + ".absolute_damping", "N m s/rad", ca, 0.0, 1e4,
+                            std::max(ca, 0.1), "viscous damping of " + ms.name + " to ground"));
+    mass_index[ms.name] = static_cast<int>(i);
+    m.masses.push_back(ms);
+  }
+  auto find_mass = [&](const JsonNode& node, const std::string& key) {
+    const std::string nmn = node.String(key);
+    auto it = mass_index.find(nmn);
+    if (it == mass_index.end()) node.Fail(key, "the name of a mass in \"masses\"", "\"" + nmn + "\"");
+    return it->second;
+  };
+
+  // Elements.
+  JsonNode els = root.Child("elements");
+  std::set<std::string> el_names;
+  for (size_t i = 0; i < els.ArraySize(); ++i) {
+    JsonNode ej = els.At(i);
+    ej.ExpectObject({"name", "from", "to", "stiffness", "damping", "ratio", "note"});
+    Element el;
+    el.from = find_mass(ej, "from");
+    el.to = find_mass(ej, "to");
+    el.name = ej.String("name", m.masses[el.from].name + "-" + m.masses[el.to].name);
+    if (el_names.count(el.name)) ej.Fail("name", "a unique element name", "a duplicate \"" + el.name + "\"");
+    el_names.insert(el.name);
+    if (el.from == el.to) ej.Fail("to", "a mass other than \"from\" (an element joins two masses)",
+                                  "the same mass \"" + m.masses[el.to].name + "\"");
+    const double k = ej.NonNegative("stiffness", -1.0);
+    if (k < 0) ej.Fail("stiffness", "a required stiffness >= 0 [N m/rad]", "nothing");
+    const double c = ej.NonNegative("damping", 0.0);
+    if (k == 0.0 && c == 0.0) ej.Fail("stiffness", "stiffness or damping > 0 (an element that transmits nothing)", "both zero");
+    el.ratio = ej.Number("ratio", 1.0);
+    if (!(el.ratio > 0.0)) ej.Fail("ratio", "a positive speed ratio", Describe(ej.json()["ratio"]));
+    const std::string base = "element." + el.name;
+    if (k > 0)
+      el.stiffness = reg.Add(LogParam(base + ".stiffness", "N m/rad", k, "stiffness of " + el.name));
+    else
+      el.stiffness = reg.Add(LinearParam(base + ".stiffness", "N m/rad", 0.0, 0.0, 1e10, 1e4,
+                                         "stiffness of " + el.name + " (none: neutral relative angle)"));
+    el.damping = reg.Add(LinearParam(base + ".damping", "N m s/rad", c, 0.0, 1e6, std::max(c, 1.0),
+                                     "relative viscous damping of " + el.name));
+    m.elements.push_back(el);
+  }
+
+  // Cylinders and geometry.
+  const size_t nc = root.Has("cylinders") ? root.Child("cylinders").ArraySize() : 0;
+  if (nc > 0) {
+    JsonNode g = root.Child("geometry");
+    g.ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass", "rotating_mass", "note"});
+    const double bore = g.Positive("bore"), stroke = g.Positive("stroke");
+    const double len = g.Positive("conrod_length");
+    if (!(len > 0.5 * stroke))
+      g.Fail("conrod_length", "a connecting rod longer than the crank radius " +
+                                  std::to_string(0.5 * stroke) + " m", Describe(g.json()["conrod_length"]));
+    const double ma = g.Positive("reciprocating_mass");
+    const double mb = g.NonNegative("rotating_mass", 0.0);
+    m.geometry.bore = reg.Add(LogParam("geometry.bore", "m", bore, "cylinder bore"));
+    m.geometry.stroke = reg.Add(LogParam("geometry.stroke", "m", stroke, "stroke (2 x crank radius)"));
+    m.geometry.conrod_length = reg.Add(LogParam("geometry.conrod_length", "m", len, "connecting-rod length"));
+    m.geometry.reciprocating_mass = reg.Add(LogParam("geometry.reciprocating_mass", "kg", ma,
+                                                     "reciprocating mass m_A per cylinder"));
+    m.geometry.rotating_mass = reg.Add(LinearParam("geometry.rotating_mass", "kg", mb, 0.0, 1e3,
+                                                   std::max(mb, 1.0), "rotating mass m_B per cylinder at crank-pin radius"));
+    m.pressure.scale = reg.Add(LogParam("pressure.scale", "-", 1.0, "scale of every cylinder's pressure"));
+    m.pressure.offset = reg.Add(LinearParam("pressure.offset", "Pa", 0.0, -50e5, 50e5, 1e5,
+                                            "offset added to every cylinder's pressure"));
+    m.pressure.shift = reg.Add(LinearParam("pressure.shift", "rad", 0.0, -10 * kDeg, 10 * kDeg, kDeg,
+                                           "crank-angle delay of every cylinder's pressure"));
+    JsonNode fo = root.Child("firing_order");
+    if (fo.ArraySize() != nc)
+      fo.Fail("", "a permutation of the " + std::to_string(nc) + " cylinder numbers",
+              "an array of " + std::to_string(fo.ArraySize()));
+    std::vector<int> slot(nc, -1);
+    for (size_t k = 0; k < nc; ++k) {
+      const auto& v = fo.json()[k];
+      if (!v.is_number_integer() || v.get<int>() < 1 || v.get<int>() > static_cast<int>(nc) ||
+          slot[v.get<int>() - 1] >= 0)
+        fo.Fail("[" + std::to_string(k) + "]",
+                "a cylinder number 1.." + std::to_string(nc) + " not used before", Describe(v));
+      slot[v.get<int>() - 1] = static_cast<int>(k);
+    }
+    const double interval = root.Number("firing_interval_deg", 720.0 / nc);
+    if (!(interval > 0.0 && interval * (nc - 1) < 720.0))
+      root.Fail("firing_interval_deg", "an interval in (0, 720/(N-1)) deg", Describe(j["firing_interval_deg"]));
+    JsonNode cyl = root.Child("cylinders");
+    for (size_t c = 0; c < nc; ++c) {
+      JsonNode cj = cyl.At(c);
+      cj.ExpectObject({"name", "mass", "note"});
+      Cylinder cy;
+      cy.name = cj.String("name", "cyl" + std::to_string(c + 1));
+      cy.mass = find_mass(cj, "mass");
+      cy.phase = slot[c] * interval * kDeg;
+      const std::string base = "cylinder." + std::to_string(c + 1);
+      cy.pressure_gain = reg.Add(LinearParam(base + ".pressure_gain", "-", 0.0, -0.5, 0.5, 0.01,
+                                             "relative pressure deviation of cylinder " + std::to_string(c + 1)));
+      cy.pressure_offset = reg.Add(LinearParam(base + ".pressure_offset", "Pa", 0.0, -50e5, 50e5, 1e5,
+                                               "pressure offset of cylinder " + std::to_string(c + 1)));
+      cy.pressure_shift = reg.Add(LinearParam(base + ".pressure_shift", "rad", 0.0, -10 * kDeg, 10 * kDeg,
+                                              kDeg, "crank-angle delay of cylinder " + std::to_string(c + 1)));
+      m.cylinders.push_back(cy);
+    }
+  } else if (root.Has("geometry")) {
+    root.Child("geometry").ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass",
+                                         "rotating_mass", "note"});
+  }
+  m.load_mass = find_mass(root, "load_mass");
+  m.encoder_mass = find_mass(root, "encoder_mass");
+  if (root.Has("default_operating_point"))
+    cfg.default_operating_point = ResolvePath(file, root.String("default_operating_point"));
+  try {
+    m.Finalize();
+  } catch (const std::invalid_argument& e) {
+    throw InputError(file, "elements", "all masses connected, consistently geared", e.what());
+  }
+  cfg.params = reg.Defaults();
+  return cfg;
+}
+
+EngineConfig LoadEngineConfig(const std::string& path) {
+  return ParseEngineConfig(ReadJsonFile(path), path);
+}
+
+PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
+  const std::string where = o.key_path + ".file";
+  std::ifstream f(o.file);
+  if (!f) throw InputError(o.config_file, where, "a readable pressure trace file", "\"" + o.file + "\" not found");
+  double angle_factor = o.angle_unit == "deg" ? 1.0 : 180.0 / M_PI;  // to degrees
+  double pu;
+  if (o.pressure_unit == "Pa") pu = 1.0;
+  else if (o.pressure_unit == "kPa") pu = 1e3;
+  else if (o.pressure_unit == "bar") pu = 1e5;
+  else if (o.pressure_unit == "MPa") pu = 1e6;
+  else throw InputError(o.config_file, o.key_path + ".pressure_unit", "Pa, kPa, bar or MPa", "\"" + o.pressure_unit + "\"");
+  std::vector<std::pair<double, double>> pts;
+  std::string line;
+  int lineno = 0;
+  while (std::getline(f, line)) {
+    ++lineno;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const auto first = line.find_first_not_of(" \t");
+    if (first == std::string::npos || line[first] == '#') continue;
+    std::stringstream ls(line);
+    std::string a, b;
+    if (!std::getline(ls, a, o.delimiter) || !std::getline(ls, b, o.delimiter))
+      throw InputError(o.file, "line " + std::to_string(lineno),
+                       std::string("two fields separated by '") + o.delimiter + "'", "\"" + line + "\"");
+    char* end = nullptr;
+    const double x = std::strtod(a.c_str(), &end);
+    const bool okx = end != a.c_str();
+    const double y = std::strtod(b.c_str(), &end);
+    const bool oky = end != b.c_str();
+    if (!okx || !oky) {
+      if (pts.empty() && lineno == 1) continue;  // a header line
+      throw InputError(o.file, "line " + std::to_string(lineno), "numbers (angle, pressure)", "\"" + line + "\"");
+    }
+    if (!std::isfinite(x) || !std::isfinite(y))
+      throw InputError(o.file, "line " + std::to_string(lineno), "finite numbers", "\"" + line + "\"");
+    pts.push_back({x * angle_factor, y * pu * o.scale});
+  }
+  if (pts.size() < 4)
+    throw InputError(o.file, "", "at least 4 samples (angle, pressure)", std::to_string(pts.size()));
+  for (size_t i = 1; i < pts.size(); ++i)
+    if (!(pts[i].first > pts[i - 1].first))
+      throw InputError(o.file, "sample " + std::to_string(i + 1), "strictly increasing angles",
+                       std::to_string(pts[i].first) + " deg after " + std::to_string(pts[i - 1].first));
+  const double span = pts.back().first - pts.front().first;
+  double max_gap = 0.0;
+  for (size_t i = 1; i < pts.size(); ++i) max_gap = std::max(max_gap, pts[i].first - pts[i - 1].first);
+  if (span > 720.0 + 1e-9)
+    throw InputError(o.file, "", "angles within one 720 deg cycle", "a span of " + std::to_string(span) + " deg");
+  // The seam gap (last sample to first + 720) must be no wider than the largest gap inside.
+  const double seam = 720.0 - span;
+  if (seam > std::max(max_gap, 1e-9) + 1e-9)
+    throw InputError(o.file, "", "samples covering the whole 720 deg cycle",
+                     "a gap of " + std::to_string(seam) + " deg between the last and first sample");
+  for (const auto& p : pts)
+    if (p.second < 0.0)
+      throw InputError(o.file, "", "absolute pressures >= 0", std::to_string(p.second) + " Pa");
+  // Closure: a sample at 720 deg duplicates the one at 0 deg.
+  if (std::abs(seam) <= 1e-9) {
+    const double y0 = pts.front().second, y1 = pts.back().second;
+    const double mism = std::abs(y1 - y0);
+    const double ref = std::max(std::abs(y0), std::abs(y1));
+    if (mism > o.closure_tolerance * ref) {
+      if (o.closure == "none")
+        throw InputError(o.config_file, o.key_path + ".closure",
+                         "\"mean\" or \"drift\": the trace does not close (" + std::to_string(y0 / pu) +
+                             " at the start against " + std::to_string(y1 / pu) + " " + o.pressure_unit +
+                             " at the end)",
+                         "\"none\"");
+      if (o.closure == "mean") {
+        const double mval = 0.5 * (y0 + y1);
+        pts.front().second = mval;
+      } else if (o.closure == "drift") {
+        const double x0 = pts.front().first;
+        for (auto& p : pts) p.second -= (y1 - y0) * (p.first - x0) / 720.0;
+      } else {
+        throw InputError(o.config_file, o.key_path + ".closure", "none, mean or drift", "\"" + o.closure + "\"");
+      }
+    }
+    pts.pop_back();
+  } else if (o.closure != "none" && o.closure != "mean" && o.closure != "drift") {
+    throw InputError(o.config_file, o.key_path + ".closure", "none, mean or drift", "\"" + o.closure + "\"");
+  }
+  if (o.peak > 0.0) {
+    double mx = 0.0;
+    for (const auto& p : pts) mx = std::max(mx, p.second);
+    if (!(mx > 0.0)) throw InputError(o.file, "", "a trace with positive pressure to rescale", "all zero");
+    for (auto& p : pts) p.second *= o.peak / mx;
+  }
+  // To the cylinder's own angle: 0 at its firing TDC, wrapped into [0, 4π).
+  std::vector<std::pair<double, double>> w;
+  for (const auto& p : pts) {
+    double a = std::fmod(p.first - o.firing_tdc * angle_factor, 720.0);
+    if (a < 0) a += 720.0;
+    if (a >= 720.0) a -= 720.0;
+    w.push_back({a * kDeg, p.second});
+  }
+  std::sort(w.begin(), w.end());
+  std::vector<double> xs, ys;
+  for (const auto& p : w) {
+    if (!xs.empty() && std::abs(p.first - xs.back()) < 1e-12)
+      throw InputError(o.file, "", "one sample per angle", "two samples at " + std::to_string(p.first / kDeg) + " deg");
+    xs.push_back(p.first);
+    ys.push_back(p.second);
+  }
+  return PeriodicHermite(xs, ys, 4.0 * M_PI);
+}
+
+OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& file, int nc) {
+  OperatingPoint op;
+  JsonNode root(j, file, "");
+  root.ExpectObject({"name", "note", "speed_rpm", "load_torque", "balance", "friction_scale", "pressure"});
+  op.name = root.String("name", fs::path(file).stem().string());
+  op.mean_speed = root.Positive("speed_rpm") * M_PI / 30.0;
+  op.load_torque = root.Number("load_torque");
+  const std::string bal = root.String("balance", "friction");
+  if (bal == "friction") op.balance = Balance::kFriction;
+  else if (bal == "load") op.balance = Balance::kLoad;
+  else if (bal == "none") op.balance = Balance::kNone;
+  else root.Fail("balance", "\"friction\", \"load\" or \"none\"", "\"" + bal + "\"");
+  op.friction_scale = root.Has("friction_scale") ? root.Positive("friction_scale") : 1.0;
+  if (nc > 0) {
+    JsonNode pj = root.Child("pressure");
+    pj.ExpectObject({"file", "delimiter", "angle_unit", "pressure_unit", "firing_tdc_deg", "closure",
+                     "peak_bar", "scale", "crankcase_pressure_bar", "measured_cylinder", "note"});
+    TraceOptions t;
+    t.config_file = file;
+    t.key_path = "pressure";
+    t.file = ResolvePath(file, pj.String("file"));
+    const std::string d = pj.String("delimiter", ",");
+    if (d.size() != 1) pj.Fail("delimiter", "a single character", "\"" + d + "\"");
+    t.delimiter = d[0];
+    t.angle_unit = pj.String("angle_unit", "deg");
+    if (t.angle_unit != "deg" && t.angle_unit != "rad") pj.Fail("angle_unit", "\"deg\" or \"rad\"", "\"" + t.angle_unit + "\"");
+    t.pressure_unit = pj.String("pressure_unit", "bar");
+    t.firing_tdc = pj.Number("firing_tdc_deg", 0.0);
+    t.closure = pj.String("closure", "none");
+    t.peak = pj.Has("peak_bar") ? pj.Positive("peak_bar") * 1e5 : 0.0;
+    t.scale = pj.Has("scale") ? pj.Positive("scale") : 1.0;
+    if (pj.Has("peak_bar") && pj.Has("scale")) pj.Fail("scale", "either peak_bar or scale, not both", "both");
+    op.pressure.crankcase_pressure = pj.NonNegative("crankcase_pressure_bar", 1.0) * 1e5;
+    const int meas = pj.Integer("measured_cylinder", 1);
+    if (meas < 1 || meas > nc) pj.Fail("measured_cylinder", "a cylinder number 1.." + std::to_string(nc), std::to_string(meas));
+    op.pressure.traces.push_back(LoadPressureTrace(t));
+    op.pressure.trace_of_cylinder.assign(nc, 0);
+    op.pressure.source = t.file + " (cylinder " + std::to_string(meas) + ", replicated to all with their phase)";
+    if (op.pressure.traces[0].Max() <= op.pressure.crankcase_pressure)
+      pj.Fail("file", "a trace whose peak exceeds the crankcase pressure", "a peak of " +
+                          std::to_string(op.pressure.traces[0].Max() / 1e5) + " bar");
+  } else if (root.Has("pressure")) {
+    root.Fail("pressure", "no pressure for an engine without cylinders", "a pressure block");
+  }
+  return op;
+}
+
+OperatingPoint LoadOperatingPoint(const std::string& path, int nc) {
+  return ParseOperatingPoint(ReadJsonFile(path), path, nc);
+}
+
+SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& file) {
+  SolverOptions o;
+  JsonNode root(j, file, "");
+  root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
+                     "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
+                     "pss_max_iterations"});
+  if (root.Has("rtol")) o.rtol = root.Positive("rtol");
+  if (root.Has("atol_angle")) o.atol_angle = root.Positive("atol_angle");
+  if (root.Has("atol_speed")) o.atol_speed = root.Positive("atol_speed");
+  if (root.Has("atol_time")) o.atol_time = root.Positive("atol_time");
+  if (root.Has("max_steps")) {
+    o.max_steps = root.Integer("max_steps");
+    if (o.max_steps < 1) root.Fail("max_steps", "a positive integer", std::to_string(o.max_steps));
+  }
+  if (root.Has("max_error_test_failures")) o.max_error_test_failures = root.Integer("max_error_test_failures");
+  if (root.Has("output_step_deg")) {
+    const double s = root.Positive("output_step_deg");
+    const double n = 720.0 / s;
+    if (std::abs(n - std::round(n)) > 1e-9)
+      root.Fail("output_step_deg", "a step that divides 720 deg into whole samples", Describe(j["output_step_deg"]));
+    o.output_step = s * kDeg;
+  }
+  if (root.Has("pss_tol_rpm")) o.pss_tol_speed = root.Positive("pss_tol_rpm") * M_PI / 30.0;
+  if (root.Has("pss_tol_angle")) o.pss_tol_angle = root.Positive("pss_tol_angle");
+  if (root.Has("pss_max_iterations")) o.pss_max_iterations = root.Integer("pss_max_iterations");
+  return o;
+}
+
+SolverOptions LoadSolverOptions(const std::string& path) {
+  return ParseSolverOptions(ReadJsonFile(path), path);
+}
+
+nlohmann::json EngineTemplate() {
+  return nlohmann::json::parse(R"J({
+  "name": "my_engine",
+  "description": "free text",
+  "geometry": {
+    "bore": 0.127, "stroke": 0.154, "conrod_length": 0.255,
+    "reciprocating_mass": 4.5, "rotating_mass": 3.0,
+    "note": "m, m, m, kg (piston + small-end share of the rod), kg (big-end share, at crank-pin radius)"
+  },
+  "masses": [
+    {"name": "front", "inertia": 0.05, "note": "kg m^2; optional absolute_damping [N m s/rad]"},
+    {"name": "throw1", "inertia": 0.1, "absolute_damping": 0.3},
+    {"name": "flywheel", "inertia": 2.8}
+  ],
+  "elements": [
+    {"name": "shaft1", "from": "front", "to": "throw1", "stiffness": 2.0e6, "damping": 50.0,
+     "note": "N m/rad, N m s/rad; optional ratio = speed(from)/speed(to), default 1"},
+    {"name": "shaft2", "from": "throw1", "to": "flywheel", "stiffness": 3.0e6, "damping": 50.0}
+  ],
+  "cylinders": [ {"name": "cyl1", "mass": "throw1"} ],
+  "firing_order": [1],
+  "firing_interval_deg": 720,
+  "load_mass": "flywheel",
+  "encoder_mass": "flywheel",
+  "default_operating_point": "operating_points/my_point.json"
+})J");
+}
+
+nlohmann::json OperatingPointTemplate() {
+  return nlohmann::json::parse(R"J({
+  "name": "1500rpm_1700Nm",
+  "speed_rpm": 1500,
+  "load_torque": 1700,
+  "balance": "friction",
+  "note": "load_torque in N m, > 0 brakes; balance: friction (energy balance sets absolute damping), load (load solved) or none; friction_scale multiplies absolute damping when balance is not friction",
+  "pressure": {
+    "file": "../datasets/mendes2008/pressure_data.csv",
+    "delimiter": ";",
+    "angle_unit": "deg",
+    "pressure_unit": "MPa",
+    "firing_tdc_deg": 360,
+    "closure": "mean",
+    "peak_bar": 170,
+    "crankcase_pressure_bar": 1.0,
+    "measured_cylinder": 1
+  }
+})J");
+}
+
+nlohmann::json SolverTemplate() {
+  return nlohmann::json::parse(R"J({
+  "rtol": 1e-8,
+  "atol_angle": 1e-10,
+  "atol_speed": 1e-7,
+  "atol_time": 1e-11,
+  "max_steps": 500000,
+  "max_error_test_failures": 20,
+  "output_step_deg": 1.0,
+  "pss_tol_rpm": 0.001,
+  "pss_tol_angle": 1e-7,
+  "pss_max_iterations": 25
+})J");
+}
+
+}  // namespace flywheel

@@ -1,0 +1,60 @@
+// Configuration files (io stage): engine, operating point, solver settings.
+// Layout documented in README.md ("Config reference"); `flywheel print-config`
+// prints an annotated template of each. Loading is strict: unknown keys, missing
+// required keys, wrong types and non-physical values throw InputError naming the
+// file and key path. Relative paths inside a config resolve against its folder.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "model/engine.h"
+#include "model/simulator.h"
+
+namespace flywheel {
+
+struct EngineConfig {
+  EngineModel model;
+  std::vector<double> params;        // registry defaults = the config's values
+  std::string file;
+  std::string default_operating_point;  // absolute path, or empty
+};
+
+EngineConfig LoadEngineConfig(const std::string& path);
+EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file);
+
+// num_cylinders: the engine's, to check per-cylinder entries.
+OperatingPoint LoadOperatingPoint(const std::string& path, int num_cylinders);
+OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& file,
+                                   int num_cylinders);
+
+SolverOptions LoadSolverOptions(const std::string& path);
+SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& file);
+
+// Reads a pressure trace (CSV: angle, pressure; delimiter and units as given) and
+// returns a closed periodic trace over the cylinder's own angle [rad], in Pa.
+struct TraceOptions {
+  std::string file;
+  char delimiter = ',';
+  std::string angle_unit = "deg";     // deg | rad
+  std::string pressure_unit = "bar";  // Pa | kPa | bar | MPa
+  double firing_tdc = 0.0;            // angle in the file's unit where this cylinder fires
+  std::string closure = "none";       // none | mean | drift
+  double closure_tolerance = 1e-9;    // relative mismatch accepted as closed
+  double peak = 0.0;                  // if > 0: rescale so max = peak [Pa]
+  double scale = 1.0;                 // multiplies the pressure after unit conversion
+  std::string config_file, key_path;  // for error messages
+};
+PeriodicHermite LoadPressureTrace(const TraceOptions& opt);
+
+// Annotated templates for print-config.
+nlohmann::json EngineTemplate();
+nlohmann::json OperatingPointTemplate();
+nlohmann::json SolverTemplate();
+
+// Resolves `rel` against the folder of `base_file`.
+std::string ResolvePath(const std::string& base_file, const std::string& rel);
+
+}  // namespace flywheel

@@ -1,0 +1,34 @@
+// Result writers (io stage). Files are written atomically: a temporary file next to
+// the target, then rename, so a failed run leaves no half-written file.
+#pragma once
+
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "io/config.h"
+#include "model/modal.h"
+#include "model/orders.h"
+#include "model/simulator.h"
+
+namespace flywheel {
+
+// Throws std::runtime_error naming the path on failure (nothing left behind).
+void WriteFileAtomic(const std::string& path, const std::string& content);
+
+nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
+                              const PeriodicResult& r, const TraceSignals& s);
+// Columns: theta_deg, time_s, speed_rpm (encoder), then per mass <name>_angle_rad,
+// <name>_speed_rpm, then per element <name>_torque_Nm.
+std::string SimulationCsv(const EngineConfig& cfg, const PeriodicResult& r, const TraceSignals& s);
+
+nlohmann::json ModalJson(const EngineConfig& cfg, const ModalResult& r);
+nlohmann::json OrdersJson(const OrderSpectrum& s, const std::string& unit);
+
+// Everything the SciPy peer needs to evaluate the same right-hand side: resolved
+// parameter values, the pressure spline (knots, values, slopes) and the periodic
+// initial state.
+nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, const PeriodicResult& r,
+                           const SolverOptions& opt);
+
+}  // namespace flywheel

@@ -1,0 +1,65 @@
+// Cylinder pressure over the 720° cycle (model stage).
+//
+// A trace is a periodic, C¹ piecewise-cubic Hermite interpolant of samples of
+// absolute cylinder pressure p [Pa] against the cylinder's own crank angle
+// φ [rad], 0 at its firing TDC, period 4π. Slopes follow Fritsch–Carlson (the
+// harmonic mean of neighbouring secants, zero at local extrema), so the curve
+// never overshoots the samples and is C¹ everywhere, including across 720° → 0°.
+// A trace whose first and last samples disagree is not accepted here: the io
+// layer must close it explicitly (see io/config.h, "closure").
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "ceres/jet.h"
+
+namespace flywheel {
+
+class PeriodicHermite {
+ public:
+  PeriodicHermite() = default;
+  // x: strictly increasing sample angles in [0, period); y: values at x.
+  // The function closes through (x[0] + period, y[0]). Throws std::invalid_argument
+  // on fewer than 4 samples, non-increasing x, or x outside [0, period).
+  PeriodicHermite(std::vector<double> x, std::vector<double> y, double period);
+
+  // Value and first derivative at any real x (wrapped into [0, period)).
+  void Eval(double x, double* value, double* slope) const;
+  double operator()(double x) const {
+    double v, d;
+    Eval(x, &v, &d);
+    return v;
+  }
+  template <int N>
+  ceres::Jet<double, N> operator()(const ceres::Jet<double, N>& x) const {
+    double v, d;
+    Eval(x.a, &v, &d);
+    return ceres::Jet<double, N>(v, d * x.v);
+  }
+
+  const std::vector<double>& x() const { return x_; }
+  const std::vector<double>& y() const { return y_; }
+  const std::vector<double>& slopes() const { return d_; }
+  double period() const { return period_; }
+  bool empty() const { return x_.empty(); }
+  // Mean over one period (exact for the cubic pieces).
+  double Mean() const;
+  double Max() const;
+
+ private:
+  std::vector<double> x_, y_, d_;
+  double period_ = 0.0;
+};
+
+// The pressure inputs of an operating point: one or more traces and, per cylinder,
+// which trace drives it. With one measured cylinder every cylinder uses trace 0,
+// evaluated at its own phase (what the thesis did).
+struct PressureSet {
+  std::vector<PeriodicHermite> traces;  // absolute pressure [Pa] over φ ∈ [0, 4π)
+  std::vector<int> trace_of_cylinder;   // size N_c
+  double crankcase_pressure = 1.0e5;    // back-side pressure [Pa]; p_g = p − this
+  std::string source;                   // provenance, for reports
+};
+
+}  // namespace flywheel

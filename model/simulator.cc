@@ -1,0 +1,619 @@
+#include "model/simulator.h"
+
+#include <cmath>
+#include <complex>
+#include <cstring>
+
+#include <cvodes/cvodes.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_context.h>
+#include <sunlinsol/sunlinsol_dense.h>
+#include <sunmatrix/sunmatrix_dense.h>
+#include <unsupported/Eigen/MatrixFunctions>
+
+#include "ceres/jet.h"
+
+namespace flywheel {
+
+namespace {
+constexpr int kChunk = 8;
+using Jet = ceres::Jet<double, kChunk>;
+constexpr double kCycle = 4.0 * M_PI;
+}  // namespace
+
+// ---------------------------------------------------------------------------
+// CVODES workspace
+// ---------------------------------------------------------------------------
+struct CycleIntegrator::Impl {
+  const EngineModel& model;
+  SolverOptions opt;
+  SUNContext ctx = nullptr;
+  void* mem = nullptr;
+  N_Vector y = nullptr, atol = nullptr;
+  SUNMatrix A = nullptr;
+  SUNLinearSolver LS = nullptr;
+  bool initialised = false;
+  // Per-call data.
+  const OperatingInputs* in = nullptr;
+  Resolved<double> P;
+  Resolved<Jet> PJ;
+  bool rhs_failed_speed = false;
+
+  Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
+  ~Impl() {
+    if (mem) CVodeFree(&mem);
+    if (LS) SUNLinSolFree(LS);
+    if (A) SUNMatDestroy(A);
+    if (y) N_VDestroy(y);
+    if (atol) N_VDestroy(atol);
+    if (ctx) SUNContext_Free(&ctx);
+  }
+
+  static int Rhs(realtype t, N_Vector yv, N_Vector ydot, void* ud) {
+    auto* self = static_cast<Impl*>(ud);
+    const double* yd = N_VGetArrayPointer(yv);
+    double* dd = N_VGetArrayPointer(ydot);
+    ++RhsEvaluationCounter();
+    const int n = self->model.num_states();
+    for (int i = 0; i < n; ++i)
+      if (!std::isfinite(yd[i])) return 1;  // recoverable: CVODES retries a smaller step
+    if (!AngleRhs(self->model, self->P, *self->in, t, yd, dd)) {
+      self->rhs_failed_speed = true;
+      return 1;
+    }
+    for (int i = 0; i < n; ++i)
+      if (!std::isfinite(dd[i])) return 1;
+    return 0;
+  }
+
+  // Exact Jacobian ∂f/∂y by forward-mode differentiation (ceres::Jet) in chunks.
+  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector,
+                 N_Vector) {
+    auto* self = static_cast<Impl*>(ud);
+    const double* yd = N_VGetArrayPointer(yv);
+    const int n = self->model.num_states();
+    std::vector<Jet> yj(n), fj(n);
+    for (int c0 = 0; c0 < n; c0 += kChunk) {
+      for (int i = 0; i < n; ++i) {
+        yj[i] = Jet(yd[i]);
+        if (i >= c0 && i < c0 + kChunk) yj[i].v[i - c0] = 1.0;
+      }
+      if (!AngleRhs(self->model, self->PJ, *self->in, t, yj.data(), fj.data())) return 1;
+      for (int r = 0; r < n; ++r)
+        for (int c = c0; c < std::min(n, c0 + kChunk); ++c) SM_ELEMENT_D(J, r, c) = fj[r].v[c - c0];
+    }
+    return 0;
+  }
+
+  static void ErrHandler(int, const char*, const char*, char*, void*) {}  // reported via flags
+
+  void Setup(const Eigen::VectorXd& y0, double theta0) {
+    const int n = model.num_states();
+    if (!initialised) {
+      SUNContext_Create(nullptr, &ctx);
+      y = N_VNew_Serial(n, ctx);
+      atol = N_VNew_Serial(n, ctx);
+      std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
+      mem = CVodeCreate(CV_BDF, ctx);
+      CVodeInit(mem, Rhs, theta0, y);
+      double* a = N_VGetArrayPointer(atol);
+      for (int i = 0; i < model.num_masses(); ++i) {
+        if (model.q_index(i) >= 0) a[model.q_index(i)] = opt.atol_angle;
+        a[model.omega_index(i)] = opt.atol_speed;
+      }
+      a[model.time_index()] = opt.atol_time;
+      CVodeSVtolerances(mem, opt.rtol, atol);
+      A = SUNDenseMatrix(n, n, ctx);
+      LS = SUNLinSol_Dense(y, A, ctx);
+      CVodeSetLinearSolver(mem, LS, A);
+      CVodeSetJacFn(mem, Jac);
+      CVodeSetUserData(mem, this);
+      CVodeSetMaxNumSteps(mem, opt.max_steps);
+      CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
+      CVodeSetErrHandlerFn(mem, ErrHandler, nullptr);
+      // No step may jump over a pressure feature: at most 1° of crank angle.
+      CVodeSetMaxStep(mem, M_PI / 180.0);
+      initialised = true;
+    } else {
+      std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
+      CVodeReInit(mem, theta0, y);
+    }
+  }
+};
+
+CycleIntegrator::CycleIntegrator(const EngineModel& model, const SolverOptions& opt)
+    : impl_(std::make_unique<Impl>(model, opt)) {}
+CycleIntegrator::~CycleIntegrator() = default;
+
+SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const OperatingInputs& in,
+                                     const Eigen::VectorXd& y0, double theta0, double theta_end,
+                                     const std::vector<double>* grid, Eigen::MatrixXd* out,
+                                     Eigen::VectorXd* y_end) {
+  Impl& I = *impl_;
+  const EngineModel& m = I.model;
+  const int n = m.num_states();
+  SimStatus st;
+  st.theta = theta0;
+  if (y0.size() != n) {
+    st.ok = false;
+    st.message = "initial state has wrong size";
+    return st;
+  }
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(y0[i])) {
+      st.ok = false;
+      st.message = "initial state is not finite";
+      return st;
+    }
+  if (y0[m.omega_index(m.encoder_mass)] <= 0.0) {
+    st.ok = false;
+    st.message = "encoder speed must be positive";
+    return st;
+  }
+  I.in = &in;
+  I.P = Resolve(m, params.data(), in);
+  {
+    std::vector<Jet> pj(params.begin(), params.end());
+    I.PJ = Resolve(m, pj.data(), in);
+  }
+  I.rhs_failed_speed = false;
+  I.Setup(y0, theta0);
+  CVodeSetStopTime(I.mem, theta_end);
+  if (grid && out) out->resize(grid->size(), n);
+  double t = theta0;
+  size_t k = 0;
+  int flag = 0;
+  auto fail = [&](int f) {
+    st.ok = false;
+    st.cvode_flag = f;
+    st.theta = t;
+    const char* name = CVodeGetReturnFlagName(f);
+    st.message = std::string("CVODES failed with ") + (name ? name : "?") + " at encoder angle " +
+                 std::to_string(t * 180.0 / M_PI) + " deg";
+    if (I.rhs_failed_speed) st.message += " (encoder speed fell to zero or below)";
+  };
+  // Grid points at theta0 are the initial state.
+  if (grid && out) {
+    while (k < grid->size() && (*grid)[k] <= theta0 + 1e-14) {
+      out->row(k) = y0.transpose();
+      ++k;
+    }
+  }
+  while (true) {
+    const double target = (grid && out && k < grid->size()) ? (*grid)[k] : theta_end;
+    flag = CVode(I.mem, target, I.y, &t, CV_NORMAL);
+    if (flag < 0) {
+      fail(flag);
+      break;
+    }
+    const double* yd = N_VGetArrayPointer(I.y);
+    if (grid && out && k < grid->size()) {
+      out->row(k) = Eigen::Map<const Eigen::VectorXd>(yd, n).transpose();
+      ++k;
+    }
+    if (!(grid && out && k < grid->size()) && t >= theta_end - 1e-12 * std::max(1.0, theta_end)) break;
+  }
+  long v;
+  SolverStats s;
+  CVodeGetNumSteps(I.mem, &v); s.steps = v;
+  CVodeGetNumRhsEvals(I.mem, &v); s.rhs_evals = v;
+  CVodeGetNumJacEvals(I.mem, &v); s.jac_evals = v;
+  CVodeGetNumErrTestFails(I.mem, &v); s.error_test_fails = v;
+  CVodeGetNumNonlinSolvIters(I.mem, &v); s.nonlin_iters = v;
+  CVodeGetNumNonlinSolvConvFails(I.mem, &v); s.nonlin_conv_fails = v;
+  stats_.Add(s);
+  if (!st.ok) return st;
+  const double* yd = N_VGetArrayPointer(I.y);
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(yd[i])) {
+      st.ok = false;
+      st.cvode_flag = 0;
+      st.theta = t;
+      st.message = "non-finite state at encoder angle " + std::to_string(t * 180.0 / M_PI) + " deg";
+      return st;
+    }
+  if (y_end) *y_end = Eigen::Map<const Eigen::VectorXd>(yd, n);
+  st.theta = t;
+  return st;
+}
+
+// ---------------------------------------------------------------------------
+// Linear model and helpers
+// ---------------------------------------------------------------------------
+LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double friction_scale) {
+  const int n = m.num_masses();
+  LinearModel L;
+  const auto J = MeanInertias(m, p);
+  L.J = Eigen::Map<const Eigen::VectorXd>(J.data(), n);
+  L.K = Eigen::MatrixXd::Zero(n, n);
+  L.C = Eigen::MatrixXd::Zero(n, n);
+  L.C_abs = Eigen::MatrixXd::Zero(n, n);
+  for (const Element& e : m.elements) {
+    const double g = e.ratio, k = p[e.stiffness], c = p[e.damping];
+    const int a = e.from, b = e.to;
+    L.K(a, a) += k; L.K(a, b) -= g * k; L.K(b, a) -= g * k; L.K(b, b) += g * g * k;
+    L.C(a, a) += c; L.C(a, b) -= g * c; L.C(b, a) -= g * c; L.C(b, b) += g * g * c;
+  }
+  for (int i = 0; i < n; ++i) L.C_abs(i, i) = p[m.masses[i].absolute_damping];
+  L.C += friction_scale * L.C_abs;
+  return L;
+}
+
+Eigen::VectorXd RigidState(const EngineModel& m, double w) {
+  Eigen::VectorXd y = Eigen::VectorXd::Zero(m.num_states());
+  for (int i = 0; i < m.num_masses(); ++i) y[m.omega_index(i)] = m.rho(i) * w;
+  return y;
+}
+
+const char* BalanceName(Balance b) {
+  switch (b) {
+    case Balance::kFriction: return "friction";
+    case Balance::kLoad: return "load";
+    case Balance::kNone: return "none";
+  }
+  return "?";
+}
+
+namespace {
+
+std::vector<double> CycleGrid(double step) {
+  const int npts = static_cast<int>(std::llround(kCycle / step));
+  std::vector<double> g(npts);
+  for (int k = 0; k < npts; ++k) g[k] = kCycle * k / npts;
+  return g;
+}
+
+// Torques on each mass along rigid rotation at speed w, at encoder angle th:
+// gas torque, the mass torque −m_A s' s'' ω², constant load and friction.
+void RigidTorques(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
+                  double th, double w, double* tau) {
+  const int n = m.num_masses();
+  for (int i = 0; i < n; ++i) tau[i] = -P.friction_scale * P.c_abs[i] * m.rho(i) * w;
+  tau[m.load_mass] -= P.load;
+  for (size_t c = 0; c < m.cylinders.size(); ++c) {
+    const Cylinder& cy = m.cylinders[c];
+    const int i = cy.mass;
+    const double wi = m.rho(i) * w;
+    const double phi = m.rho(i) * th - cy.phase;
+    const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
+    const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
+    const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) + P.p_offset +
+                      P.o_c[c] - in.pressure->crankcase_pressure;
+    tau[i] += P.area * kin.ds * pg - P.m_a * kin.ds * kin.d2s * wi * wi;
+  }
+}
+
+// Linear harmonic response x(θ_e) of J̄ẍ + Cẋ + Kx = τ_rigid(θ_e) (harmonic balance),
+// returned as the section state z (q and ω) at θ_e = 0.
+Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p,
+                              const OperatingInputs& in, double w) {
+  const int n = m.num_masses();
+  const LinearModel L = Linearise(m, p, in.friction_scale);
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  const int M = 1440;  // samples per cycle (0.5°)
+  Eigen::MatrixXd tau(M, n);
+  std::vector<double> buf(n);
+  for (int s = 0; s < M; ++s) {
+    RigidTorques(m, P, in, kCycle * s / M, w, buf.data());
+    for (int i = 0; i < n; ++i) tau(s, i) = buf[i];
+  }
+  // Zero harmonic: static deflection (pseudo-inverse: rigid and neutral directions 0).
+  Eigen::VectorXd x0 = Eigen::VectorXd::Zero(n), v0 = Eigen::VectorXd::Zero(n);
+  Eigen::VectorXd mean = tau.colwise().mean().transpose();
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(L.K);
+  cod.setThreshold(1e-10);
+  x0 = cod.solve(mean);
+  // Harmonics k = 1..M/2−1, order k/2, frequency ν = k w / 2 (time), θ_e = w t.
+  using cd = std::complex<double>;
+  const int kmax = std::min(M / 2 - 1, 96);  // up to order 48
+  for (int k = 1; k <= kmax; ++k) {
+    Eigen::VectorXcd F(n);
+    for (int i = 0; i < n; ++i) {
+      cd acc = 0.0;
+      for (int s = 0; s < M; ++s) acc += tau(s, i) * std::exp(cd(0, -2.0 * M_PI * k * s / M));
+      F[i] = 2.0 * acc / double(M);  // x(θ) = Re Σ X_k e^{i k θ/2}
+    }
+    const double nu = 0.5 * k * w;
+    Eigen::MatrixXcd D = L.K.cast<cd>() - nu * nu * L.J.asDiagonal().toDenseMatrix().cast<cd>() +
+                         cd(0, nu) * L.C.cast<cd>();
+    Eigen::VectorXcd X = D.colPivHouseholderQr().solve(F);
+    for (int i = 0; i < n; ++i) {
+      x0[i] += X[i].real();                 // at θ = 0
+      v0[i] += (cd(0, nu) * X[i]).real();   // time derivative at θ = 0
+    }
+  }
+  Eigen::VectorXd z(2 * n - 1);
+  const int e = m.encoder_mass;
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) z[m.q_index(i)] = x0[i] - m.rho(i) * x0[e];
+    z[m.omega_index(i)] = m.rho(i) * w + v0[i];
+  }
+  return z;
+}
+
+}  // namespace
+
+TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
+                            const OperatingInputs& in, const CycleTrace& tr) {
+  const int n = m.num_masses(), ne = static_cast<int>(m.elements.size());
+  const int np = static_cast<int>(tr.theta.size());
+  TraceSignals s;
+  s.theta.resize(np, n);
+  s.omega.resize(np, n);
+  s.element_torque.resize(np, ne);
+  s.time.resize(np);
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  std::vector<double> th(n), om(n), acc(n), et(std::max(ne, 1));
+  for (int k = 0; k < np; ++k) {
+    const Eigen::VectorXd y = tr.y.row(k).transpose();
+    Unpack(m, tr.theta[k], y.data(), th.data(), om.data());
+    Accelerations(m, P, in, th.data(), om.data(), acc.data(), static_cast<double*>(nullptr),
+                  et.data());
+    for (int i = 0; i < n; ++i) {
+      s.theta(k, i) = th[i];
+      s.omega(k, i) = om[i];
+    }
+    for (int e = 0; e < ne; ++e) s.element_torque(k, e) = et[e];
+    s.time[k] = y[m.time_index()];
+  }
+  return s;
+}
+
+// ---------------------------------------------------------------------------
+// Periodic steady state
+// ---------------------------------------------------------------------------
+PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
+                             const OperatingPoint& op, const SolverOptions& opt,
+                             CycleIntegrator* integrator) {
+  PeriodicResult R;
+  std::unique_ptr<CycleIntegrator> own;
+  if (!integrator) {
+    own = std::make_unique<CycleIntegrator>(m, opt);
+    integrator = own.get();
+  }
+  const int n = m.num_masses();
+  const int nz = 2 * n - 1;
+  const bool has_u = op.balance != Balance::kNone;
+  OperatingInputs in;
+  in.pressure = &op.pressure;
+  in.load_torque = op.load_torque;
+  in.friction_scale = op.friction_scale;
+
+  // Rigid-rotation energy balance: Σ ρ_i τ̄_gas,i = ρ_L T_L + s Σ c_i ρ_i² ω̄.
+  const auto tg = MeanGasTorque(m, p, in);
+  double gas_power = 0.0, cabs = 0.0;
+  for (int i = 0; i < n; ++i) {
+    gas_power += m.rho(i) * tg[i];
+    cabs += p[m.masses[i].absolute_damping] * m.rho(i) * m.rho(i);
+  }
+  const double rl = m.rho(m.load_mass);
+  double w = op.mean_speed;
+  if (op.balance == Balance::kFriction) {
+    const double excess = gas_power - rl * op.load_torque;
+    if (!(cabs > 0.0)) {
+      R.status = {false, 0, 0.0, "energy balance needs absolute damping on at least one mass"};
+      return R;
+    }
+    if (!(excess > 0.0)) {
+      R.status = {false, 0, 0.0,
+                  "energy balance: indicated torque " + std::to_string(gas_power) +
+                      " N m does not exceed the load " + std::to_string(rl * op.load_torque) +
+                      " N m, friction would be zero or negative"};
+      return R;
+    }
+    in.friction_scale = excess / (cabs * w);
+  } else if (op.balance == Balance::kLoad) {
+    in.load_torque = (gas_power - in.friction_scale * cabs * w) / rl;
+  } else {
+    if (!(cabs * in.friction_scale > 0.0)) {
+      R.status = {false, 0, 0.0, "no absolute damping: the mean speed is undetermined"};
+      return R;
+    }
+    w = (gas_power - rl * op.load_torque) / (cabs * in.friction_scale);
+    if (!(w > 0.0)) {
+      R.status = {false, 0, 0.0, "load exceeds indicated torque: no positive mean speed"};
+      return R;
+    }
+  }
+  // Chord matrix from the mean-inertia linear model.
+  const LinearModel L = Linearise(m, p, in.friction_scale);
+  const double T = kCycle / w;
+  Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n + 1, 2 * n + 1);
+  Ac.block(0, n, n, n).setIdentity();
+  const Eigen::VectorXd Jinv = L.J.cwiseInverse();
+  Ac.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
+  Ac.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
+  Eigen::VectorXd b = Eigen::VectorXd::Zero(n);
+  if (op.balance == Balance::kFriction)
+    for (int i = 0; i < n; ++i) b[i] = -L.C_abs(i, i) * m.rho(i) * w;
+  else if (op.balance == Balance::kLoad)
+    b[m.load_mass] = -1.0;
+  Ac.block(n, 2 * n, n, 1) = Jinv.asDiagonal() * b;
+  const Eigen::MatrixXd Phi = (Ac * T).exp();
+  const int nu = nz + (has_u ? 1 : 0);
+  Eigen::MatrixXd E = Eigen::MatrixXd::Zero(2 * n + 1, nu);  // unknowns → full state
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) E(i, m.q_index(i)) = 1.0;
+    E(n + i, m.omega_index(i)) = 1.0;
+  }
+  if (has_u) E(2 * n, nz) = 1.0;
+  Eigen::MatrixXd Pr = Eigen::MatrixXd::Zero(nu, 2 * n + 1);  // full state → residual
+  const int e = m.encoder_mass;
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) {
+      Pr(m.q_index(i), i) = 1.0;
+      Pr(m.q_index(i), e) = -m.rho(i);
+    }
+    Pr(m.omega_index(i), n + i) = 1.0;
+  }
+  if (has_u) Pr(nz, e) = 1.0 / T;
+  Eigen::MatrixXd A = Pr * Phi * E;
+  A.topLeftCorner(nz, nz) -= Eigen::MatrixXd::Identity(nz, nz);
+  // Scale residuals and unknowns by their tolerances.
+  Eigen::VectorXd sx(nu);
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) sx[m.q_index(i)] = opt.pss_tol_angle;
+    sx[m.omega_index(i)] = opt.pss_tol_speed;
+  }
+  double u = 0.0;
+  if (has_u) {
+    u = (op.balance == Balance::kFriction) ? in.friction_scale : in.load_torque;
+    // Unit of u: the change that moves the mean speed by one speed tolerance.
+    const double dwdu = std::abs(A(nz, nz));
+    sx[nz] = dwdu > 0 ? opt.pss_tol_speed / dwdu : 1.0;
+  }
+  const Eigen::MatrixXd As = sx.cwiseInverse().asDiagonal() * A * sx.asDiagonal();
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> chord(As);
+  chord.setThreshold(1e-10);
+
+  Eigen::VectorXd z = HarmonicStart(m, p, in, w);
+  // Internal grid no coarser than 0.25° (energy bookkeeping), subsampled for output.
+  const int sub = std::max(1, static_cast<int>(std::ceil(opt.output_step / (0.25 * M_PI / 180.0) - 1e-9)));
+  const std::vector<double> grid = CycleGrid(opt.output_step / sub);
+  Eigen::VectorXd y0(2 * n), y_end;
+  Eigen::MatrixXd out;
+  CycleTrace fine;
+  for (int it = 0; it < opt.pss_max_iterations; ++it) {
+    if (op.balance == Balance::kFriction) in.friction_scale = u;
+    if (op.balance == Balance::kLoad) in.load_torque = u;
+    y0.head(nz) = z;
+    y0[m.time_index()] = 0.0;
+    SimStatus st = integrator->Integrate(p, in, y0, 0.0, kCycle, &grid, &out, &y_end);
+    R.iterations = it + 1;
+    if (!st.ok) {
+      R.status = st;
+      R.status.message = "periodic solve, cycle " + std::to_string(it + 1) + ": " + st.message;
+      break;
+    }
+    Eigen::VectorXd res(nu);
+    res.head(nz) = y_end.head(nz) - z;
+    const double tc = y_end[m.time_index()];
+    if (has_u) res[nz] = kCycle / tc - op.mean_speed;
+    double rmax_speed = 0.0, rmax_angle = 0.0;
+    for (int i = 0; i < n; ++i) {
+      if (m.q_index(i) >= 0) rmax_angle = std::max(rmax_angle, std::abs(res[m.q_index(i)]));
+      rmax_speed = std::max(rmax_speed, std::abs(res[m.omega_index(i)]));
+    }
+    if (has_u) rmax_speed = std::max(rmax_speed, std::abs(res[nz]));
+    R.residual_history.push_back(rmax_speed);
+    const bool converged = rmax_speed <= opt.pss_tol_speed && rmax_angle <= opt.pss_tol_angle;
+    if (converged || it + 1 == opt.pss_max_iterations) {
+      R.y0 = y0;
+      R.trace.theta = grid;
+      R.trace.y = out;
+      R.trace.y_end = y_end;
+      fine.theta = grid;
+      fine.y = out;
+      R.cycle_time = tc;
+      R.mean_speed = kCycle / tc;
+      R.friction_scale = in.friction_scale;
+      R.load_torque = in.load_torque;
+      if (!converged) {
+        R.status = {false, 0, kCycle,
+                    "periodic solve did not converge in " + std::to_string(R.iterations) +
+                        " cycles (max speed residual " + std::to_string(rmax_speed) + " rad/s)"};
+      }
+      break;
+    }
+    Eigen::VectorXd du = sx.asDiagonal() * chord.solve(sx.cwiseInverse().asDiagonal() * res);
+    z -= du.head(nz);
+    if (has_u) u -= du[nz];
+    if (op.balance == Balance::kFriction && !(u > 0.0)) {
+      R.status = {false, 0, 0.0, "energy balance drove the friction scale to zero or below"};
+      break;
+    }
+  }
+  R.stats = integrator->stats();
+  R.cycle_equivalents = R.iterations;
+  if (!R.status.ok) return R;
+  // Energy bookkeeping over the converged cycle (trapezoid in time on the fine grid).
+  const TraceSignals s = ComputeSignals(m, p, in, fine);
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  const int np = static_cast<int>(fine.theta.size());
+  auto power = [&](int k, double* pa, double* pr, double* pl, double* pgas) {
+    *pa = 0; *pr = 0;
+    for (int i = 0; i < n; ++i) *pa += P.friction_scale * P.c_abs[i] * s.omega(k, i) * s.omega(k, i);
+    for (size_t ei = 0; ei < m.elements.size(); ++ei) {
+      const Element& el = m.elements[ei];
+      const double dd = s.omega(k, el.from) - el.ratio * s.omega(k, el.to);
+      *pr += P.c[ei] * dd * dd;
+    }
+    *pl = P.load * s.omega(k, m.load_mass);
+    *pgas = 0;
+    for (size_t c = 0; c < m.cylinders.size(); ++c) {
+      const Cylinder& cy = m.cylinders[c];
+      const double phi = s.theta(k, cy.mass) - cy.phase;
+      const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
+      const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
+      const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) +
+                        P.p_offset + P.o_c[c] - in.pressure->crankcase_pressure;
+      *pgas += P.area * kin.ds * pg * s.omega(k, cy.mass);
+    }
+  };
+  double ea = 0, er = 0, el = 0, eg = 0;
+  for (int k = 0; k < np; ++k) {
+    const double t0 = s.time[k];
+    const double t1 = (k + 1 < np) ? s.time[k + 1] : R.cycle_time;
+    double a0, r0, l0, g0, a1, r1, l1, g1;
+    power(k, &a0, &r0, &l0, &g0);
+    power((k + 1) % np, &a1, &r1, &l1, &g1);
+    const double dt = t1 - t0;
+    ea += 0.5 * (a0 + a1) * dt; er += 0.5 * (r0 + r1) * dt;
+    el += 0.5 * (l0 + l1) * dt; eg += 0.5 * (g0 + g1) * dt;
+  }
+  // Output grid: every sub-th point of the fine grid.
+  if (sub > 1) {
+    const int no = np / sub;
+    R.trace.theta.resize(no);
+    Eigen::MatrixXd yo(no, fine.y.cols());
+    for (int k = 0; k < no; ++k) {
+      R.trace.theta[k] = fine.theta[k * sub];
+      yo.row(k) = fine.y.row(k * sub);
+    }
+    R.trace.y = yo;
+  }
+  R.dissipated_absolute = ea;
+  R.dissipated_relative = er;
+  R.load_work = el;
+  R.gas_work = eg;
+  return R;
+}
+
+TransientResult SimulateTransient(const EngineModel& m, const std::vector<double>& p,
+                                  const OperatingInputs& in, const Eigen::VectorXd& y0,
+                                  int cycles, const SolverOptions& opt) {
+  TransientResult R;
+  CycleIntegrator integ(m, opt);
+  const int ns = m.num_states();
+  R.section_states.resize(cycles + 1, ns);
+  Eigen::VectorXd y = y0;
+  y[m.time_index()] = 0.0;
+  R.section_states.row(0) = y.transpose();
+  const std::vector<double> grid = CycleGrid(opt.output_step);
+  for (int c = 0; c < cycles; ++c) {
+    Eigen::VectorXd ye;
+    Eigen::MatrixXd out;
+    const bool last = (c + 1 == cycles);
+    // Each cycle restarts at θ_e = 0: the model is 4π-periodic in θ_e and the
+    // q coordinates are relative, so shifting the origin is exact.
+    SimStatus st = integ.Integrate(p, in, y, 0.0, kCycle, last ? &grid : nullptr,
+                                   last ? &out : nullptr, &ye);
+    if (!st.ok) {
+      R.status = st;
+      R.status.message = "transient, cycle " + std::to_string(c + 1) + ": " + st.message;
+      break;
+    }
+    if (last) {
+      R.last_cycle.theta = grid;
+      R.last_cycle.y = out;
+      R.last_cycle.y_end = ye;
+    }
+    y = ye;
+    y[m.time_index()] = 0.0;
+    R.section_states.row(c + 1) = y.transpose();
+  }
+  R.stats = integ.stats();
+  return R;
+}
+
+}  // namespace flywheel

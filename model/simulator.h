@@ -1,0 +1,171 @@
+// CVODES simulator in the crank-angle domain and the periodic-steady-state solver
+// (model stage).
+//
+// The independent variable is the encoder body's angle θ_e (see engine.h), so a
+// cycle is exactly θ_e ∈ [0, 4π], output lands on a uniform crank-angle grid
+// without resampling, and time t is a state (the passage time of any angle is
+// known, which is what speed instruments record).
+//
+// Numerical outcomes are values: every call returns a SimStatus with the CVODES
+// flag and the encoder angle where it stopped; nothing throws for a numerical
+// failure and no partial trace is returned as if it were whole.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "model/engine.h"
+
+namespace flywheel {
+
+struct SolverOptions {
+  double rtol = 1e-8;
+  double atol_angle = 1e-10;  // [rad]
+  double atol_speed = 1e-7;   // [rad/s]
+  double atol_time = 1e-11;   // [s]
+  long max_steps = 500000;    // per call to the integrator
+  int max_error_test_failures = 20;
+  double output_step = M_PI / 180.0;  // [rad] of encoder angle
+  // Periodic steady state (cycle-map) tolerances: |Φ(z) − z| per component.
+  double pss_tol_speed = 1.0e-4;  // [rad/s] (≈ 0.001 rpm)
+  double pss_tol_angle = 1.0e-7;  // [rad]
+  int pss_max_iterations = 25;
+};
+
+struct SimStatus {
+  bool ok = true;
+  int cvode_flag = 0;          // CVODES return flag (0 = success)
+  double theta = 0.0;          // encoder angle [rad] reached (where it failed)
+  std::string message;         // human-readable reason
+};
+
+struct SolverStats {
+  long steps = 0, rhs_evals = 0, jac_evals = 0, error_test_fails = 0, nonlin_iters = 0;
+  long nonlin_conv_fails = 0;
+  void Add(const SolverStats& o) {
+    steps += o.steps; rhs_evals += o.rhs_evals; jac_evals += o.jac_evals;
+    error_test_fails += o.error_test_fails; nonlin_iters += o.nonlin_iters;
+    nonlin_conv_fails += o.nonlin_conv_fails;
+  }
+};
+
+// How the mean speed is held at the operating point's value.
+enum class Balance {
+  kFriction,  // absolute dampings scaled by one factor (energy balance, the thesis's method)
+  kLoad,      // load torque solved, absolute dampings as given
+  kNone,      // nothing solved: mean speed is an output
+};
+
+struct OperatingPoint {
+  std::string name;
+  double mean_speed = 0.0;     // ω̄ [rad/s], time mean over a cycle (4π / cycle time)
+  double load_torque = 0.0;    // T_L [N m], > 0 brakes
+  Balance balance = Balance::kFriction;
+  double friction_scale = 1.0; // used as given when balance != kFriction
+  PressureSet pressure;
+};
+
+// One integration workspace (CVODES memory, vectors, Jacobian). Not thread-safe:
+// use one per thread; the EngineModel it refers to is shared read-only.
+class CycleIntegrator {
+ public:
+  CycleIntegrator(const EngineModel& model, const SolverOptions& opt);
+  ~CycleIntegrator();
+  CycleIntegrator(const CycleIntegrator&) = delete;
+  CycleIntegrator& operator=(const CycleIntegrator&) = delete;
+
+  // Integrates from θ_e = theta0 (state y0, size 2N) to theta_end. If grid is given
+  // (increasing encoder angles in [theta0, theta_end]) the state at each is stored
+  // as a row of *out. The final state goes to *y_end.
+  SimStatus Integrate(const std::vector<double>& params, const OperatingInputs& in,
+                      const Eigen::VectorXd& y0, double theta0, double theta_end,
+                      const std::vector<double>* grid, Eigen::MatrixXd* out,
+                      Eigen::VectorXd* y_end);
+
+  const SolverStats& stats() const { return stats_; }
+  void ResetStats() { stats_ = SolverStats(); }
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+  SolverStats stats_;
+};
+
+// One cycle of the angle-domain solution on the output grid.
+struct CycleTrace {
+  std::vector<double> theta;   // encoder angle grid [rad], [0, 4π) step output_step
+  Eigen::MatrixXd y;           // rows: grid points; columns: state layout (engine.h)
+  Eigen::VectorXd y_end;       // state at 4π
+};
+
+struct PeriodicResult {
+  SimStatus status;
+  Eigen::VectorXd y0;          // periodic initial state at θ_e = 0 (t = 0)
+  double friction_scale = 1.0; // as solved (kFriction) or as given
+  double load_torque = 0.0;    // as solved (kLoad) or as given
+  double mean_speed = 0.0;     // 4π / cycle time [rad/s]
+  double cycle_time = 0.0;     // [s]
+  int iterations = 0;          // cycles integrated
+  double cycle_equivalents = 0.0;
+  std::vector<double> residual_history;  // max |Φ(z) − z| speed part per iteration [rad/s]
+  CycleTrace trace;            // the last (converged) cycle
+  SolverStats stats;
+  double dissipated_absolute = 0.0;  // energy per cycle in absolute dampers [J]
+  double dissipated_relative = 0.0;  // energy per cycle in relative dampers [J]
+  double gas_work = 0.0;             // indicated work per cycle [J]
+  double load_work = 0.0;            // load work per cycle [J]
+};
+
+// Finds the periodic steady state by a chord iteration on the cycle map (Poincaré
+// section θ_e = 0 mod 4π). The chord matrix is the monodromy of the model
+// linearised with mean inertias (one matrix exponential), augmented by the
+// balance unknown (friction scale or load) and the mean-speed condition; it is
+// solved by complete orthogonal decomposition so that neutral directions (an
+// element with damping but no stiffness) keep their value instead of failing.
+// The start is the linear model's harmonic response to the torques along rigid
+// rotation.
+PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params,
+                             const OperatingPoint& op, const SolverOptions& opt,
+                             CycleIntegrator* integrator = nullptr);
+
+// Initial state for rigid rotation at mean speed w (angles zero, ω_i = ρ_i w).
+Eigen::VectorXd RigidState(const EngineModel& model, double w);
+
+// Runs `cycles` cycles of transient from y0 with the given friction scale and load;
+// returns the state at the start of each cycle (cycles+1 rows) and the last cycle's
+// trace.
+struct TransientResult {
+  SimStatus status;
+  Eigen::MatrixXd section_states;
+  CycleTrace last_cycle;
+  SolverStats stats;
+};
+TransientResult SimulateTransient(const EngineModel& model, const std::vector<double>& params,
+                                  const OperatingInputs& in, const Eigen::VectorXd& y0,
+                                  int cycles, const SolverOptions& opt);
+
+// Derived signals on a trace: absolute angles, speeds, element torques per grid point.
+struct TraceSignals {
+  Eigen::MatrixXd theta;          // [rad] rows: grid points, cols: masses
+  Eigen::MatrixXd omega;          // [rad/s]
+  Eigen::MatrixXd element_torque; // [N m]
+  Eigen::VectorXd time;           // [s]
+};
+TraceSignals ComputeSignals(const EngineModel& model, const std::vector<double>& params,
+                            const OperatingInputs& in, const CycleTrace& trace);
+
+// Mean-inertia linear model: J̄ (diagonal), K, C (C includes friction_scale·C_abs).
+struct LinearModel {
+  Eigen::VectorXd J;
+  Eigen::MatrixXd K, C, C_abs;
+};
+LinearModel Linearise(const EngineModel& model, const std::vector<double>& params,
+                      double friction_scale);
+
+const char* BalanceName(Balance b);
+
+}  // namespace flywheel
