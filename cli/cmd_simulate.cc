@@ -63,9 +63,9 @@ int RunSimulate(int argc, char** argv) {
     if (L.engine.params[ms.absolute_damping] > 0)
       std::printf(" %s %.4g", ms.name.c_str(), r.friction_scale * L.engine.params[ms.absolute_damping]);
   std::printf(" N m s/rad\n");
-  std::printf("energy per cycle: gas %.1f J = load %.1f + absolute %.2f + relative %.2f J (imbalance %.2e J)\n",
-              r.gas_work, r.load_work, r.dissipated_absolute, r.dissipated_relative,
-              r.gas_work - r.load_work - r.dissipated_absolute - r.dissipated_relative);
+  std::printf("energy per cycle: gas %.1f + extensions %.2f J = load %.1f + absolute %.2f + relative %.2f J (imbalance %.2e J)\n",
+              r.gas_work, r.extension_work, r.load_work, r.dissipated_absolute, r.dissipated_relative,
+              r.gas_work + r.extension_work - r.load_work - r.dissipated_absolute - r.dissipated_relative);
   std::printf("periodic steady state in %d cycles (residual", r.iterations);
   for (double v : r.residual_history) std::printf(" %.2e", v * kRpm);
   std::printf(" rpm); %ld steps, %ld rhs evals\n", r.stats.steps, r.stats.rhs_evals);

@@ -55,6 +55,125 @@ ParameterInfo LinearParam(const std::string& name, const std::string& unit, doub
   return p;
 }
 
+// Element law: an object, or a string naming a preset file (relative to the config).
+void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::string& base, Element* el,
+                     ParameterRegistry* reg) {
+  nlohmann::json preset;
+  std::string lfile = file;
+  const nlohmann::json* lj = &ej.json()["law"];
+  std::string lpath = ej.KeyPath("law");
+  if (lj->is_string()) {
+    lfile = ResolvePath(file, lj->get<std::string>());
+    preset = ReadJsonFile(lfile);
+    lj = &preset;
+    lpath = "";
+  }
+  JsonNode law(*lj, lfile, lpath);
+  law.ExpectObject({"type", "k1", "c1", "k2", "c2", "eps_angle", "eps_speed", "note"});
+  const std::string type = law.String("type");
+  if (type != "nonlinear_damper") law.Fail("type", "\"nonlinear_damper\"", "\"" + type + "\"");
+  el->law = ElementLaw::kNonlinearDamper;
+  // A preset may set k1 and c1 (the linear part); they replace the element's values.
+  if (law.Has("k1")) {
+    const double k1 = law.NonNegative("k1", 0.0);
+    ParameterInfo& info = reg->mutable_info(el->stiffness);
+    if (k1 == 0.0 && info.param == Parametrisation::kLog) {
+      info.param = Parametrisation::kLinear;
+      info.has_null = true;
+      info.null_value = 0.0;
+      info.lower = 0.0;
+      info.scale = std::max(info.scale, 1e4);
+    }
+    info.default_value = k1;
+  }
+  if (law.Has("c1")) reg->mutable_info(el->damping).default_value = law.NonNegative("c1", 0.0);
+  const double k2 = law.NonNegative("k2", 0.0), c2 = law.NonNegative("c2", 0.0);
+  el->eps_angle = law.Has("eps_angle") ? law.Positive("eps_angle") : 1e-2;
+  el->eps_speed = law.Has("eps_speed") ? law.Positive("eps_speed") : 1e-1;
+  el->k2 = reg->Add(LinearParam(base + ".k2", "N m rad^-1/2", k2, 0.0, 1e7, std::max(k2, 1000.0),
+                                "square-root stiffness of " + el->name + " (eq. 4.1)"));
+  el->c2 = reg->Add(LinearParam(base + ".c2", "N m s^2/rad^2", c2, 0.0, 1e5, std::max(c2, 10.0),
+                                "quadratic damping of " + el->name + " (eq. 4.1)"));
+}
+
+template <typename FindMass>
+void ParseExtension(const JsonNode& xj, const FindMass& find_mass, EngineModel* m) {
+  ParameterRegistry& reg = m->registry;
+  const std::string type = xj.String("type");
+  if (type == "conrod_dynamic") {
+    xj.ExpectObject({"type", "rod_mass", "cog_fraction", "rod_inertia", "note"});
+    if (m->cylinders.empty()) xj.Fail("type", "an engine with cylinders", "none");
+    const double mr = xj.Positive("rod_mass"), a = xj.Number("cog_fraction");
+    if (!(a > 0.0 && a < 1.0)) xj.Fail("cog_fraction", "a fraction in (0, 1) of the rod length from the big end", std::to_string(a));
+    const double jr = xj.Positive("rod_inertia");
+    const double l = reg.info(m->geometry.conrod_length).default_value;
+    const double mb = reg.info(m->geometry.rotating_mass).default_value;
+    const double ma = reg.info(m->geometry.reciprocating_mass).default_value;
+    if (std::abs(mb - (1.0 - a) * mr) > 1e-6 * std::max(1.0, mb))
+      xj.Fail("rod_mass", "geometry.rotating_mass = (1 - cog_fraction) * rod_mass = " +
+                              std::to_string((1.0 - a) * mr) + " kg (the statically equivalent split)",
+              "rotating_mass " + std::to_string(mb) + " kg");
+    if (!(ma > a * mr)) xj.Fail("rod_mass", "geometry.reciprocating_mass > cog_fraction * rod_mass (piston mass > 0)",
+                                "reciprocating_mass " + std::to_string(ma) + " kg");
+    const double dj = jr - mr * a * (1.0 - a) * l * l;
+    m->conrod.inertia_excess = reg.Add(LinearParam("conrod.inertia_excess", "kg m^2", dj, -1.0, 1.0, 0.01,
+        "rod inertia about its CG minus its two-point-mass value m a (1 - a) l^2 (dynamically equivalent rod)"));
+  } else if (type == "aux_torque") {
+    xj.ExpectObject({"type", "name", "mass", "order", "cos_amplitude", "sin_amplitude", "note"});
+    AuxTorque ax;
+    ax.name = xj.String("name");
+    ax.mass = find_mass(xj, "mass");
+    ax.order = xj.Number("order");
+    if (!(ax.order > 0.0) || std::abs(2.0 * ax.order - std::round(2.0 * ax.order)) > 1e-9)
+      xj.Fail("order", "a positive multiple of 0.5 (the cycle is 720 deg)", std::to_string(ax.order));
+    const std::string base = "aux." + ax.name;
+    ax.cos_amp = reg.Add(LinearParam(base + ".cos", "N m", xj.Number("cos_amplitude", 0.0), -1e4, 1e4, 10.0,
+                                     "cosine part of auxiliary torque " + ax.name));
+    ax.sin_amp = reg.Add(LinearParam(base + ".sin", "N m", xj.Number("sin_amplitude", 0.0), -1e4, 1e4, 10.0,
+                                     "sine part of auxiliary torque " + ax.name));
+    m->aux_torques.push_back(ax);
+  } else if (type == "turbo_compound") {
+    xj.ExpectObject({"type", "mass", "torque", "note"});
+    AuxTorque ax;
+    ax.name = "turbo_compound";
+    ax.mass = find_mass(xj, "mass");
+    ax.order = 0.0;
+    ax.cos_amp = reg.Add(LinearParam("turbo_compound.torque", "N m", xj.Number("torque", 0.0), -1e4, 1e4, 100.0,
+                                     "mean torque the turbo-compound returns to the crankshaft"));
+    m->aux_torques.push_back(ax);
+  } else if (type == "sensor_offset") {
+    xj.ExpectObject({"type", "offset_deg", "note"});
+    m->sensor_offset = reg.Add(LinearParam("sensor.angle_offset", "rad", xj.Number("offset_deg", 0.0) * kDeg,
+                                           -30 * kDeg, 30 * kDeg, kDeg,
+                                           "angle of the speed sensor's zero after firing TDC of cylinder 1"));
+  } else if (type == "friction") {
+    xj.ExpectObject({"type", "coulomb", "quadratic", "piston_force", "piston_pressure_coefficient", "note"});
+    m->friction.coulomb = reg.Add(LinearParam("friction.coulomb", "N m", xj.Number("coulomb", 0.0), -1e3, 1e4, 10.0,
+                                              "speed-independent friction torque, distributed like absolute damping"));
+    m->friction.quadratic = reg.Add(LinearParam("friction.quadratic", "N m s^2/rad^2", xj.Number("quadratic", 0.0),
+                                                -1.0, 1.0, 1e-3, "friction growing with speed squared"));
+    if (!m->cylinders.empty()) {
+      m->friction.piston_force = reg.Add(LinearParam("friction.piston_force", "N", xj.Number("piston_force", 0.0),
+                                                     -1e4, 1e4, 100.0, "piston-ring friction force per cylinder"));
+      m->friction.piston_pressure = reg.Add(LinearParam("friction.piston_pressure", "-",
+          xj.Number("piston_pressure_coefficient", 0.0), -0.5, 0.5, 0.01,
+          "piston-ring friction per unit gas force (angle-dependent friction)"));
+    }
+  } else if (type == "cylinder_deviation") {
+    xj.ExpectObject({"type", "cylinder", "gain", "offset_bar", "shift_deg", "note"});
+    const int c = xj.Integer("cylinder");
+    if (c < 1 || c > static_cast<int>(m->cylinders.size()))
+      xj.Fail("cylinder", "a cylinder number 1.." + std::to_string(m->cylinders.size()), std::to_string(c));
+    const Cylinder& cy = m->cylinders[c - 1];
+    reg.mutable_info(cy.pressure_gain).default_value = xj.Number("gain", 0.0);
+    reg.mutable_info(cy.pressure_offset).default_value = xj.Number("offset_bar", 0.0) * 1e5;
+    reg.mutable_info(cy.pressure_shift).default_value = xj.Number("shift_deg", 0.0) * kDeg;
+  } else {
+    xj.Fail("type", "one of conrod_dynamic, aux_torque, turbo_compound, sensor_offset, friction, cylinder_deviation",
+            "\"" + type + "\"");
+  }
+}
+
 }  // namespace
 
 EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file) {
@@ -63,7 +182,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   JsonNode root(j, file, "");
   root.ExpectObject({"name", "description", "note", "geometry", "masses", "elements", "cylinders",
                      "firing_order", "firing_interval_deg", "load_mass", "encoder_mass",
-                     "default_operating_point"});
+                     "default_operating_point", "extensions"});
   EngineModel& m = cfg.model;
   m.name = root.String("name");
   m.description = root.String("description", "");
@@ -104,7 +223,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   std::set<std::string> el_names;
   for (size_t i = 0; i < els.ArraySize(); ++i) {
     JsonNode ej = els.At(i);
-    ej.ExpectObject({"name", "from", "to", "stiffness", "damping", "ratio", "note"});
+    ej.ExpectObject({"name", "from", "to", "stiffness", "damping", "ratio", "frame", "law", "null", "note"});
     Element el;
     el.from = find_mass(ej, "from");
     el.to = find_mass(ej, "to");
@@ -118,6 +237,10 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     const double c = ej.NonNegative("damping", 0.0);
     if (k == 0.0 && c == 0.0) ej.Fail("stiffness", "stiffness or damping > 0 (an element that transmits nothing)", "both zero");
     el.ratio = ej.Number("ratio", 1.0);
+    const std::string frame = ej.String("frame", "from");
+    if (frame != "from" && frame != "to")
+      ej.Fail("frame", "\"from\" or \"to\": whose angle stiffness and damping are written in", "\"" + frame + "\"");
+    el.frame_to = frame == "to";
     if (!(el.ratio > 0.0)) ej.Fail("ratio", "a positive speed ratio", Describe(ej.json()["ratio"]));
     const std::string base = "element." + el.name;
     if (k > 0)
@@ -127,6 +250,16 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
                                          "stiffness of " + el.name + " (none: neutral relative angle)"));
     el.damping = reg.Add(LinearParam(base + ".damping", "N m s/rad", c, 0.0, 1e6, std::max(c, 1.0),
                                      "relative viscous damping of " + el.name));
+    if (ej.Has("null")) {
+      // A structural extension (driveline, sensor disc): its null is the rigid limit.
+      const std::string nl = ej.String("null");
+      if (nl != "rigid") ej.Fail("null", "\"rigid\" (the coupling's null is the rigid limit)", "\"" + nl + "\"");
+      ParameterInfo& info = reg.mutable_info(el.stiffness);
+      info.null_limit = "k -> infinity: the model with '" + m.masses[el.to].name + "' lumped onto '" +
+                        m.masses[el.from].name + "' (inertia reflected as J/g^2, g = " +
+                        std::to_string(el.ratio) + "); the difference falls as 1/k";
+    }
+    if (ej.Has("law")) ParseElementLaw(ej, file, base, &el, &reg);
     m.elements.push_back(el);
   }
 
@@ -191,6 +324,10 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     root.Child("geometry").ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass",
                                          "rotating_mass", "note"});
   }
+  if (root.Has("extensions")) {
+    JsonNode ex = root.Child("extensions");
+    for (size_t i = 0; i < ex.ArraySize(); ++i) ParseExtension(ex.At(i), find_mass, &m);
+  }
   m.load_mass = find_mass(root, "load_mass");
   m.encoder_mass = find_mass(root, "encoder_mass");
   if (root.Has("default_operating_point"))
@@ -204,8 +341,45 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   return cfg;
 }
 
+// "base": another engine config this one extends. Arrays (masses, elements, cylinders,
+// extensions) are appended to the base's; other keys replace the base's. Bases chain.
+static nlohmann::json MergeBase(const nlohmann::json& j, const std::string& path, int depth) {
+  if (!j.is_object() || !j.contains("base")) return j;
+  if (depth > 8) throw InputError(path, "base", "a chain of at most 8 base configs", "a longer chain or a cycle");
+  if (!j["base"].is_string()) throw InputError(path, "base", "a path to the base engine config", Describe(j["base"]));
+  const std::string bpath = ResolvePath(path, j["base"].get<std::string>());
+  nlohmann::json merged = MergeBase(ReadJsonFile(bpath), bpath, depth + 1);
+  if (!merged.is_object()) throw InputError(bpath, "", "an object", Describe(merged));
+  // A base's default operating point is relative to the base's folder.
+  if (merged.contains("default_operating_point") && merged["default_operating_point"].is_string())
+    merged["default_operating_point"] =
+        fs::absolute(ResolvePath(bpath, merged["default_operating_point"].get<std::string>())).lexically_normal().string();
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    if (it.key() == "base") continue;
+    const bool append = (it.key() == "masses" || it.key() == "elements" || it.key() == "cylinders" ||
+                         it.key() == "extensions");
+    if (append && merged.contains(it.key()) && merged[it.key()].is_array() && it.value().is_array()) {
+      // An entry whose "name" matches one of the base's updates that entry (keys merged);
+      // any other entry is appended.
+      for (const auto& v : it.value()) {
+        bool updated = false;
+        if (v.is_object() && v.contains("name"))
+          for (auto& b : merged[it.key()])
+            if (b.is_object() && b.contains("name") && b["name"] == v["name"]) {
+              for (auto kv = v.begin(); kv != v.end(); ++kv) b[kv.key()] = kv.value();
+              updated = true;
+            }
+        if (!updated) merged[it.key()].push_back(v);
+      }
+    } else {
+      merged[it.key()] = it.value();
+    }
+  }
+  return merged;
+}
+
 EngineConfig LoadEngineConfig(const std::string& path) {
-  return ParseEngineConfig(ReadJsonFile(path), path);
+  return ParseEngineConfig(MergeBase(ReadJsonFile(path), path, 0), path);
 }
 
 PeriodicHermite LoadPressureTrace(const TraceOptions& o) {

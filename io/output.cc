@@ -61,8 +61,9 @@ nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
                              {"load_work", r.load_work},
                              {"absolute_dissipation", r.dissipated_absolute},
                              {"relative_dissipation", r.dissipated_relative},
-                             {"imbalance", r.gas_work - r.load_work - r.dissipated_absolute -
-                                               r.dissipated_relative}};
+                             {"extension_work", r.extension_work},
+                             {"imbalance", r.gas_work + r.extension_work - r.load_work -
+                                               r.dissipated_absolute - r.dissipated_relative}};
   j["periodic_solver"] = {{"iterations", r.iterations},
                           {"cycle_equivalents", r.cycle_equivalents},
                           {"residual_history_rpm", nlohmann::json::array()}};
@@ -175,7 +176,7 @@ nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, co
   j["masses"] = masses;
   nlohmann::json els = nlohmann::json::array();
   for (const Element& e : m.elements)
-    els.push_back({{"from", e.from}, {"to", e.to}, {"ratio", e.ratio}, {"k", p[e.stiffness]}, {"c", p[e.damping]}});
+    els.push_back({{"from", e.from}, {"to", e.to}, {"ratio", e.ratio}, {"frame_to", e.frame_to}, {"k", p[e.stiffness]}, {"c", p[e.damping]}});
   j["elements"] = els;
   j["encoder_mass"] = m.encoder_mass;
   j["load_mass"] = m.load_mass;

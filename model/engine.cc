@@ -78,47 +78,60 @@ std::vector<double> MeanInertias(const EngineModel& m, const std::vector<double>
 double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta,
                      const double* omega) {
   const int n = m.num_masses();
-  std::vector<double> jd(n);
-  for (int i = 0; i < n; ++i) jd[i] = p[m.masses[i].inertia];
+  std::vector<double> jd(n), tau(n);
+  // J(θ) of the full model (all extensions) from the same code the integrator runs.
+  static const PressureSet kEmpty;
+  PressureSet flat;
+  OperatingInputs in;
   if (!m.cylinders.empty()) {
-    const double r = 0.5 * p[m.geometry.stroke], l = p[m.geometry.conrod_length];
-    const double ma = p[m.geometry.reciprocating_mass], mb = p[m.geometry.rotating_mass];
-    for (const Cylinder& c : m.cylinders) {
-      const auto v = SliderKinematics::Eval(theta[c.mass] - c.phase, r, l);
-      jd[c.mass] += mb * r * r + ma * v.ds * v.ds;
-    }
+    // Any trace will do: J(θ) does not depend on pressure.
+    flat.traces.push_back(PeriodicHermite({0.0, 1.0, 2.0, 3.0}, {1e5, 1e5, 1e5, 1e5}, 4.0 * M_PI));
+    flat.trace_of_cylinder.assign(m.cylinders.size(), 0);
+    in.pressure = &flat;
+  } else {
+    in.pressure = &kEmpty;
   }
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  Torques(m, P, in, theta, omega, tau.data(), jd.data());
   double e = 0.0;
   for (int i = 0; i < n; ++i) e += 0.5 * jd[i] * omega[i] * omega[i];
   return e;
 }
 
+double ElementPotential(const Element& el, double k, double k2, double d) {
+  double v = 0.5 * k * d * d;
+  if (el.law == ElementLaw::kNonlinearDamper) {
+    const double e2 = el.eps_angle * el.eps_angle;
+    // ∫ k2 Δ (Δ² + ε²)^(-1/4) dΔ = (2/3) k2 [(Δ² + ε²)^(3/4) − ε^(3/2)]
+    v += (2.0 / 3.0) * k2 * (std::pow(d * d + e2, 0.75) - std::pow(e2, 0.75));
+  }
+  return v;
+}
+
 double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta) {
   double e = 0.0;
   for (const Element& el : m.elements) {
-    const double d = theta[el.from] - el.ratio * theta[el.to];
-    e += 0.5 * p[el.stiffness] * d * d;
+    const double a = el.frame_to ? 1.0 / el.ratio : 1.0, b = el.frame_to ? 1.0 : el.ratio;
+    const double d = a * theta[el.from] - b * theta[el.to];
+    e += ElementPotential(el, p[el.stiffness], el.k2 >= 0 ? p[el.k2] : 0.0, d);
   }
   return e;
 }
 
-std::vector<double> MeanGasTorque(const EngineModel& m, const std::vector<double>& p,
-                                  const OperatingInputs& in, int samples) {
+std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
+                                    const OperatingInputs& in_given, double w, int samples) {
   const int n = m.num_masses();
-  std::vector<double> tq(n, 0.0);
-  if (m.cylinders.empty()) return tq;
-  Resolved<double> P = Resolve(m, p.data(), in);
+  std::vector<double> tq(n, 0.0), th(n), om(n), tau(n), jd(n);
+  OperatingInputs in = in_given;
+  in.load_torque = 0.0;
+  in.friction_scale = 0.0;
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  for (int i = 0; i < n; ++i) om[i] = m.rho(i) * w;
   for (int s = 0; s < samples; ++s) {
     const double th_e = 4.0 * M_PI * (s + 0.5) / samples;
-    for (size_t c = 0; c < m.cylinders.size(); ++c) {
-      const Cylinder& cy = m.cylinders[c];
-      const double phi = m.rho(cy.mass) * th_e - cy.phase;
-      const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
-      const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
-      const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) +
-                        P.p_offset + P.o_c[c] - in.pressure->crankcase_pressure;
-      tq[cy.mass] += P.area * kin.ds * pg;
-    }
+    for (int i = 0; i < n; ++i) th[i] = m.rho(i) * th_e;
+    Torques(m, P, in, th.data(), om.data(), tau.data(), jd.data());
+    for (int i = 0; i < n; ++i) tq[i] += tau[i];
   }
   for (double& t : tq) t /= samples;
   return tq;

@@ -41,12 +41,55 @@ struct Mass {
   int absolute_damping = -1;  // registry index of c_abs [N m s/rad]
 };
 
+// Element laws. kLinear: T = kΔ + cΔ̇. kNonlinearDamper (thesis eq. 4.1, made odd and
+// smooth): T = k1 Δ + c1 Δ̇ + k2 Δ (Δ² + ε²)^(-1/4) + c2 Δ̇ √(Δ̇² + ε_v²), with k1, c1
+// the element's stiffness and damping; for |Δ| ≫ ε the k2 term is k2·sgn(Δ)√|Δ| and
+// for |Δ̇| ≫ ε_v the c2 term is c2·sgn(Δ̇)Δ̇². Its tangent stiffness at Δ = 0 is
+// k1 + k2/√ε, which is what modal analysis and the chord matrix use; the c2 term
+// has zero slope at Δ̇ = 0, so they use c1. Null: k2 = c2 = 0 (the linear element).
+enum class ElementLaw { kLinear, kNonlinearDamper };
+
 struct Element {
   std::string name;
   int from = -1, to = -1;     // mass indices
   double ratio = 1.0;         // g = ω_from / ω_to (structure, not a parameter)
   int stiffness = -1;         // registry index of k [N m/rad]
   int damping = -1;           // registry index of c [N m s/rad]
+  // Which body's angle k and c are written in. false: `from`'s (Δ = θ_from − g θ_to,
+  // T acts −T on from, +g T on to). true: `to`'s (Δ = θ_from/g − θ_to, T acts −T/g on
+  // from, +T on to) — natural for a shaft downstream of a gear stage, such as drive
+  // shafts after the final drive. Both come from V = ½kΔ², D = ½cΔ̇²: K, C symmetric.
+  bool frame_to = false;
+  ElementLaw law = ElementLaw::kLinear;
+  int k2 = -1;                // [N m rad^-1/2], null 0 (kNonlinearDamper)
+  int c2 = -1;                // [N m s² rad^-2], null 0 (kNonlinearDamper)
+  double eps_angle = 1e-2;    // ε [rad] regularisation of the √ term
+  double eps_speed = 1e-1;    // ε_v [rad/s] regularisation of the Δ̇² term
+};
+
+// An auxiliary torque on a mass at one order n of the crank angle (camshaft,
+// accessories; order 0 is a constant torque, e.g. turbo-compound):
+//   T = a cos(n θ) + b sin(n θ),  θ the true crank angle (θ_mass/ρ − sensor offset)
+// a and b are linear registry parameters [N m] with null 0, so the effect can be
+// differentiated where it vanishes (amplitude and phase could not).
+struct AuxTorque {
+  std::string name;
+  int mass = -1;
+  double order = 0.0;
+  int cos_amp = -1;
+  int sin_amp = -1;         // unused (−1) for order 0
+};
+
+// Friction beyond viscous absolute damping (all null 0). Distributed over the masses
+// in proportion to their absolute-damping weights w_i (Σ w normalised to 1):
+//   T_i = −w_i (T_c tanh(ω_i/ω_s) + c_q ω_i |ω_i|)
+// and per cylinder a piston-ring force F = F_0 + μ_p A_p p_g opposing the piston:
+//   T = −F · |s'|_ε · tanh(ω/ω_s),  |x|_ε = √(x² + ε²) − ε, ε = 1e-4 m/rad, ω_s = 1 rad/s.
+struct FrictionParams {
+  int coulomb = -1;          // T_c [N m]
+  int quadratic = -1;        // c_q [N m s²/rad²]
+  int piston_force = -1;     // F_0 [N]
+  int piston_pressure = -1;  // μ_p [-]
 };
 
 struct Cylinder {
@@ -73,6 +116,18 @@ struct PressureParams {
   int shift = -1;   // δ [rad]
 };
 
+// Dynamically equivalent connecting rod (thesis 4.2, A.1; derived here from the rod's
+// kinetic energy, see README): with rod mass m, centre of gravity a fraction a of l
+// from the big end and moment of inertia J_rod about it, the crank-slider's inertia
+// about the crank axis is
+//   I(φ) = m_A s'² + m_B r² + ΔJ β'(φ)²,   ΔJ = J_rod − m a (1 − a) l²,
+// β the rod's angle (sin β = λ sin φ), β' = λ cos φ / √(1 − λ² sin² φ); so its
+// torque adds  J(θ) += ΔJ β'²  and  τ −= ΔJ β' β'' ω². m_A = m_piston + a m and
+// m_B = (1 − a) m are the statically equivalent masses; ΔJ = 0 is that model exactly.
+struct ConrodParams {
+  int inertia_excess = -1;   // ΔJ [kg m²], null 0
+};
+
 class EngineModel {
  public:
   std::string name;
@@ -83,6 +138,13 @@ class EngineModel {
   std::vector<Cylinder> cylinders;
   GeometryParams geometry;
   PressureParams pressure;
+  ConrodParams conrod;
+  FrictionParams friction;
+  std::vector<AuxTorque> aux_torques;
+  // Angle between the speed sensor's zero and firing TDC of cylinder 1 [rad], null 0:
+  // the model's angles are the sensor's; cylinder and auxiliary forcing see
+  // θ − offset (the phase shifts the thesis saw in 4.4.2 and 4.5.2).
+  int sensor_offset = -1;
   int load_mass = -1;
   int encoder_mass = -1;
 
@@ -122,14 +184,25 @@ struct OperatingInputs {
 template <typename T>
 struct Resolved {
   std::vector<T> J, c_abs, k, c;           // per mass / per element
+  std::vector<T> k2, c2;                   // per element (nonlinear law; 0 otherwise)
+  std::vector<T> w_fric;                   // friction distribution weights (Σ = 1)
   T r, l, area, m_a, m_b;                  // geometry
   T p_scale, p_offset, p_shift;            // pressure
   std::vector<T> g_c, o_c, d_c;            // per cylinder
+  std::vector<T> aux_a, aux_b;             // per auxiliary torque
+  T rod_dj, sensor_offset;
+  T coulomb, quadratic, piston_force, piston_pressure;
   T load, friction_scale;
 };
 
 template <typename T>
 Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in);
+
+// Torques τ(θ, ω) on every mass and the diagonal of J(θ) (everything in eq. 2.20 and
+// every extension). Optional: element torques.
+template <typename T>
+void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
+             const T* theta, const T* omega, T* tau, T* j_diag, T* element_torque = nullptr);
 
 // Time derivatives of the speeds given absolute angles θ and speeds ω:
 // ω̇ = J(θ)⁻¹ τ(θ, ω). Optional outputs: the diagonal of J(θ) and the element torques.
@@ -156,10 +229,17 @@ double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const d
                      const double* omega);
 double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta);
 
-// Cycle-mean torque on each mass from gas pressure along rigid rotation at the
-// encoder's angle (the mass torque T_m,2 averages to zero) [N m].
-std::vector<double> MeanGasTorque(const EngineModel& m, const std::vector<double>& p,
-                                  const OperatingInputs& in, int samples = 2880);
+// Cycle-mean torque on each mass along rigid rotation at encoder speed w (θ_i = ρ_i θ_e,
+// ω_i = ρ_i w), with the viscous absolute damping and the load left out: gas torque,
+// auxiliary torques and the non-viscous friction terms [N m].
+std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
+                                    const OperatingInputs& in, double w, int samples = 2880);
+
+// Element torque for the element's law, and its potential energy.
+template <typename T>
+T ElementTorque(const Element& el, const T& k, const T& c, const T& k2, const T& c2, const T& d,
+                const T& dd);
+double ElementPotential(const Element& el, double k, double k2, double d);
 
 // Counts right-hand-side evaluations (double, per thread) for benchmarks.
 long long& RhsEvaluationCounter();

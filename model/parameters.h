@@ -31,6 +31,9 @@ struct ParameterInfo {
   Parametrisation param = Parametrisation::kLog;
   double null_value = 0.0;     // value at which the effect is absent (if any)
   bool has_null = false;       // true when null_value switches the effect off
+  // For structural extensions whose null is a limit (a rigid coupling, k → ∞) rather
+  // than a value: the reference model that limit reaches. Empty otherwise.
+  std::string null_limit;
   std::string doc;             // one line: what it is, where its default came from
 };
 
@@ -42,6 +45,8 @@ class ParameterRegistry {
 
   int size() const { return static_cast<int>(entries_.size()); }
   const ParameterInfo& info(int i) const { return entries_.at(i); }
+  // For loaders that refine an entry after adding it (presets, structural nulls).
+  ParameterInfo& mutable_info(int i) { return entries_.at(i); }
   const std::vector<ParameterInfo>& entries() const { return entries_; }
 
   // Index of a name, or -1.

@@ -220,7 +220,34 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
 // ---------------------------------------------------------------------------
 // Linear model and helpers
 // ---------------------------------------------------------------------------
-LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double friction_scale) {
+std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vector<double>& p,
+                                          const OperatingInputs& in, const std::vector<double>& grid,
+                                          const Eigen::MatrixXd& states) {
+  using J1 = ceres::Jet<double, 2>;
+  const int n = m.num_masses();
+  const Resolved<double> P = Resolve(m, p.data(), in);
+  std::vector<ElementTangent> eff(m.elements.size());
+  std::vector<double> th(n), om(n);
+  for (size_t e = 0; e < m.elements.size(); ++e) {
+    const Element& el = m.elements[e];
+    const double a = el.frame_to ? 1.0 / el.ratio : 1.0, b = el.frame_to ? 1.0 : el.ratio;
+    double ks = 0, cs = 0;
+    for (int k = 0; k < states.rows(); ++k) {
+      const Eigen::VectorXd y = states.row(k).transpose();
+      Unpack(m, grid[k], y.data(), th.data(), om.data());
+      J1 d(a * th[el.from] - b * th[el.to], 0), dd(a * om[el.from] - b * om[el.to], 1);
+      const J1 t = ElementTorque(el, J1(P.k[e]), J1(P.c[e]), J1(P.k2[e]), J1(P.c2[e]), d, dd);
+      ks += t.v[0];
+      cs += t.v[1];
+    }
+    eff[e].stiffness = ks / states.rows();
+    eff[e].damping = cs / states.rows();
+  }
+  return eff;
+}
+
+LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double friction_scale,
+                      const std::vector<ElementTangent>* eff) {
   const int n = m.num_masses();
   LinearModel L;
   const auto J = MeanInertias(m, p);
@@ -229,10 +256,21 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
   L.C = Eigen::MatrixXd::Zero(n, n);
   L.C_abs = Eigen::MatrixXd::Zero(n, n);
   for (const Element& e : m.elements) {
-    const double g = e.ratio, k = p[e.stiffness], c = p[e.damping];
+    const double g = e.ratio;
+    double k = p[e.stiffness], c = p[e.damping];
+    // Nonlinear damper law: tangent stiffness at Δ = 0 (k1 + k2/√ε); c2 term has zero slope.
+    if (e.law == ElementLaw::kNonlinearDamper && e.k2 >= 0) k += p[e.k2] / std::sqrt(e.eps_angle);
+    if (eff) {
+      const size_t ei = &e - m.elements.data();
+      k = (*eff)[ei].stiffness;
+      c = (*eff)[ei].damping;
+    }
+    (void)g;
     const int a = e.from, b = e.to;
-    L.K(a, a) += k; L.K(a, b) -= g * k; L.K(b, a) -= g * k; L.K(b, b) += g * g * k;
-    L.C(a, a) += c; L.C(a, b) -= g * c; L.C(b, a) -= g * c; L.C(b, b) += g * g * c;
+    // Δ = α θ_a − β θ_b: K block [[α²k, −αβk], [−αβk, β²k]] (from V = ½kΔ²).
+    const double al = e.frame_to ? 1.0 / e.ratio : 1.0, be = e.frame_to ? 1.0 : e.ratio;
+    L.K(a, a) += al * al * k; L.K(a, b) -= al * be * k; L.K(b, a) -= al * be * k; L.K(b, b) += be * be * k;
+    L.C(a, a) += al * al * c; L.C(a, b) -= al * be * c; L.C(b, a) -= al * be * c; L.C(b, b) += be * be * c;
   }
   for (int i = 0; i < n; ++i) L.C_abs(i, i) = p[m.masses[i].absolute_damping];
   L.C += friction_scale * L.C_abs;
@@ -263,24 +301,17 @@ std::vector<double> CycleGrid(double step) {
   return g;
 }
 
-// Torques on each mass along rigid rotation at speed w, at encoder angle th:
-// gas torque, the mass torque −m_A s' s'' ω², constant load and friction.
+// Torques on each mass along rigid rotation at speed w, at encoder angle th
+// (everything in the model: gas, mass torque −m_A s' s'' ω², extensions, load, friction).
 void RigidTorques(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
                   double th, double w, double* tau) {
   const int n = m.num_masses();
-  for (int i = 0; i < n; ++i) tau[i] = -P.friction_scale * P.c_abs[i] * m.rho(i) * w;
-  tau[m.load_mass] -= P.load;
-  for (size_t c = 0; c < m.cylinders.size(); ++c) {
-    const Cylinder& cy = m.cylinders[c];
-    const int i = cy.mass;
-    const double wi = m.rho(i) * w;
-    const double phi = m.rho(i) * th - cy.phase;
-    const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
-    const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
-    const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) + P.p_offset +
-                      P.o_c[c] - in.pressure->crankcase_pressure;
-    tau[i] += P.area * kin.ds * pg - P.m_a * kin.ds * kin.d2s * wi * wi;
+  std::vector<double> t(n), o(n), jd(n);
+  for (int i = 0; i < n; ++i) {
+    t[i] = m.rho(i) * th;
+    o[i] = m.rho(i) * w;
   }
+  Torques(m, P, in, t.data(), o.data(), tau, jd.data());
 }
 
 // Linear harmonic response x(θ_e) of J̄ẍ + Cẋ + Kx = τ_rigid(θ_e) (harmonic balance),
@@ -380,7 +411,7 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   in.friction_scale = op.friction_scale;
 
   // Rigid-rotation energy balance: Σ ρ_i τ̄_gas,i = ρ_L T_L + s Σ c_i ρ_i² ω̄.
-  const auto tg = MeanGasTorque(m, p, in);
+  const auto tg = MeanRigidTorque(m, p, in, op.mean_speed);
   double gas_power = 0.0, cabs = 0.0;
   for (int i = 0; i < n; ++i) {
     gas_power += m.rho(i) * tg[i];
@@ -415,56 +446,63 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       return R;
     }
   }
-  // Chord matrix from the mean-inertia linear model.
-  const LinearModel L = Linearise(m, p, in.friction_scale);
-  const double T = kCycle / w;
-  Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n + 1, 2 * n + 1);
-  Ac.block(0, n, n, n).setIdentity();
-  const Eigen::VectorXd Jinv = L.J.cwiseInverse();
-  Ac.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
-  Ac.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
-  Eigen::VectorXd b = Eigen::VectorXd::Zero(n);
-  if (op.balance == Balance::kFriction)
-    for (int i = 0; i < n; ++i) b[i] = -L.C_abs(i, i) * m.rho(i) * w;
-  else if (op.balance == Balance::kLoad)
-    b[m.load_mass] = -1.0;
-  Ac.block(n, 2 * n, n, 1) = Jinv.asDiagonal() * b;
-  const Eigen::MatrixXd Phi = (Ac * T).exp();
+  // Chord matrix from the mean-inertia linear model. Nonlinear element laws enter with
+  // their tangent at rest first, then with their tangent averaged over the last cycle
+  // (an orbit-averaged linearisation), rebuilt after each cycle.
   const int nu = nz + (has_u ? 1 : 0);
-  Eigen::MatrixXd E = Eigen::MatrixXd::Zero(2 * n + 1, nu);  // unknowns → full state
-  for (int i = 0; i < n; ++i) {
-    if (m.q_index(i) >= 0) E(i, m.q_index(i)) = 1.0;
-    E(n + i, m.omega_index(i)) = 1.0;
-  }
-  if (has_u) E(2 * n, nz) = 1.0;
-  Eigen::MatrixXd Pr = Eigen::MatrixXd::Zero(nu, 2 * n + 1);  // full state → residual
-  const int e = m.encoder_mass;
-  for (int i = 0; i < n; ++i) {
-    if (m.q_index(i) >= 0) {
-      Pr(m.q_index(i), i) = 1.0;
-      Pr(m.q_index(i), e) = -m.rho(i);
-    }
-    Pr(m.omega_index(i), n + i) = 1.0;
-  }
-  if (has_u) Pr(nz, e) = 1.0 / T;
-  Eigen::MatrixXd A = Pr * Phi * E;
-  A.topLeftCorner(nz, nz) -= Eigen::MatrixXd::Identity(nz, nz);
-  // Scale residuals and unknowns by their tolerances.
+  const double T = kCycle / w;
   Eigen::VectorXd sx(nu);
   for (int i = 0; i < n; ++i) {
     if (m.q_index(i) >= 0) sx[m.q_index(i)] = opt.pss_tol_angle;
     sx[m.omega_index(i)] = opt.pss_tol_speed;
   }
   double u = 0.0;
-  if (has_u) {
-    u = (op.balance == Balance::kFriction) ? in.friction_scale : in.load_torque;
-    // Unit of u: the change that moves the mean speed by one speed tolerance.
-    const double dwdu = std::abs(A(nz, nz));
-    sx[nz] = dwdu > 0 ? opt.pss_tol_speed / dwdu : 1.0;
-  }
-  const Eigen::MatrixXd As = sx.cwiseInverse().asDiagonal() * A * sx.asDiagonal();
-  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> chord(As);
-  chord.setThreshold(1e-10);
+  if (has_u) u = (op.balance == Balance::kFriction) ? in.friction_scale : in.load_torque;
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> chord;
+  auto build_chord = [&](const std::vector<ElementTangent>* eff) {
+    const LinearModel L = Linearise(m, p, in.friction_scale, eff);
+    Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n + 1, 2 * n + 1);
+    Ac.block(0, n, n, n).setIdentity();
+    const Eigen::VectorXd Jinv = L.J.cwiseInverse();
+    Ac.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
+    Ac.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
+    Eigen::VectorXd b = Eigen::VectorXd::Zero(n);
+    if (op.balance == Balance::kFriction)
+      for (int i = 0; i < n; ++i) b[i] = -L.C_abs(i, i) * m.rho(i) * w;
+    else if (op.balance == Balance::kLoad)
+      b[m.load_mass] = -1.0;
+    Ac.block(n, 2 * n, n, 1) = Jinv.asDiagonal() * b;
+    const Eigen::MatrixXd Phi = (Ac * T).exp();
+    Eigen::MatrixXd E = Eigen::MatrixXd::Zero(2 * n + 1, nu);  // unknowns → full state
+    for (int i = 0; i < n; ++i) {
+      if (m.q_index(i) >= 0) E(i, m.q_index(i)) = 1.0;
+      E(n + i, m.omega_index(i)) = 1.0;
+    }
+    if (has_u) E(2 * n, nz) = 1.0;
+    Eigen::MatrixXd Pr = Eigen::MatrixXd::Zero(nu, 2 * n + 1);  // full state → residual
+    const int e = m.encoder_mass;
+    for (int i = 0; i < n; ++i) {
+      if (m.q_index(i) >= 0) {
+        Pr(m.q_index(i), i) = 1.0;
+        Pr(m.q_index(i), e) = -m.rho(i);
+      }
+      Pr(m.omega_index(i), n + i) = 1.0;
+    }
+    if (has_u) Pr(nz, e) = 1.0 / T;
+    Eigen::MatrixXd A = Pr * Phi * E;
+    A.topLeftCorner(nz, nz) -= Eigen::MatrixXd::Identity(nz, nz);
+    if (has_u) {
+      // Unit of u: the change that moves the mean speed by one speed tolerance.
+      const double dwdu = std::abs(A(nz, nz));
+      sx[nz] = dwdu > 0 ? opt.pss_tol_speed / dwdu : 1.0;
+    }
+    const Eigen::MatrixXd As = sx.cwiseInverse().asDiagonal() * A * sx.asDiagonal();
+    chord.compute(As);
+    chord.setThreshold(1e-10);
+  };
+  build_chord(nullptr);
+  bool nonlinear = false;
+  for (const Element& el : m.elements) nonlinear |= el.law != ElementLaw::kLinear;
 
   Eigen::VectorXd z = HarmonicStart(m, p, in, w);
   // Internal grid no coarser than 0.25° (energy bookkeeping), subsampled for output.
@@ -515,6 +553,10 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       }
       break;
     }
+    if (nonlinear) {
+      std::vector<ElementTangent> eff = OrbitTangents(m, p, in, grid, out);
+      build_chord(&eff);
+    }
     Eigen::VectorXd du = sx.asDiagonal() * chord.solve(sx.cwiseInverse().asDiagonal() * res);
     z -= du.head(nz);
     if (has_u) u -= du[nz];
@@ -530,37 +572,57 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   const TraceSignals s = ComputeSignals(m, p, in, fine);
   const Resolved<double> P = Resolve(m, p.data(), in);
   const int np = static_cast<int>(fine.theta.size());
-  auto power = [&](int k, double* pa, double* pr, double* pl, double* pgas) {
+  // Extensions' power: the torque they add (aux torques, non-viscous friction, the
+  // nonlinear damper's c2 term) times speed, from the same Torques() with them zeroed.
+  Resolved<double> P0 = P;
+  std::fill(P0.aux_a.begin(), P0.aux_a.end(), 0.0);
+  std::fill(P0.aux_b.begin(), P0.aux_b.end(), 0.0);
+  std::fill(P0.c2.begin(), P0.c2.end(), 0.0);
+  P0.coulomb = P0.quadratic = P0.piston_force = P0.piston_pressure = 0.0;
+  std::vector<double> tq1(n), tq0(n), jdd(n);
+  auto power = [&](int k, double* pa, double* pr, double* pl, double* pgas, double* pext) {
     *pa = 0; *pr = 0;
     for (int i = 0; i < n; ++i) *pa += P.friction_scale * P.c_abs[i] * s.omega(k, i) * s.omega(k, i);
     for (size_t ei = 0; ei < m.elements.size(); ++ei) {
       const Element& el = m.elements[ei];
-      const double dd = s.omega(k, el.from) - el.ratio * s.omega(k, el.to);
+      const double al = el.frame_to ? 1.0 / el.ratio : 1.0, be = el.frame_to ? 1.0 : el.ratio;
+      const double dd = al * s.omega(k, el.from) - be * s.omega(k, el.to);
       *pr += P.c[ei] * dd * dd;
     }
     *pl = P.load * s.omega(k, m.load_mass);
     *pgas = 0;
     for (size_t c = 0; c < m.cylinders.size(); ++c) {
       const Cylinder& cy = m.cylinders[c];
-      const double phi = s.theta(k, cy.mass) - cy.phase;
+      const double phi = s.theta(k, cy.mass) - cy.phase - P.sensor_offset;
       const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
       const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
       const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) +
                         P.p_offset + P.o_c[c] - in.pressure->crankcase_pressure;
       *pgas += P.area * kin.ds * pg * s.omega(k, cy.mass);
     }
+    std::vector<double> thv(n), omv(n);
+    for (int i = 0; i < n; ++i) {
+      thv[i] = s.theta(k, i);
+      omv[i] = s.omega(k, i);
+    }
+    Torques(m, P, in, thv.data(), omv.data(), tq1.data(), jdd.data());
+    Torques(m, P0, in, thv.data(), omv.data(), tq0.data(), jdd.data());
+    *pext = 0;
+    for (int i = 0; i < n; ++i) *pext += (tq1[i] - tq0[i]) * omv[i];
   };
-  double ea = 0, er = 0, el = 0, eg = 0;
+  double ea = 0, er = 0, el = 0, eg = 0, ex = 0;
   for (int k = 0; k < np; ++k) {
     const double t0 = s.time[k];
     const double t1 = (k + 1 < np) ? s.time[k + 1] : R.cycle_time;
-    double a0, r0, l0, g0, a1, r1, l1, g1;
-    power(k, &a0, &r0, &l0, &g0);
-    power((k + 1) % np, &a1, &r1, &l1, &g1);
+    double a0, r0, l0, g0, x0, a1, r1, l1, g1, x1;
+    power(k, &a0, &r0, &l0, &g0, &x0);
+    power((k + 1) % np, &a1, &r1, &l1, &g1, &x1);
     const double dt = t1 - t0;
     ea += 0.5 * (a0 + a1) * dt; er += 0.5 * (r0 + r1) * dt;
     el += 0.5 * (l0 + l1) * dt; eg += 0.5 * (g0 + g1) * dt;
+    ex += 0.5 * (x0 + x1) * dt;
   }
+  R.extension_work = ex;
   // Output grid: every sub-th point of the fine grid.
   if (sub > 1) {
     const int no = np / sub;

@@ -118,6 +118,10 @@ struct PeriodicResult {
   double dissipated_relative = 0.0;  // energy per cycle in relative dampers [J]
   double gas_work = 0.0;             // indicated work per cycle [J]
   double load_work = 0.0;            // load work per cycle [J]
+  // Net work of the extensions per cycle [J]: auxiliary and turbo-compound torques
+  // (input, > 0) and non-viscous friction and nonlinear damping (< 0). The balance:
+  // gas_work + extension_work = load_work + dissipated_absolute + dissipated_relative.
+  double extension_work = 0.0;
 };
 
 // Finds the periodic steady state by a chord iteration on the cycle map (Poincaré
@@ -163,8 +167,16 @@ struct LinearModel {
   Eigen::VectorXd J;
   Eigen::MatrixXd K, C, C_abs;
 };
+// Optional per-element tangent (∂T/∂Δ, ∂T/∂Δ̇) replacing each element's own in K and C.
+struct ElementTangent {
+  double stiffness = 0.0, damping = 0.0;
+};
 LinearModel Linearise(const EngineModel& model, const std::vector<double>& params,
-                      double friction_scale);
+                      double friction_scale, const std::vector<ElementTangent>* tangents = nullptr);
+// Each element's tangent averaged over the states of a trace (rows of `states` at `grid`).
+std::vector<ElementTangent> OrbitTangents(const EngineModel& model, const std::vector<double>& params,
+                                          const OperatingInputs& in, const std::vector<double>& grid,
+                                          const Eigen::MatrixXd& states);
 
 const char* BalanceName(Balance b);
 
