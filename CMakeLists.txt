@@ -23,6 +23,8 @@ add_library(flywheel_model
   model/simulator.cc
   model/modal.cc
   model/orders.cc
+  model/combustion.cc
+  measure/instruments.cc
 )
 target_include_directories(flywheel_model PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(flywheel_model PUBLIC Eigen3::Eigen Ceres::ceres
@@ -36,6 +38,7 @@ add_library(flywheel_io
   io/json_reader.cc
   io/config.cc
   io/output.cc
+  io/diadem.cc
 )
 target_link_libraries(flywheel_io PUBLIC flywheel_model nlohmann_json::nlohmann_json)
 target_compile_options(flywheel_io PRIVATE -Wall -Wextra)

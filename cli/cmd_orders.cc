@@ -65,9 +65,18 @@ int RunOrders(int argc, char** argv) {
     if (fields.size() != hdr.size())
       throw InputError(file, "line " + std::to_string(lineno), std::to_string(hdr.size()) + " fields",
                        std::to_string(fields.size()));
-    char* end;
-    const double xv = std::strtod(fields[ic].c_str(), &end);
-    const double tv = std::strtod(fields[ia].c_str(), &end);
+    auto read_number = [](const std::string& s, double* v) {
+      const char* c = s.c_str();
+      char* end = nullptr;
+      *v = std::strtod(c, &end);
+      if (end == c) return false;
+      while (*end == ' ' || *end == '\t' || *end == '\r') ++end;
+      return *end == '\0';
+    };
+    double xv = 0.0, tv = 0.0;
+    if (!read_number(fields[ic], &xv) || !read_number(fields[ia], &tv))
+      throw InputError(file, "line " + std::to_string(lineno),
+                       "numbers in columns " + col + " and " + acol, line);
     if (!std::isfinite(xv) || !std::isfinite(tv))
       throw InputError(file, "line " + std::to_string(lineno), "finite numbers", line);
     x.push_back(xv);

@@ -45,8 +45,15 @@ int RunSimulate(int argc, char** argv) {
   const TraceSignals s = ComputeSignals(m, L.engine.params, in, r.trace);
   const auto j = SimulationJson(L.engine, L.op, r, s);
   if (a.Has("out")) {
-    WriteFileAtomic(a.Get("out") + ".json", j.dump(1) + "\n");
-    WriteFileAtomic(a.Get("out") + ".csv", SimulationCsv(L.engine, r, s));
+    const std::string pj = a.Get("out") + ".json", pc = a.Get("out") + ".csv";
+    const std::string csv = SimulationCsv(L.engine, r, s);
+    WriteFileAtomic(pj, j.dump(1) + "\n");
+    try {
+      WriteFileAtomic(pc, csv);
+    } catch (...) {
+      std::remove(pj.c_str());  // both files or neither
+      throw;
+    }
   }
   if (a.Has("export-model"))
     WriteFileAtomic(a.Get("export-model"), ExportModel(L.engine, L.op, r, L.solver).dump() + "\n");

@@ -45,14 +45,23 @@ ParameterInfo LinearParam(const std::string& name, const std::string& unit, doub
   p.name = name;
   p.unit = unit;
   p.default_value = v;
-  p.lower = lo;
-  p.upper = hi;
+  p.lower = std::min(lo, 10.0 * v);  // a large config value widens the bounds
+  p.upper = std::max(hi, 10.0 * v);  // instead of failing in ParameterRegistry::Add
   p.scale = scale;
   p.param = Parametrisation::kLinear;
   p.has_null = true;
   p.null_value = 0.0;
   p.doc = doc;
   return p;
+}
+
+// Sets a registry default from a config value, within the entry's bounds.
+void SetDefault(ParameterRegistry* reg, int idx, double v, const JsonNode& node, const std::string& key) {
+  ParameterInfo& info = reg->mutable_info(idx);
+  if (!(v >= info.lower && v <= info.upper))
+    node.Fail(key, "a value within [" + std::to_string(info.lower) + ", " + std::to_string(info.upper) +
+                       "] (bounds of " + info.name + ")", std::to_string(v));
+  info.default_value = v;
 }
 
 // Element law: an object, or a string naming a preset file (relative to the config).
@@ -84,9 +93,9 @@ void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::str
       info.lower = 0.0;
       info.scale = std::max(info.scale, 1e4);
     }
-    info.default_value = k1;
+    SetDefault(reg, el->stiffness, k1, law, "k1");
   }
-  if (law.Has("c1")) reg->mutable_info(el->damping).default_value = law.NonNegative("c1", 0.0);
+  if (law.Has("c1")) SetDefault(reg, el->damping, law.NonNegative("c1", 0.0), law, "c1");
   const double k2 = law.NonNegative("k2", 0.0), c2 = law.NonNegative("c2", 0.0);
   el->eps_angle = law.Has("eps_angle") ? law.Positive("eps_angle") : 1e-2;
   el->eps_speed = law.Has("eps_speed") ? law.Positive("eps_speed") : 1e-1;
@@ -165,9 +174,9 @@ void ParseExtension(const JsonNode& xj, const FindMass& find_mass, EngineModel* 
     if (c < 1 || c > static_cast<int>(m->cylinders.size()))
       xj.Fail("cylinder", "a cylinder number 1.." + std::to_string(m->cylinders.size()), std::to_string(c));
     const Cylinder& cy = m->cylinders[c - 1];
-    reg.mutable_info(cy.pressure_gain).default_value = xj.Number("gain", 0.0);
-    reg.mutable_info(cy.pressure_offset).default_value = xj.Number("offset_bar", 0.0) * 1e5;
-    reg.mutable_info(cy.pressure_shift).default_value = xj.Number("shift_deg", 0.0) * kDeg;
+    SetDefault(&reg, cy.pressure_gain, xj.Number("gain", 0.0), xj, "gain");
+    SetDefault(&reg, cy.pressure_offset, xj.Number("offset_bar", 0.0) * 1e5, xj, "offset_bar");
+    SetDefault(&reg, cy.pressure_shift, xj.Number("shift_deg", 0.0) * kDeg, xj, "shift_deg");
   } else {
     xj.Fail("type", "one of conrod_dynamic, aux_torque, turbo_compound, sensor_offset, friction, cylinder_deviation",
             "\"" + type + "\"");
@@ -393,6 +402,17 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
   else if (o.pressure_unit == "bar") pu = 1e5;
   else if (o.pressure_unit == "MPa") pu = 1e6;
   else throw InputError(o.config_file, o.key_path + ".pressure_unit", "Pa, kPa, bar or MPa", "\"" + o.pressure_unit + "\"");
+  if (o.closure != "none" && o.closure != "mean" && o.closure != "drift")
+    throw InputError(o.config_file, o.key_path + ".closure", "none, mean or drift", "\"" + o.closure + "\"");
+  // A field is a number only if strtod reads all of it (surrounding blanks allowed).
+  auto read_number = [](const std::string& s, double* v) {
+    const char* c = s.c_str();
+    char* end = nullptr;
+    *v = std::strtod(c, &end);
+    if (end == c) return false;
+    while (*end == ' ' || *end == '\t') ++end;
+    return *end == '\0';
+  };
   std::vector<std::pair<double, double>> pts;
   std::string line;
   int lineno = 0;
@@ -406,11 +426,9 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
     if (!std::getline(ls, a, o.delimiter) || !std::getline(ls, b, o.delimiter))
       throw InputError(o.file, "line " + std::to_string(lineno),
                        std::string("two fields separated by '") + o.delimiter + "'", "\"" + line + "\"");
-    char* end = nullptr;
-    const double x = std::strtod(a.c_str(), &end);
-    const bool okx = end != a.c_str();
-    const double y = std::strtod(b.c_str(), &end);
-    const bool oky = end != b.c_str();
+    double x = 0.0, y = 0.0;
+    const bool okx = read_number(a, &x);
+    const bool oky = read_number(b, &y);
     if (!okx || !oky) {
       if (pts.empty() && lineno == 1) continue;  // a header line
       throw InputError(o.file, "line " + std::to_string(lineno), "numbers (angle, pressure)", "\"" + line + "\"");
@@ -554,7 +572,11 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
     o.max_steps = root.Integer("max_steps");
     if (o.max_steps < 1) root.Fail("max_steps", "a positive integer", std::to_string(o.max_steps));
   }
-  if (root.Has("max_error_test_failures")) o.max_error_test_failures = root.Integer("max_error_test_failures");
+  if (root.Has("max_error_test_failures")) {
+    o.max_error_test_failures = root.Integer("max_error_test_failures");
+    if (o.max_error_test_failures < 1)
+      root.Fail("max_error_test_failures", "a positive integer", std::to_string(o.max_error_test_failures));
+  }
   if (root.Has("output_step_deg")) {
     const double s = root.Positive("output_step_deg");
     const double n = 720.0 / s;
@@ -564,7 +586,11 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   }
   if (root.Has("pss_tol_rpm")) o.pss_tol_speed = root.Positive("pss_tol_rpm") * M_PI / 30.0;
   if (root.Has("pss_tol_angle")) o.pss_tol_angle = root.Positive("pss_tol_angle");
-  if (root.Has("pss_max_iterations")) o.pss_max_iterations = root.Integer("pss_max_iterations");
+  if (root.Has("pss_max_iterations")) {
+    o.pss_max_iterations = root.Integer("pss_max_iterations");
+    if (o.pss_max_iterations < 1)
+      root.Fail("pss_max_iterations", "a positive integer", std::to_string(o.pss_max_iterations));
+  }
   return o;
 }
 

@@ -1,5 +1,6 @@
 #include "io/json_reader.h"
 
+#include <climits>
 #include <cmath>
 #include <fstream>
 #include <sstream>
@@ -96,6 +97,10 @@ int JsonNode::Integer(const std::string& key) const {
   if (!Has(key)) Fail(key, "a required integer", "nothing");
   const auto& v = (*j_)[key];
   if (!v.is_number_integer()) Fail(key, "an integer", Describe(v));
+  const bool fits = v.is_number_unsigned()
+                        ? v.get<unsigned long long>() <= static_cast<unsigned long long>(INT_MAX)
+                        : (v.get<long long>() >= INT_MIN && v.get<long long>() <= INT_MAX);
+  if (!fits) Fail(key, "an integer within +-" + std::to_string(INT_MAX), Describe(v));
   return v.get<int>();
 }
 int JsonNode::Integer(const std::string& key, int fallback) const {

@@ -147,7 +147,7 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
       const int i = cy.mass;
       const T phi = theta[i] - T(cy.phase) - P.sensor_offset;
       const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
-      const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
+      const PeriodicHermite& tr = in.pressure->Trace(c, ScalarPart(theta[i]) / m.rho(i), cy.phase);
       const T pref = tr(phi - P.p_shift - P.d_c[c]);
       const T pg = P.p_scale * (T(1.0) + P.g_c[c]) * pref + P.p_offset + P.o_c[c] -
                    T(in.pressure->crankcase_pressure);

@@ -58,8 +58,26 @@ class PeriodicHermite {
 struct PressureSet {
   std::vector<PeriodicHermite> traces;  // absolute pressure [Pa] over φ ∈ [0, 4π)
   std::vector<int> trace_of_cylinder;   // size N_c
+  // Cycle-to-cycle variation (synthesis of consecutive cycles): where set (≥ 0), the
+  // cylinder uses this trace before its firing TDC in the current encoder cycle
+  // (mass angle < its phase ψ), i.e. the previous combustion event, and
+  // trace_of_cylinder from its firing TDC on. The switch is at firing TDC, where
+  // traces that differ only in combustion coincide. Empty: no switch.
+  std::vector<int> previous_trace_of_cylinder;
   double crankcase_pressure = 1.0e5;    // back-side pressure [Pa]; p_g = p − this
   std::string source;                   // provenance, for reports
+
+  // The trace cylinder c uses at mass angle theta_mass (within the current cycle).
+  const PeriodicHermite& Trace(int c, double theta_mass, double phase) const {
+    if (!previous_trace_of_cylinder.empty() && previous_trace_of_cylinder[c] >= 0 &&
+        theta_mass < phase)
+      return traces[previous_trace_of_cylinder[c]];
+    return traces[trace_of_cylinder[c]];
+  }
 };
+
+inline double ScalarPart(double x) { return x; }
+template <int N>
+double ScalarPart(const ceres::Jet<double, N>& x) { return x.a; }
 
 }  // namespace flywheel

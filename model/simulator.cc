@@ -595,7 +595,7 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       const Cylinder& cy = m.cylinders[c];
       const double phi = s.theta(k, cy.mass) - cy.phase - P.sensor_offset;
       const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
-      const PeriodicHermite& tr = in.pressure->traces[in.pressure->trace_of_cylinder[c]];
+      const PeriodicHermite& tr = in.pressure->Trace(c, s.theta(k, cy.mass) / m.rho(cy.mass), cy.phase);
       const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) +
                         P.p_offset + P.o_c[c] - in.pressure->crankcase_pressure;
       *pgas += P.area * kin.ds * pg * s.omega(k, cy.mass);

@@ -30,7 +30,7 @@ struct SolverOptions {
   int max_error_test_failures = 20;
   double output_step = M_PI / 180.0;  // [rad] of encoder angle
   // Periodic steady state (cycle-map) tolerances: |Φ(z) − z| per component.
-  double pss_tol_speed = 1.0e-4;  // [rad/s] (≈ 0.001 rpm)
+  double pss_tol_speed = 1.0e-3 * M_PI / 30.0;  // [rad/s] (0.001 rpm, as print-config solver shows)
   double pss_tol_angle = 1.0e-7;  // [rad]
   int pss_max_iterations = 25;
 };
