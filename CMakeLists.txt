@@ -25,6 +25,8 @@ add_library(flywheel_model
   model/orders.cc
   model/combustion.cc
   measure/instruments.cc
+  measure/processing.cc
+  measure/campaign.cc
 )
 target_include_directories(flywheel_model PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(flywheel_model PUBLIC Eigen3::Eigen Ceres::ceres
@@ -39,6 +41,8 @@ add_library(flywheel_io
   io/config.cc
   io/output.cc
   io/diadem.cc
+  io/dataset.cc
+  io/synth.cc
 )
 target_link_libraries(flywheel_io PUBLIC flywheel_model nlohmann_json::nlohmann_json)
 target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
@@ -51,6 +55,9 @@ add_executable(flywheel
   cli/cmd_modal.cc
   cli/cmd_orders.cc
   cli/cmd_print_config.cc
+  cli/cmd_synth.cc
+  cli/cmd_import.cc
+  cli/cmd_spacing.cc
 )
 target_link_libraries(flywheel PRIVATE flywheel_io)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

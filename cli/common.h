@@ -46,5 +46,8 @@ int RunSimulate(int argc, char** argv);
 int RunModal(int argc, char** argv);
 int RunOrders(int argc, char** argv);
 int RunPrintConfig(int argc, char** argv);
+int RunSynth(int argc, char** argv);
+int RunImport(int argc, char** argv);
+int RunSpacing(int argc, char** argv);
 
 }  // namespace flywheel::cli

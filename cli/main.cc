@@ -14,6 +14,9 @@ commands:
   modal          natural frequencies, mode shapes and damping ratios
   orders         order analysis (0.5, 1, 1.5, ...) of an angle-domain signal
   print-config   annotated config templates, or the parameter registry of a config
+  synth          make a synthetic campaign (raw records, angle-domain data, truth)
+  import         raw instrument records to angle-domain operating-point data
+  spacing        wheel spacing errors from a motored record
 
 exit codes: 0 success, 1 a check gate failed, 2 bad input or usage, 3 numerical failure
 )";
@@ -31,6 +34,9 @@ int main(int argc, char** argv) {
     if (cmd == "modal") return RunModal(argc - 1, argv + 1);
     if (cmd == "orders") return RunOrders(argc - 1, argv + 1);
     if (cmd == "print-config") return RunPrintConfig(argc - 1, argv + 1);
+    if (cmd == "synth") return RunSynth(argc - 1, argv + 1);
+    if (cmd == "import") return RunImport(argc - 1, argv + 1);
+    if (cmd == "spacing") return RunSpacing(argc - 1, argv + 1);
     std::cerr << "flywheel: unknown command '" << cmd << "'\n\n" << kUsage;
     return kBadInput;
   } catch (const flywheel::InputError& e) {

@@ -563,7 +563,7 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   JsonNode root(j, file, "");
   root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
                      "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
-                     "pss_max_iterations"});
+                     "pss_max_iterations", "method", "max_step_deg"});
   if (root.Has("rtol")) o.rtol = root.Positive("rtol");
   if (root.Has("atol_angle")) o.atol_angle = root.Positive("atol_angle");
   if (root.Has("atol_speed")) o.atol_speed = root.Positive("atol_speed");
@@ -584,6 +584,10 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
       root.Fail("output_step_deg", "a step that divides 720 deg into whole samples", Describe(j["output_step_deg"]));
     o.output_step = s * kDeg;
   }
+  const std::string method = root.String("method", "bdf");
+  if (method != "bdf" && method != "adams") root.Fail("method", "\"bdf\" or \"adams\"", "\"" + method + "\"");
+  o.adams = method == "adams";
+  if (root.Has("max_step_deg")) o.max_step = root.NonNegative("max_step_deg", 1.0) * kDeg;
   if (root.Has("pss_tol_rpm")) o.pss_tol_speed = root.Positive("pss_tol_rpm") * M_PI / 30.0;
   if (root.Has("pss_tol_angle")) o.pss_tol_angle = root.Positive("pss_tol_angle");
   if (root.Has("pss_max_iterations")) {

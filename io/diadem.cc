@@ -153,8 +153,20 @@ std::string ReadWhole(const std::string& path, bool& ok) {
   std::ifstream f(path, std::ios::binary);
   ok = static_cast<bool>(f);
   if (!ok) return {};
-  std::string s((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-  ok = !f.bad();
+  std::string s;
+  f.seekg(0, std::ios::end);
+  const std::streamoff n = f.tellg();
+  if (n > 0) {
+    s.resize(static_cast<size_t>(n));
+    f.seekg(0, std::ios::beg);
+    f.read(s.data(), n);
+    ok = f.gcount() == n;
+  } else {  // unknown size (not a regular file): read as a stream
+    f.clear();
+    f.seekg(0, std::ios::beg);
+    s.assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+    ok = !f.bad();
+  }
   return s;
 }
 

@@ -128,7 +128,8 @@ std::vector<int64_t> RecordS6(const MotionRecord& rec, int fw, const S6Setup& s)
   std::vector<double> t = MarkTimes(rec, fw, s.rim, &k0);
   // Start at the first bore position that is TDC of cylinder 1 (index ≡ 0 mod 60).
   size_t i0 = 0;
-  while (i0 < t.size() && ((k0 + static_cast<long long>(i0)) % s.rim.teeth) != 0) ++i0;
+  // (a firing TDC: mark index ≡ 0 mod 2·bores, since angle 0 is firing TDC of cylinder 1)
+  while (i0 < t.size() && ((k0 + static_cast<long long>(i0)) % (2 * s.rim.teeth)) != 0) ++i0;
   std::vector<double> tt(t.begin() + i0, t.end());
   // The virtual bore: its time is bridged as the mean of its neighbours'.
   for (size_t i = 0; i < tt.size(); ++i) {

@@ -67,7 +67,8 @@ struct S6Setup {
   double clock = 5e6;
   ToothWheel rim{60, 0.0, {}};
 };
-// Returns ticks; the record starts at the first TDC of cylinder 1 in the motion.
+// Returns ticks; the record starts at the first firing TDC of cylinder 1 in the motion
+// (assumption: S6 gets the cycle phase from the engine control unit's cam signal).
 std::vector<int64_t> RecordS6(const MotionRecord& rec, int flywheel_body, const S6Setup& s);
 
 // The test-bed disc read by Rotec (3.1.2, 3.3.4): 720 teeth plus a trigger tooth. A

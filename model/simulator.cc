@@ -8,6 +8,7 @@
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
 #include <sunlinsol/sunlinsol_dense.h>
+#include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
 #include <sunmatrix/sunmatrix_dense.h>
 #include <unsupported/Eigen/MatrixFunctions>
 
@@ -32,6 +33,7 @@ struct CycleIntegrator::Impl {
   N_Vector y = nullptr, atol = nullptr;
   SUNMatrix A = nullptr;
   SUNLinearSolver LS = nullptr;
+  SUNNonlinearSolver NLS = nullptr;
   bool initialised = false;
   // Per-call data.
   const OperatingInputs* in = nullptr;
@@ -43,6 +45,7 @@ struct CycleIntegrator::Impl {
   ~Impl() {
     if (mem) CVodeFree(&mem);
     if (LS) SUNLinSolFree(LS);
+    if (NLS) SUNNonlinSolFree(NLS);
     if (A) SUNMatDestroy(A);
     if (y) N_VDestroy(y);
     if (atol) N_VDestroy(atol);
@@ -94,7 +97,7 @@ struct CycleIntegrator::Impl {
       y = N_VNew_Serial(n, ctx);
       atol = N_VNew_Serial(n, ctx);
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
-      mem = CVodeCreate(CV_BDF, ctx);
+      mem = CVodeCreate(opt.adams ? CV_ADAMS : CV_BDF, ctx);
       CVodeInit(mem, Rhs, theta0, y);
       double* a = N_VGetArrayPointer(atol);
       for (int i = 0; i < model.num_masses(); ++i) {
@@ -103,16 +106,21 @@ struct CycleIntegrator::Impl {
       }
       a[model.time_index()] = opt.atol_time;
       CVodeSVtolerances(mem, opt.rtol, atol);
-      A = SUNDenseMatrix(n, n, ctx);
-      LS = SUNLinSol_Dense(y, A, ctx);
-      CVodeSetLinearSolver(mem, LS, A);
-      CVodeSetJacFn(mem, Jac);
+      if (opt.adams) {
+        NLS = SUNNonlinSol_FixedPoint(y, 0, ctx);
+        CVodeSetNonlinearSolver(mem, NLS);
+      } else {
+        A = SUNDenseMatrix(n, n, ctx);
+        LS = SUNLinSol_Dense(y, A, ctx);
+        CVodeSetLinearSolver(mem, LS, A);
+        CVodeSetJacFn(mem, Jac);
+      }
       CVodeSetUserData(mem, this);
       CVodeSetMaxNumSteps(mem, opt.max_steps);
       CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
       CVodeSetErrHandlerFn(mem, ErrHandler, nullptr);
       // No step may jump over a pressure feature: at most 1° of crank angle.
-      CVodeSetMaxStep(mem, M_PI / 180.0);
+      if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
       initialised = true;
     } else {
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
@@ -197,7 +205,10 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
   SolverStats s;
   CVodeGetNumSteps(I.mem, &v); s.steps = v;
   CVodeGetNumRhsEvals(I.mem, &v); s.rhs_evals = v;
-  CVodeGetNumJacEvals(I.mem, &v); s.jac_evals = v;
+  if (!I.opt.adams) {
+    CVodeGetNumJacEvals(I.mem, &v);
+    s.jac_evals = v;
+  }
   CVodeGetNumErrTestFails(I.mem, &v); s.error_test_fails = v;
   CVodeGetNumNonlinSolvIters(I.mem, &v); s.nonlin_iters = v;
   CVodeGetNumNonlinSolvConvFails(I.mem, &v); s.nonlin_conv_fails = v;

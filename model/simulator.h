@@ -28,6 +28,10 @@ struct SolverOptions {
   double atol_time = 1e-11;   // [s]
   long max_steps = 500000;    // per call to the integrator
   int max_error_test_failures = 20;
+  // Linear multistep family: BDF with Newton and the exact dense Jacobian (default), or
+  // Adams–Moulton with fixed-point iteration (no Jacobian, no linear solves).
+  bool adams = false;
+  double max_step = M_PI / 180.0;    // [rad] of encoder angle; 0 = no cap
   double output_step = M_PI / 180.0;  // [rad] of encoder angle
   // Periodic steady state (cycle-map) tolerances: |Φ(z) − z| per component.
   double pss_tol_speed = 1.0e-3 * M_PI / 30.0;  // [rad/s] (0.001 rpm, as print-config solver shows)

@@ -1,0 +1,73 @@
+// flywheel import: raw instrument records to angle-domain operating-point data.
+#include <iostream>
+
+#include "cli/common.h"
+#include "io/dataset.h"
+#include "io/json_reader.h"
+#include "io/output.h"
+
+namespace flywheel::cli {
+
+namespace {
+const char* kHelp = R"(usage: flywheel import RAW.json --engine ENGINE.json --out POINT.json [options]
+
+Turns a raw record (S6 bore time differences, Rotec pulse and trigger time stamps,
+pressure samples; DIAdem DAT or CSV channels named in RAW.json) into angle-domain data:
+interval-mean speed per instrument at mid-angle with its per-sample uncertainty (std of
+the cycle mean, floored at the time-stamp resolution), the lag-1 correlation of
+neighbouring samples, and the measured cylinder's pressure (pegged to the exhaust
+pressure) on a uniform grid. The engine config gives the cylinders' phases.
+
+options:
+  --spacing FILE     spacing corrections per instrument (from `flywheel spacing`)
+  --step-deg X       pressure grid step (default 0.5)
+  --json             print the dataset on stdout as well
+)";
+}  // namespace
+
+int RunImport(int argc, char** argv) {
+  Args a = ParseArgs(argc, argv, {"engine", "out", "spacing", "step-deg"}, {"help", "json"});
+  if (a.Has("help")) {
+    std::cout << kHelp;
+    return kOk;
+  }
+  if (a.positional.size() != 1) throw UsageError("expected one raw record (RAW.json)");
+  if (!a.Has("engine")) throw UsageError("--engine ENGINE.json is required (cylinder phases)");
+  if (!a.Has("out") && !a.Has("json")) throw UsageError("--out POINT.json or --json is required");
+  const EngineConfig eng = LoadEngineConfig(a.Get("engine"));
+  ImportOptions opt;
+  opt.pressure_step_deg = a.GetDouble("step-deg", 0.5);
+  if (a.Has("spacing")) {
+    const std::string f = a.Get("spacing");
+    const nlohmann::json j = ReadJsonFile(f);
+    JsonNode r(j, f, "");
+    r.ExpectObject({"format", "note", "s6", "rotec"});
+    for (const char* inst : {"s6", "rotec"}) {
+      if (!r.Has(inst)) continue;
+      JsonNode c = r.Child(inst);
+      c.ExpectObject({"correction_rad", "marks_per_rev", "source"});
+      std::vector<double> v;
+      JsonNode arr = c.Child("correction_rad");
+      for (size_t i = 0; i < arr.ArraySize(); ++i) {
+        if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
+        v.push_back(arr.json()[i].get<double>());
+      }
+      opt.spacing[inst] = v;
+    }
+  }
+  const RawRecord raw = ReadRawRecord(a.positional[0]);
+  const PointDataset d = ImportRecord(raw, eng.model, opt);
+  const std::string text = PointToJson(d).dump(1) + "\n";
+  if (a.Has("out")) WriteFileAtomic(a.Get("out"), text);
+  if (a.Has("json")) std::cout << text;
+  else {
+    std::cout << "import: " << d.name << ":";
+    for (const auto& s : d.speed)
+      std::cout << " " << s.instrument << " " << s.angle.size() << " samples over " << s.cycles << " cycles;";
+    for (const auto& p : d.pressure) std::cout << " pressure of cylinder " << p.cylinder << " over " << p.cycles << " cycles";
+    std::cout << "\n";
+  }
+  return kOk;
+}
+
+}  // namespace flywheel::cli

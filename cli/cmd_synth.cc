@@ -1,0 +1,45 @@
+// flywheel synth: make a campaign from a truth engine, an operating map and instruments.
+#include <iostream>
+
+#include "cli/common.h"
+#include "io/dataset.h"
+
+namespace flywheel::cli {
+
+namespace {
+const char* kHelp = R"(usage: flywheel synth SYNTH.json --out DIR [--quiet]
+
+Makes a synthetic campaign, deterministically from the config's seed: for every point
+of the operating map, pressure synthesised per cylinder and cycle (single zone, double
+Wiebe, cycle-to-cycle variation, injected-fuel offsets), the truth engine integrated
+over consecutive cycles, and what S6, Rotec and the pressure chain record. Writes
+DIR/campaign.json, DIR/raw/ (DIAdem DAT records + metadata), DIR/points/ (the same
+records through `flywheel import`), DIR/truth/ (what the records should give back)
+and DIR/README.md. The folder is replaced only when everything has been written.
+
+The bundled sets: configs/synth/*.json; `make datasets` regenerates them.
+)";
+}  // namespace
+
+int RunSynth(int argc, char** argv) {
+  Args a = ParseArgs(argc, argv, {"out"}, {"help", "quiet"});
+  if (a.Has("help")) {
+    std::cout << kHelp;
+    return kOk;
+  }
+  if (a.positional.size() != 1) throw UsageError("expected one synthesis config");
+  if (!a.Has("out")) throw UsageError("--out DIR is required");
+  const SynthConfig cfg = LoadSynthConfig(a.positional[0]);
+  try {
+    const int n = WriteCampaign(cfg, a.Get("out"), !a.Has("quiet"));
+    std::cout << "synth: wrote " << n << " operating points of " << cfg.name << " to " << a.Get("out") << "\n";
+  } catch (const InputError&) {
+    throw;
+  } catch (const std::exception& e) {
+    std::cerr << "flywheel synth: numerical failure: " << e.what() << "\n";
+    return kNumerical;
+  }
+  return kOk;
+}
+
+}  // namespace flywheel::cli

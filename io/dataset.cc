@@ -1,0 +1,498 @@
+#include "io/dataset.h"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <random>
+#include <sstream>
+
+#include "io/diadem.h"
+#include "io/json_reader.h"
+#include "io/output.h"
+
+namespace flywheel {
+
+namespace fs = std::filesystem;
+
+namespace {
+constexpr double kDeg = M_PI / 180.0;
+constexpr double kRpm = 30.0 / M_PI;
+
+std::vector<double> Scaled(const std::vector<double>& v, double f) {
+  std::vector<double> o(v.size());
+  for (size_t i = 0; i < v.size(); ++i) o[i] = v[i] * f;
+  return o;
+}
+
+std::vector<double> NumberArray(const JsonNode& n, const std::string& key, double scale) {
+  JsonNode a = n.Child(key);
+  const size_t m = a.ArraySize();
+  std::vector<double> v(m);
+  for (size_t i = 0; i < m; ++i) {
+    const auto& x = a.json()[i];
+    if (!x.is_number()) a.Fail("[" + std::to_string(i) + "]", "a number", Describe(x));
+    v[i] = x.get<double>() * scale;
+  }
+  return v;
+}
+}  // namespace
+
+// ---- angle-domain points ---------------------------------------------------------------
+nlohmann::json PointToJson(const PointDataset& d) {
+  nlohmann::json j;
+  j["format"] = "flywheel-point/1";
+  j["name"] = d.name;
+  j["engine"] = d.engine;
+  j["speed_rpm"] = d.speed_rpm;
+  j["load_torque"] = d.load_torque;
+  if (d.load_fraction >= 0) j["load_fraction"] = d.load_fraction;
+  j["exhaust_pressure_bar"] = d.exhaust_pressure / 1e5;
+  j["boost_pressure_bar"] = d.boost_pressure / 1e5;
+  j["fuel_mg"] = d.fuel_mg;
+  j["provenance"] = d.provenance;
+  nlohmann::json pa = nlohmann::json::array();
+  for (const auto& p : d.pressure)
+    pa.push_back({{"cylinder", p.cylinder}, {"step_deg", p.step / kDeg}, {"cycles", p.cycles},
+                  {"peg_offset_mean_bar", p.peg_offset_mean / 1e5},
+                  {"note", "cycle mean over the cylinder's own angle (0 = its firing TDC), pegged to the exhaust pressure"},
+                  {"pressure_bar", Scaled(p.pressure, 1e-5)}, {"sigma_bar", Scaled(p.sigma, 1e-5)}});
+  j["pressure"] = pa;
+  nlohmann::json sa = nlohmann::json::array();
+  for (const auto& s : d.speed)
+    sa.push_back({{"instrument", s.instrument}, {"body", s.body}, {"kind", s.kind},
+                  {"interval_deg", s.interval / kDeg}, {"cycles", s.cycles},
+                  {"lag1_correlation", s.lag1_correlation},
+                  {"low_resolution_samples", s.low_resolution_samples},
+                  {"uncertainty_bound_rpm", s.bound * kRpm}, {"note", s.note},
+                  {"theta_deg", Scaled(s.angle, 1.0 / kDeg)}, {"speed_rpm", Scaled(s.speed, kRpm)},
+                  {"sigma_rpm", Scaled(s.sigma, kRpm)}, {"floor_rpm", Scaled(s.floor, kRpm)}});
+  j["speed"] = sa;
+  return j;
+}
+
+PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
+  JsonNode r(j, file, "");
+  r.ExpectObject({"format", "name", "engine", "speed_rpm", "load_torque", "load_fraction",
+                  "exhaust_pressure_bar", "boost_pressure_bar", "fuel_mg", "provenance", "pressure", "speed"});
+  if (r.String("format") != "flywheel-point/1") r.Fail("format", "\"flywheel-point/1\"", Describe(j["format"]));
+  PointDataset d;
+  d.name = r.String("name");
+  d.engine = r.String("engine", "");
+  d.speed_rpm = r.Positive("speed_rpm");
+  d.load_torque = r.Number("load_torque");
+  d.load_fraction = r.Number("load_fraction", -1.0);
+  d.exhaust_pressure = r.Number("exhaust_pressure_bar", 0.0) * 1e5;
+  d.boost_pressure = r.Number("boost_pressure_bar", 0.0) * 1e5;
+  if (r.Has("fuel_mg")) d.fuel_mg = NumberArray(r, "fuel_mg", 1.0);
+  if (r.Has("provenance")) d.provenance = j["provenance"];
+  if (r.Has("pressure")) {
+    JsonNode pa = r.Child("pressure");
+    for (size_t i = 0; i < pa.ArraySize(); ++i) {
+      JsonNode p = pa.At(i);
+      p.ExpectObject({"cylinder", "step_deg", "cycles", "peg_offset_mean_bar", "note", "pressure_bar", "sigma_bar"});
+      PressureSignal s;
+      s.cylinder = p.Integer("cylinder");
+      s.step = p.Positive("step_deg") * kDeg;
+      s.cycles = p.Integer("cycles", 0);
+      s.peg_offset_mean = p.Number("peg_offset_mean_bar", 0.0) * 1e5;
+      s.pressure = NumberArray(p, "pressure_bar", 1e5);
+      if (p.Has("sigma_bar")) s.sigma = NumberArray(p, "sigma_bar", 1e5);
+      const double n = 4.0 * M_PI / s.step;
+      if (std::abs(n - std::round(n)) > 1e-6 || static_cast<size_t>(std::llround(n)) != s.pressure.size())
+        p.Fail("pressure_bar", std::to_string(std::llround(n)) + " samples (720 deg / step_deg)",
+               std::to_string(s.pressure.size()));
+      d.pressure.push_back(s);
+    }
+  }
+  if (r.Has("speed")) {
+    JsonNode sa = r.Child("speed");
+    for (size_t i = 0; i < sa.ArraySize(); ++i) {
+      JsonNode p = sa.At(i);
+      p.ExpectObject({"instrument", "body", "kind", "interval_deg", "cycles", "lag1_correlation",
+                      "low_resolution_samples", "uncertainty_bound_rpm", "note", "theta_deg", "speed_rpm",
+                      "sigma_rpm", "floor_rpm"});
+      SpeedSignal s;
+      s.instrument = p.String("instrument");
+      s.body = p.String("body");
+      s.kind = p.String("kind", "interval_mean");
+      if (s.kind != "interval_mean") p.Fail("kind", "\"interval_mean\"", "\"" + s.kind + "\"");
+      s.interval = p.Positive("interval_deg") * kDeg;
+      s.cycles = p.Integer("cycles", 0);
+      s.lag1_correlation = p.Number("lag1_correlation", 0.0);
+      s.bound = p.Number("uncertainty_bound_rpm", 0.0) / kRpm;
+      s.note = p.String("note", "");
+      s.angle = NumberArray(p, "theta_deg", kDeg);
+      s.speed = NumberArray(p, "speed_rpm", 1.0 / kRpm);
+      s.sigma = NumberArray(p, "sigma_rpm", 1.0 / kRpm);
+      if (p.Has("floor_rpm")) s.floor = NumberArray(p, "floor_rpm", 1.0 / kRpm);
+      if (s.speed.size() != s.angle.size() || s.sigma.size() != s.angle.size())
+        p.Fail("speed_rpm", "theta_deg, speed_rpm and sigma_rpm of equal length", "different lengths");
+      for (size_t k = 0; k < s.sigma.size(); ++k)
+        if (!(s.sigma[k] > 0))
+          p.Fail("sigma_rpm[" + std::to_string(k) + "]", "a positive uncertainty", std::to_string(s.sigma[k] * kRpm));
+      d.speed.push_back(s);
+    }
+  }
+  return d;
+}
+
+PointDataset ReadPoint(const std::string& path) { return PointFromJson(ReadJsonFile(path), path); }
+
+PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
+  if (d.pressure.empty()) throw InputError(d.name, "pressure", "a measured cylinder pressure", "none");
+  const PressureSignal* s = &d.pressure[0];
+  if (cylinder > 0)
+    for (const auto& p : d.pressure)
+      if (p.cylinder == cylinder) s = &p;
+  std::vector<double> x(s->pressure.size());
+  for (size_t k = 0; k < x.size(); ++k) x[k] = s->step * k;
+  PressureSet ps;
+  ps.traces.push_back(PeriodicHermite(x, s->pressure, 4.0 * M_PI));
+  ps.trace_of_cylinder.assign(nc, 0);
+  ps.source = d.name + " (cylinder " + std::to_string(s->cylinder) + ", replicated to all with their phase)";
+  return ps;
+}
+
+// ---- raw records -------------------------------------------------------------------------
+namespace {
+RawChannel ReadChannel(const JsonNode& src, const std::string& file,
+                       std::map<std::string, DatFile>* dat_cache) {
+  src.ExpectObject({"dat", "channel", "csv", "column"});
+  RawChannel c;
+  if (src.Has("dat")) {
+    const std::string dpath = ResolvePath(file, src.String("dat"));
+    auto it = dat_cache->find(dpath);
+    if (it == dat_cache->end()) it = dat_cache->emplace(dpath, ReadDat(dpath)).first;
+    const DatChannel& ch = it->second.Channel(src.String("channel"));
+    c.values = ch.values;
+    c.real32 = ch.type == DatType::kReal32;
+    c.where = dpath + ":" + ch.name;
+  } else if (src.Has("csv")) {
+    const std::string cpath = ResolvePath(file, src.String("csv"));
+    const std::string col = src.String("column");
+    std::ifstream f(cpath);
+    if (!f) throw InputError(cpath, "", "a readable CSV file", "no such file");
+    std::string line;
+    std::getline(f, line);
+    std::vector<std::string> hdr;
+    {
+      std::stringstream ss(line);
+      std::string h;
+      while (std::getline(ss, h, ',')) hdr.push_back(h);
+    }
+    int ic = -1;
+    for (size_t i = 0; i < hdr.size(); ++i)
+      if (hdr[i] == col) ic = static_cast<int>(i);
+    if (ic < 0) throw InputError(cpath, "line 1", "a column \"" + col + "\"", "columns " + line);
+    int ln = 1;
+    while (std::getline(f, line)) {
+      ++ln;
+      if (line.empty()) continue;
+      std::stringstream ss(line);
+      std::string v;
+      for (int i = 0; i <= ic; ++i) std::getline(ss, v, ',');
+      char* end = nullptr;
+      const double x = std::strtod(v.c_str(), &end);
+      if (end == v.c_str() || !std::isfinite(x))
+        throw InputError(cpath, "line " + std::to_string(ln), "a finite number in column " + col, "\"" + v + "\"");
+      c.values.push_back(x);
+    }
+    c.where = cpath + ":" + col;
+  } else {
+    src.Fail("", "a source: {\"dat\", \"channel\"} or {\"csv\", \"column\"}", "neither");
+  }
+  return c;
+}
+}  // namespace
+
+RawRecord ReadRawRecord(const std::string& path) {
+  RawRecord R;
+  R.file = path;
+  R.meta = ReadJsonFile(path);
+  JsonNode r(R.meta, path, "");
+  r.ExpectObject({"format", "name", "engine", "mean_values", "fuel_mg", "load_fraction", "provenance", "s6",
+                  "rotec", "pressure"});
+  if (r.String("format") != "flywheel-raw/1") r.Fail("format", "\"flywheel-raw/1\"", Describe(R.meta["format"]));
+  JsonNode mv = r.Child("mean_values");
+  mv.ExpectObject({"speed_rpm", "load_torque", "exhaust_pressure_bar", "boost_pressure_bar"});
+  mv.Positive("speed_rpm");
+  mv.Number("load_torque");
+  std::map<std::string, DatFile> cache;
+  if (r.Has("s6")) {
+    JsonNode s = r.Child("s6");
+    s.ExpectObject({"ticks", "clock_hz", "bores", "body"});
+    R.s6_ticks = ReadChannel(s.Child("ticks"), path, &cache);
+    R.has_s6 = true;
+  }
+  if (r.Has("rotec")) {
+    JsonNode s = r.Child("rotec");
+    s.ExpectObject({"pulses", "trigger", "clock_hz", "pulses_per_rev", "trigger_angle_deg", "scaler", "body"});
+    R.rotec_pulses = ReadChannel(s.Child("pulses"), path, &cache);
+    R.rotec_trigger = ReadChannel(s.Child("trigger"), path, &cache);
+    R.has_rotec = true;
+  }
+  if (r.Has("pressure")) {
+    JsonNode s = r.Child("pressure");
+    s.ExpectObject({"time", "voltage", "gain_V_per_bar", "cylinder", "timebase"});
+    R.pressure_time = ReadChannel(s.Child("time"), path, &cache);
+    R.pressure_voltage = ReadChannel(s.Child("voltage"), path, &cache);
+    if (R.pressure_time.values.size() != R.pressure_voltage.values.size())
+      s.Fail("voltage", "as many samples as the time channel (" + std::to_string(R.pressure_time.values.size()) + ")",
+             std::to_string(R.pressure_voltage.values.size()));
+    R.has_pressure = true;
+  }
+  return R;
+}
+
+PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const ImportOptions& opt) {
+  JsonNode r(raw.meta, raw.file, "");
+  JsonNode mv = r.Child("mean_values");
+  PointDataset d;
+  d.name = r.String("name");
+  d.engine = r.String("engine", engine.name);
+  d.speed_rpm = mv.Positive("speed_rpm");
+  d.load_torque = mv.Number("load_torque");
+  d.exhaust_pressure = mv.Number("exhaust_pressure_bar", 1.0) * 1e5;
+  d.boost_pressure = mv.Number("boost_pressure_bar", 0.0) * 1e5;
+  d.load_fraction = r.Number("load_fraction", -1.0);
+  if (r.Has("fuel_mg")) d.fuel_mg = NumberArray(r, "fuel_mg", 1.0);
+  if (r.Has("provenance")) d.provenance = raw.meta["provenance"];
+  d.provenance["imported_from"] = fs::path(raw.file).filename().string();
+  const double w = d.speed_rpm / kRpm;
+  auto wrap = [&](const RawDataError& e, const std::string& where) -> InputError {
+    return InputError(where, e.channel + " sample " + std::to_string(e.index), "valid raw data", e.detail);
+  };
+  // S6.
+  if (raw.has_s6) {
+    JsonNode s = r.Child("s6");
+    const double clock = s.Positive("clock_hz");
+    const int bores = s.Integer("bores", 60);
+    std::vector<long long> ticks;
+    for (size_t i = 0; i < raw.s6_ticks.values.size(); ++i) {
+      const double v = raw.s6_ticks.values[i];
+      if (!std::isfinite(v) || v != std::round(v))
+        throw InputError(raw.s6_ticks.where, "sample " + std::to_string(i), "an integer tick count", std::to_string(v));
+      ticks.push_back(static_cast<long long>(v));
+    }
+    try {
+      AngleMap map = MapFromS6(ticks, bores, clock);
+      if (opt.spacing.count("s6")) ApplySpacingCorrection(&map, opt.spacing.at("s6"), 2 * M_PI / bores);
+      const IntervalSpeed is = SpeedFromMap(map);
+      const CycleAverage ca = AverageCycles(is, 2 * bores);
+      // The virtual bore (TDC, bore 0 of each revolution) is not a mark: the hardware
+      // bridges it, so its two neighbouring intervals are not measured separately. Their
+      // uncertainty covers the bridging: at least the difference of the samples just outside.
+      CycleAverage cav = ca;
+      const int per = 2 * bores;
+      for (int j = 0; j < per; ++j) {
+        const double a = std::fmod(cav.angle[j], 2 * M_PI);
+        const double pitch_b = 2 * M_PI / bores;
+        const bool before = std::abs(a - (2 * M_PI - 0.5 * pitch_b)) < 1e-6;
+        const bool after = std::abs(a - 0.5 * pitch_b) < 1e-6;
+        if (!before && !after) continue;
+        const int jo1 = before ? (j - 1 + per) % per : (j - 2 + per) % per;
+        const int jo2 = before ? (j + 2) % per : (j + 1) % per;
+        cav.sigma[j] = std::max(cav.sigma[j], std::abs(ca.mean[jo1] - ca.mean[jo2]));
+      }
+      SpeedSignal sg;
+      sg.instrument = "s6";
+      sg.body = s.String("body", "flywheel");
+      sg.interval = 2 * M_PI / bores;
+      sg.angle = cav.angle; sg.speed = cav.mean; sg.sigma = cav.sigma; sg.floor = cav.floor;
+      sg.cycles = ca.cycles;
+      sg.lag1_correlation = ca.lag1_correlation;
+      sg.low_resolution_samples = ca.low_resolution_samples;
+      sg.bound = SpeedUncertaintyBound(sg.interval, 1.0 / clock, w);
+      sg.note = "mean speed over each bore interval, placed at mid-angle (eqs. 3.8-3.10); sigma: std of the cycle mean, floored at the clock resolution; the two intervals beside the virtual bore (TDC) carry the bridging error in their sigma";
+      d.speed.push_back(sg);
+    } catch (const RawDataError& e) {
+      throw wrap(e, raw.s6_ticks.where);
+    }
+  }
+  // Rotec (and the pressure on its time base).
+  if (raw.has_rotec) {
+    JsonNode s = r.Child("rotec");
+    const double clock = s.Positive("clock_hz");
+    const int ppr = s.Integer("pulses_per_rev", 1800);
+    const double trig = s.Number("trigger_angle_deg", 0.0) * kDeg;
+    const double pitch = 2 * M_PI / ppr;
+    AngleMap map;
+    try {
+      map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, pitch, trig, clock,
+                           raw.rotec_pulses.real32, "rotec pulses");
+    } catch (const RawDataError& e) {
+      throw wrap(e, raw.rotec_pulses.where);
+    }
+    const int cyl = raw.has_pressure ? r.Child("pressure").Integer("cylinder") : 0;
+    if (raw.has_pressure) {
+      if (cyl < 1 || cyl > static_cast<int>(engine.cylinders.size()))
+        r.Child("pressure").Fail("cylinder", "a cylinder of engine " + engine.name, std::to_string(cyl));
+      try {
+        PhaseFromPressure(&map, raw.pressure_time.values, raw.pressure_voltage.values,
+                          engine.cylinders[cyl - 1].phase);
+      } catch (const RawDataError& e) {
+        throw wrap(e, raw.pressure_voltage.where);
+      }
+    } else {
+      d.provenance["phase_note"] = "no synchronised pressure: the cycle phase assumes the trigger's revolution fires cylinder 1";
+    }
+    // The frequency scaler's in-between pulses are extrapolated (timing error wherever
+    // the disc accelerates); under the scaler assumption only every `decimate`-th pulse
+    // coincides with a tooth (1800/720 = 5/2: every 5th pulse, every 2nd tooth, 1°).
+    // Keep those unless told otherwise.
+    const std::string scaler = s.String("scaler", "extrapolate");
+    int decim = scaler == "extrapolate" ? opt.rotec_decimate : 1;
+    if (decim > 1) {
+      AngleMap dm;
+      for (size_t i = 0; i < map.t.size(); ++i) {
+        const long long k = std::llround((map.angle[i] - trig) / pitch);
+        if (((k % decim) + decim) % decim != 0) continue;
+        dm.t.push_back(map.t[i]);
+        dm.angle.push_back(map.angle[i]);
+        dm.resolution.push_back(map.resolution[i]);
+      }
+      map = dm;
+    }
+    const double spitch = pitch * decim;
+    const int sppr = ppr / decim;
+    if (opt.spacing.count("rotec")) ApplySpacingCorrection(&map, opt.spacing.at("rotec"), spitch);
+    try {
+      const IntervalSpeed is = SpeedFromMap(map);
+      const CycleAverage ca = AverageCycles(is, 2 * sppr);
+      SpeedSignal sg;
+      sg.instrument = "rotec";
+      sg.body = s.String("body", "flywheel");
+      sg.interval = spitch;
+      sg.angle = ca.angle; sg.speed = ca.mean; sg.sigma = ca.sigma; sg.floor = ca.floor;
+      sg.cycles = ca.cycles;
+      sg.lag1_correlation = ca.lag1_correlation;
+      sg.low_resolution_samples = ca.low_resolution_samples;
+      double res_max = 0;
+      for (double x : map.resolution) res_max = std::max(res_max, x);
+      sg.bound = SpeedUncertaintyBound(spitch, res_max, w);
+      sg.note = std::string("mean speed over each interval of ") + std::to_string(decim) +
+                " pulse(s), placed at mid-angle" +
+                (decim > 1 ? " (only the pulses that coincide with teeth: the scaler's extrapolated ones are dropped)" : "") +
+                "; time stamps " +
+                (raw.rotec_pulses.real32 ? "stored as REAL32: their resolution (float ulp, up to " +
+                                               std::to_string(res_max * 1e9) + " ns here) is in the floor and the bound"
+                                         : "at the clock resolution") +
+                "";
+      d.speed.push_back(sg);
+    } catch (const RawDataError& e) {
+      throw wrap(e, raw.rotec_pulses.where);
+    }
+    if (raw.has_pressure) {
+      JsonNode ps = r.Child("pressure");
+      const double gain = ps.Positive("gain_V_per_bar") / 1e5;
+      try {
+        const AnglePressure ap = PressureToAngle(map, raw.pressure_time.values, raw.pressure_voltage.values, gain,
+                                                 engine.cylinders[cyl - 1].phase, d.exhaust_pressure,
+                                                 opt.pressure_step_deg * kDeg);
+        PressureSignal sg;
+        sg.cylinder = cyl;
+        sg.step = opt.pressure_step_deg * kDeg;
+        sg.pressure = ap.pressure;
+        sg.sigma = ap.sigma;
+        sg.cycles = ap.cycles;
+        double s = 0;
+        for (double o : ap.peg_offset) s += o;
+        sg.peg_offset_mean = ap.peg_offset.empty() ? 0.0 : s / ap.peg_offset.size();
+        d.pressure.push_back(sg);
+      } catch (const RawDataError& e) {
+        throw wrap(e, raw.pressure_voltage.where);
+      }
+    }
+  } else if (raw.has_pressure) {
+    r.Fail("pressure", "a tooth time base (rotec) to map the pressure samples to crank angle", "none");
+  }
+  return d;
+}
+
+}  // namespace flywheel
+
+namespace flywheel {
+
+SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineConfig& engine,
+                                           const SolverOptions& solver_in) {
+  const EngineModel& m = engine.model;
+  JsonNode r(raw.meta, raw.file, "");
+  if (!raw.has_pressure || !raw.has_rotec)
+    r.Fail("pressure", "a motored record with its measured pressure on the Rotec time base", "none");
+  // The record's own pressure drives the model (the cylinders still compress).
+  ImportOptions io;
+  PointDataset d = ImportRecord(raw, m, io);
+  OperatingPoint op;
+  op.name = d.name;
+  op.mean_speed = d.speed_rpm / kRpm;
+  op.load_torque = d.load_torque;
+  op.balance = Balance::kFriction;
+  op.pressure = PressureFromPoint(d, static_cast<int>(m.cylinders.size()));
+  SolverOptions so = solver_in;
+  so.output_step = 0.1 * kDeg;
+  const PeriodicResult pss = SolvePeriodic(m, engine.params, op, so);
+  if (!pss.status.ok) throw std::runtime_error("spacing: model of the motored record failed: " + pss.status.message);
+  OperatingInputs in{&op.pressure, pss.load_torque, pss.friction_scale};
+  const TraceSignals sig = ComputeSignals(m, engine.params, in, pss.trace);
+  // Motion of one body over several periods of the model's cycle.
+  auto motion_of = [&](const std::string& body, int periods) {
+    int b = -1;
+    for (int i = 0; i < m.num_masses(); ++i)
+      if (m.masses[i].name == body) b = i;
+    if (b < 0) throw InputError(raw.file, "body", "a mass of " + m.name, "\"" + body + "\"");
+    MotionRecord mr;
+    mr.bodies = {body};
+    mr.angle.assign(1, {});
+    mr.speed.assign(1, {});
+    const int np = static_cast<int>(pss.trace.theta.size());
+    for (int c = -1; c < periods; ++c)
+      for (int k = 0; k < np; ++k) {
+        mr.t.push_back(sig.time[k] + c * pss.cycle_time);
+        mr.angle[0].push_back(sig.theta(k, b) + 4 * M_PI * c * m.rho(b));
+        mr.speed[0].push_back(sig.omega(k, b));
+      }
+    return mr;
+  };
+  SpacingEstimate est;
+  auto estimate = [&](const std::string& inst, AngleMap map, int per_rev, const std::string& body) {
+    const double t_last = map.t.back() - map.t.front();
+    const double a_first = map.angle.front();
+    const int periods = static_cast<int>(std::ceil((map.angle.back() - std::floor(a_first / (4 * M_PI)) * 4 * M_PI) / (4 * M_PI))) + 1;
+    (void)t_last;
+    MotionRecord mr = motion_of(body, periods + 1);
+    // The model's interval-mean speed at each measured interval (nominal angles).
+    std::vector<double> wtrue;
+    for (size_t i = 1; i < map.angle.size(); ++i) {
+      const double a0 = map.angle[i - 1], a1 = map.angle[i];
+      const double base = 4 * M_PI * std::floor(a0 / (4 * M_PI));
+      const double t0 = mr.TimeAt(0, a0 - base), t1 = mr.TimeAt(0, a1 - base);
+      wtrue.push_back((a1 - a0) / (t1 - t0));
+    }
+    const std::vector<double> corr = EstimateSpacing(map, wtrue, per_rev);
+    double ss = 0;
+    for (double c : corr) ss += c * c;
+    est.correction[inst] = corr;
+    est.rms[inst] = std::sqrt(ss / corr.size());
+  };
+  {
+    JsonNode s = r.Child("rotec");
+    const int ppr = s.Integer("pulses_per_rev", 1800);
+    AngleMap map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, 2 * M_PI / ppr,
+                                  s.Number("trigger_angle_deg", 0.0) * kDeg, s.Positive("clock_hz"),
+                                  raw.rotec_pulses.real32, "rotec pulses");
+    const int cyl = r.Child("pressure").Integer("cylinder");
+    PhaseFromPressure(&map, raw.pressure_time.values, raw.pressure_voltage.values, m.cylinders[cyl - 1].phase);
+    estimate("rotec", map, ppr, s.String("body", "flywheel"));
+  }
+  if (raw.has_s6) {
+    JsonNode s = r.Child("s6");
+    std::vector<long long> ticks;
+    for (double v : raw.s6_ticks.values) ticks.push_back(static_cast<long long>(std::llround(v)));
+    const int bores = s.Integer("bores", 60);
+    estimate("s6", MapFromS6(ticks, bores, s.Positive("clock_hz")), bores, s.String("body", "flywheel"));
+  }
+  return est;
+}
+
+}  // namespace flywheel

@@ -1,0 +1,117 @@
+// Datasets (io stage): raw records, angle-domain operating points, campaigns and the
+// synthesis configs that make them. Formats documented in datasets/README.md.
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "io/config.h"
+#include "measure/campaign.h"
+#include "measure/processing.h"
+
+namespace flywheel {
+
+// ---- angle-domain operating point ------------------------------------------------------
+struct SpeedSignal {
+  std::string instrument;   // "s6", "rotec", "indiscope"
+  std::string body;         // the mass that carries the marks
+  std::string kind = "interval_mean";  // the mean speed over each mark interval, at mid-angle
+  double interval = 0.0;    // mark interval [rad]
+  std::vector<double> angle, speed, sigma, floor;  // [rad], [rad/s]
+  int cycles = 0;
+  double lag1_correlation = 0.0;
+  long long low_resolution_samples = 0;
+  double bound = 0.0;       // eq. (3.2) peak-to-peak bound at the mean speed [rad/s]
+  std::string note;
+};
+struct PressureSignal {
+  int cylinder = 0;         // 1-based
+  double step = 0.0;        // [rad], own angle 0 = its firing TDC
+  std::vector<double> pressure, sigma;  // [Pa]
+  int cycles = 0;
+  double peg_offset_mean = 0.0;  // [Pa]
+};
+struct PointDataset {
+  std::string name, engine;
+  double speed_rpm = 0, load_torque = 0, load_fraction = -1;
+  double exhaust_pressure = 0, boost_pressure = 0;
+  std::vector<double> fuel_mg;
+  std::vector<PressureSignal> pressure;
+  std::vector<SpeedSignal> speed;
+  nlohmann::json provenance = nlohmann::json::object();
+};
+nlohmann::json PointToJson(const PointDataset& d);
+PointDataset PointFromJson(const nlohmann::json& j, const std::string& file);
+PointDataset ReadPoint(const std::string& path);
+
+// A PressureSet from a dataset's measured cylinder, replicated to all cylinders.
+PressureSet PressureFromPoint(const PointDataset& d, int num_cylinders, int cylinder = 0);
+
+// ---- raw records -----------------------------------------------------------------------
+// A channel's values and whether they were stored as REAL32 (resolution matters).
+struct RawChannel {
+  std::vector<double> values;
+  bool real32 = false;
+  std::string where;        // "file:channel" for messages
+};
+struct RawRecord {
+  std::string file;          // the record's JSON
+  nlohmann::json meta;       // the whole metadata object
+  bool has_s6 = false, has_rotec = false, has_pressure = false;
+  RawChannel s6_ticks, rotec_pulses, rotec_trigger, pressure_time, pressure_voltage;
+};
+RawRecord ReadRawRecord(const std::string& path);
+
+// Raw records to the angle domain (`flywheel import`). The engine config gives the
+// cylinder phases; spacing: optional per-instrument corrections (rad per mark).
+struct ImportOptions {
+  std::map<std::string, std::vector<double>> spacing;  // instrument → correction
+  double pressure_step_deg = 0.5;
+  // Rotec with the extrapolating scaler: keep every n-th pulse, those that coincide with
+  // a tooth (5 for 1800 pulses on 720 teeth). 1 keeps all, extrapolation error included.
+  int rotec_decimate = 5;
+};
+PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const ImportOptions& opt);
+
+// ---- synthesis (`flywheel synth`) --------------------------------------------------------
+struct SynthConfig {
+  std::string file, name, description;
+  std::string truth_engine;          // absolute path
+  InstrumentSet instruments;
+  SynthOptions options;
+  std::vector<SynthPoint> points;
+  bool write_raw = true;             // raw records (DAT) besides the angle-domain points
+  std::string raw_format = "dat";    // dat | csv
+  double rotec_spacing_rms = 0.0, s6_spacing_rms = 0.0;  // [rad], drawn from the seed
+  int reference_pressure_cylinder = 0;  // no pressure chain: carry this cylinder's synthesised trace
+};
+SynthConfig LoadSynthConfig(const std::string& path);
+
+// Writes a campaign into out_dir (created): campaign.json, points/<name>.json,
+// raw/<name>.json + DAT/CSV files, truth/<name>.json. Every file is written to a
+// staging folder and the folder renamed into place, so a failure leaves nothing.
+// Returns the number of points; throws InputError / std::runtime_error.
+int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbose);
+
+}  // namespace flywheel
+
+namespace flywheel {
+
+// Spacing errors of each instrument's wheel from a motored record (`flywheel spacing`):
+// the model, driven by the record's own measured pressure at the record's mean speed and
+// load (energy balance for friction), predicts the true interval-mean speed at every mark
+// interval; the measured intervals' excess angle, averaged over the record's
+// revolutions, is the wheel's spacing error (fixed in the body, so it repeats every
+// revolution and cannot be told from real motion in a fired record). Returns the
+// correction per instrument (rad per mark, Σ = 0) to pass to ImportRecord.
+struct SpacingEstimate {
+  std::map<std::string, std::vector<double>> correction;
+  std::map<std::string, double> rms;  // [rad]
+};
+SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineConfig& engine,
+                                           const SolverOptions& solver);
+
+}  // namespace flywheel

@@ -1,0 +1,325 @@
+#include "measure/processing.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+namespace flywheel {
+
+namespace {
+constexpr double kTwoPi = 2.0 * M_PI;
+constexpr double kCycle = 4.0 * M_PI;
+
+double Median(std::vector<double> v) {
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+}  // namespace
+
+double StampResolution(double t, double clock, bool real32) {
+  double r = clock > 0 ? 1.0 / clock : 0.0;
+  if (real32) {
+    const float f = static_cast<float>(t);
+    const double ulp = static_cast<double>(std::nextafter(f, std::numeric_limits<float>::infinity())) -
+                       static_cast<double>(f);
+    r = std::max(r, ulp);
+  } else {
+    const double ulp = std::nextafter(t, std::numeric_limits<double>::infinity()) - t;
+    r = std::max(r, ulp);
+  }
+  return r;
+}
+
+void CheckStamps(const std::vector<double>& t, const std::string& channel, double gap_factor) {
+  if (t.size() < 3) throw RawDataError(channel, 0, "fewer than 3 time stamps");
+  for (size_t i = 0; i < t.size(); ++i)
+    if (!std::isfinite(t[i])) throw RawDataError(channel, static_cast<long long>(i), "time stamp is not finite");
+  std::vector<double> d(t.size() - 1);
+  for (size_t i = 1; i < t.size(); ++i) {
+    d[i - 1] = t[i] - t[i - 1];
+    if (d[i - 1] < 0) throw RawDataError(channel, static_cast<long long>(i), "time stamp goes backwards");
+    if (d[i - 1] == 0) throw RawDataError(channel, static_cast<long long>(i), "time stamp repeats the previous one");
+  }
+  // Gaps: compare each interval with the median of its neighbourhood (speed varies
+  // within a cycle by a few per cent; a missing mark doubles an interval).
+  const size_t w = 25;
+  for (size_t i = 0; i < d.size(); ++i) {
+    const size_t a = i >= w ? i - w : 0, b = std::min(d.size(), i + w + 1);
+    std::vector<double> nb(d.begin() + a, d.begin() + b);
+    const double med = Median(nb);
+    if (d[i] > gap_factor * med)
+      throw RawDataError(channel, static_cast<long long>(i + 1),
+                         "gap: interval " + std::to_string(d[i]) + " s is " + std::to_string(d[i] / med) +
+                             " times its neighbours' (a missing mark or a dropout)");
+  }
+}
+
+AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<double>& triggers,
+                        double pitch, double trigger_angle, double clock, bool real32,
+                        const std::string& channel) {
+  CheckStamps(pulses, channel);
+  if (triggers.empty()) throw RawDataError(channel + " trigger", 0, "no trigger in the record");
+  // First pulse at or after the first trigger: it carries the trigger's angle.
+  // The pulse nearest to a trigger carries the trigger's angle (the trigger tooth and
+  // the pulse at its angle differ by the disc's spacing error, a fraction of a pitch).
+  auto nearest = [&](double tt) -> size_t {
+    size_t k = std::lower_bound(pulses.begin(), pulses.end(), tt) - pulses.begin();
+    if (k >= pulses.size()) return pulses.size();
+    if (k > 0 && tt - pulses[k - 1] < pulses[k] - tt) --k;
+    return k;
+  };
+  // A trigger with no pulse within half a pitch of it (before the first pulse, in a
+  // gap) cannot be placed: use the first one that can.
+  auto placeable = [&](double tt, size_t k) {
+    if (k >= pulses.size()) return false;
+    const size_t k1 = std::min(k + 1, pulses.size() - 1), k0 = k > 0 ? k - 1 : 0;
+    const double local = 0.5 * (pulses[k1] - pulses[k0]) / std::max<size_t>(1, k1 - k0) * 2.0;
+    return std::abs(pulses[k] - tt) < 0.5 * local;
+  };
+  size_t r0 = 0;
+  while (r0 < triggers.size() && !placeable(triggers[r0], nearest(triggers[r0]))) ++r0;
+  if (r0 >= triggers.size())
+    throw RawDataError(channel + " trigger", 0, "no trigger falls inside the pulse record");
+  const size_t i0 = nearest(triggers[r0]);
+  AngleMap m;
+  for (size_t i = i0; i < pulses.size(); ++i) {
+    m.t.push_back(pulses[i]);
+    m.angle.push_back(trigger_angle + pitch * static_cast<double>(i - i0));
+    m.resolution.push_back(StampResolution(pulses[i], clock, real32));
+  }
+  // Consistency: the next triggers must fall on whole revolutions.
+  for (size_t r = r0 + 1; r < triggers.size(); ++r) {
+    if (triggers[r] > pulses.back()) break;
+    const size_t k = nearest(triggers[r]);
+    if (k >= pulses.size() || k < i0) break;
+    const double turns = (m.angle[k - i0] - trigger_angle) / kTwoPi;
+    if (std::abs(turns - std::round(turns)) > 1e-6)
+      throw RawDataError(channel + " trigger", static_cast<long long>(r),
+                         "trigger not a whole revolution after the first (pulses missing or extra): " + std::to_string(turns) + " turns");
+  }
+  return m;
+}
+
+AngleMap MapFromS6(const std::vector<long long>& ticks, int bores, double clock) {
+  AngleMap m;
+  if (ticks.size() < 3) throw RawDataError("s6", 0, "fewer than 3 time differences");
+  double t = 0.0;
+  m.t.push_back(0.0);
+  m.angle.push_back(0.0);
+  m.resolution.push_back(1.0 / clock);
+  const double pitch = kTwoPi / bores;
+  for (size_t i = 0; i < ticks.size(); ++i) {
+    if (ticks[i] <= 0) throw RawDataError("s6", static_cast<long long>(i), "time difference not positive");
+    t += static_cast<double>(ticks[i]) / clock;
+    m.t.push_back(t);
+    m.angle.push_back(pitch * static_cast<double>(i + 1));
+    m.resolution.push_back(1.0 / clock);
+  }
+  CheckStamps(m.t, "s6");
+  return m;
+}
+
+void ApplySpacingCorrection(AngleMap* map, const std::vector<double>& corr, double pitch) {
+  const int n = static_cast<int>(corr.size());
+  for (size_t i = 0; i < map->angle.size(); ++i) {
+    const long long k = std::llround(map->angle[i] / pitch);
+    map->angle[i] += corr[((k % n) + n) % n];
+  }
+}
+
+double PhaseFromPressure(AngleMap* map, const std::vector<double>& pt, const std::vector<double>& p,
+                         double phase) {
+  // Mean pressure within ±30° of the cylinder's TDC on each of the two revolutions
+  // of the first whole cycle in the map: the firing one is far higher.
+  auto angle_at = [&](double t) {
+    auto it = std::upper_bound(map->t.begin(), map->t.end(), t);
+    if (it == map->t.begin() || it == map->t.end()) return std::numeric_limits<double>::quiet_NaN();
+    const size_t k = it - map->t.begin();
+    const double a = (t - map->t[k - 1]) / (map->t[k] - map->t[k - 1]);
+    return (1 - a) * map->angle[k - 1] + a * map->angle[k];
+  };
+  double s0 = 0, s1 = 0;
+  int n0 = 0, n1 = 0;
+  for (size_t j = 0; j < pt.size(); ++j) {
+    const double a = angle_at(pt[j]);
+    if (!std::isfinite(a)) continue;
+    double own = std::fmod(a - phase, kCycle);
+    if (own < 0) own += kCycle;
+    const double d0 = std::min(own, kCycle - own);   // distance to 0 (firing if phase right)
+    const double d1 = std::abs(own - kTwoPi);         // distance to 360°
+    if (d0 < M_PI / 6) { s0 += p[j]; ++n0; }
+    if (d1 < M_PI / 6) { s1 += p[j]; ++n1; }
+  }
+  if (n0 == 0 || n1 == 0) throw RawDataError("pressure", 0, "pressure samples do not cover both revolutions");
+  if (s1 / n1 > s0 / n0) {
+    for (double& a : map->angle) a += kTwoPi;
+    return kTwoPi;
+  }
+  return 0.0;
+}
+
+IntervalSpeed SpeedFromMap(const AngleMap& m) {
+  IntervalSpeed s;
+  for (size_t i = 1; i < m.t.size(); ++i) {
+    const double dth = m.angle[i] - m.angle[i - 1], dt = m.t[i] - m.t[i - 1];
+    const double w = dth / dt;
+    s.angle.push_back(0.5 * (m.angle[i] + m.angle[i - 1]));
+    s.speed.push_back(w);
+    // Each stamp may be off by up to its resolution: eq. (3.2) with the two stamps'.
+    const double ts = 0.5 * (m.resolution[i] + m.resolution[i - 1]);
+    s.resolution.push_back(0.5 * (dth / (dt - 2 * ts) - dth / (dt + 2 * ts)));
+  }
+  return s;
+}
+
+CycleAverage AverageCycles(const IntervalSpeed& s, int per) {
+  CycleAverage A;
+  // Start at the first sample whose mid-angle is the first of a cycle.
+  size_t i0 = 0;
+  const double pitch = s.angle.size() > 1 ? s.angle[1] - s.angle[0] : 1.0;
+  while (i0 < s.angle.size()) {
+    double r = std::fmod(s.angle[i0] - 0.5 * pitch, kCycle);
+    if (r < 0) r += kCycle;
+    if (std::min(r, kCycle - r) < 1e-6 * pitch + 1e-9) break;
+    ++i0;
+  }
+  const size_t avail = s.angle.size() - std::min(i0, s.angle.size());
+  const int K = static_cast<int>(avail / per);
+  if (K < 1) throw RawDataError("speed", static_cast<long long>(s.angle.size()), "record shorter than one whole cycle");
+  A.cycles = K;
+  A.angle.resize(per);
+  A.mean.assign(per, 0.0);
+  A.sigma.assign(per, 0.0);
+  A.floor.assign(per, 0.0);
+  for (int j = 0; j < per; ++j) {
+    double r = std::fmod(s.angle[i0 + j], kCycle);
+    if (r < 0) r += kCycle;
+    A.angle[j] = r;
+    double sum = 0, res = 0;
+    for (int k = 0; k < K; ++k) {
+      sum += s.speed[i0 + k * per + j];
+      res = std::max(res, s.resolution[i0 + k * per + j]);
+    }
+    A.mean[j] = sum / K;
+    double ss = 0;
+    for (int k = 0; k < K; ++k) {
+      const double d = s.speed[i0 + k * per + j] - A.mean[j];
+      ss += d * d;
+    }
+    const double sd_mean = K > 1 ? std::sqrt(ss / (K - 1) / K) : 0.0;
+    A.floor[j] = res / std::sqrt(3.0 * K);
+    if (A.floor[j] >= sd_mean) ++A.low_resolution_samples;
+    A.sigma[j] = std::max(sd_mean, A.floor[j]);
+  }
+  // Lag-1 correlation of the deviations from the cycle mean, pooled over cycles.
+  double num = 0, den = 0;
+  for (int k = 0; k < K; ++k)
+    for (int j = 0; j < per; ++j) {
+      const double d0 = s.speed[i0 + k * per + j] - A.mean[j];
+      den += d0 * d0;
+      if (j + 1 < per) num += d0 * (s.speed[i0 + k * per + j + 1] - A.mean[j + 1]);
+    }
+  A.lag1_correlation = den > 0 ? num / den : 0.0;
+  return A;
+}
+
+AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time,
+                              const std::vector<double>& u, double gain, double phase,
+                              double p_exh, double step) {
+  AnglePressure P;
+  // Angle of each sample: linear between the marks that wedge it (eqs. 3.5–3.7).
+  std::vector<double> own, pr;
+  for (size_t j = 0; j < time.size(); ++j) {
+    if (!std::isfinite(time[j]) || !std::isfinite(u[j]))
+      throw RawDataError("pressure", static_cast<long long>(j), "sample is not finite");
+    if (j > 0 && !(time[j] > time[j - 1]))
+      throw RawDataError("pressure", static_cast<long long>(j), "sample time does not increase");
+    auto it = std::upper_bound(m.t.begin(), m.t.end(), time[j]);
+    if (it == m.t.begin() || it == m.t.end()) continue;
+    const size_t k = it - m.t.begin();
+    const double a = (time[j] - m.t[k - 1]) / (m.t[k] - m.t[k - 1]);
+    own.push_back((1 - a) * m.angle[k - 1] + a * m.angle[k] - phase);
+    pr.push_back(u[j] / gain);
+  }
+  if (own.size() < 10) throw RawDataError("pressure", 0, "no pressure samples inside the speed record");
+  // Whole own cycles: [4πc, 4π(c+1)).
+  const long long c0 = static_cast<long long>(std::ceil(own.front() / kCycle));
+  const long long c1 = static_cast<long long>(std::floor(own.back() / kCycle));
+  const int K = static_cast<int>(c1 - c0);
+  if (K < 1) throw RawDataError("pressure", static_cast<long long>(own.size()), "record shorter than one whole cycle");
+  const int ng = static_cast<int>(std::llround(kCycle / step));
+  std::vector<std::vector<double>> grid(K, std::vector<double>(ng, 0.0));
+  size_t j = 0;
+  for (int c = 0; c < K; ++c) {
+    const double base = kCycle * static_cast<double>(c0 + c);
+    // Samples of this cycle.
+    while (j < own.size() && own[j] < base) ++j;
+    const size_t js = j;
+    while (j < own.size() && own[j] < base + kCycle) ++j;
+    if (j - js < 4) throw RawDataError("pressure", static_cast<long long>(js), "too few samples in a cycle");
+    // Peg: the cycle's lowest pressure is the exhaust pressure.
+    double lo = *std::min_element(pr.begin() + js, pr.begin() + j);
+    const double off = p_exh - lo;
+    P.peg_offset.push_back(off);
+    // Resample: linear interpolation onto the uniform grid (samples are denser than it).
+    size_t q = js > 0 ? js - 1 : js;
+    for (int g = 0; g < ng; ++g) {
+      const double a = base + step * g;
+      while (q + 1 < own.size() && own[q + 1] <= a) ++q;
+      const size_t q1 = std::min(q + 1, own.size() - 1);
+      const double f = (own[q1] > own[q]) ? (a - own[q]) / (own[q1] - own[q]) : 0.0;
+      grid[c][g] = (1 - f) * pr[q] + f * pr[q1] + off;
+    }
+  }
+  // Sanity: a pressure that never comes near the exhaust pressure (the peg moved it
+  // by more than the record's own range) is not a cylinder pressure.
+  for (int c = 0; c < K; ++c) {
+    const double mx = *std::max_element(grid[c].begin(), grid[c].end());
+    if (!(mx > 3.0 * p_exh))
+      throw RawDataError("pressure", c, "cycle never rises above 3x the exhaust pressure: not a cylinder pressure or wrong gain");
+  }
+  P.cycles = K;
+  P.angle.resize(ng);
+  P.pressure.assign(ng, 0.0);
+  P.sigma.assign(ng, 0.0);
+  for (int g = 0; g < ng; ++g) {
+    P.angle[g] = step * g;
+    double s = 0;
+    for (int c = 0; c < K; ++c) s += grid[c][g];
+    P.pressure[g] = s / K;
+    double ss = 0;
+    for (int c = 0; c < K; ++c) ss += (grid[c][g] - P.pressure[g]) * (grid[c][g] - P.pressure[g]);
+    P.sigma[g] = K > 1 ? std::sqrt(ss / (K - 1) / K) : 0.0;
+  }
+  return P;
+}
+
+std::vector<double> EstimateSpacing(const AngleMap& m, const std::vector<double>& wtrue, int per_rev) {
+  // Interval i spans marks i−1..i; true angle increment = ω_true·Δt; nominal = pitch.
+  // Cumulative angle error of mark k relative to mark 0 of its revolution.
+  const double pitch = kTwoPi / per_rev;
+  std::vector<double> sum(per_rev, 0.0);
+  std::vector<int> cnt(per_rev, 0);
+  double cum = 0.0;
+  for (size_t i = 1; i < m.t.size(); ++i) {
+    const double inc_true = wtrue[i - 1] * (m.t[i] - m.t[i - 1]);
+    cum += inc_true - (m.angle[i] - m.angle[i - 1]);
+    const long long k = std::llround(m.angle[i] / pitch);
+    const int r = static_cast<int>(((k % per_rev) + per_rev) % per_rev);
+    sum[r] += cum;
+    ++cnt[r];
+    if (r == 0) cum = 0.0;  // re-reference each revolution at mark 0
+  }
+  std::vector<double> corr(per_rev, 0.0);
+  double mean = 0;
+  for (int r = 0; r < per_rev; ++r) {
+    corr[r] = cnt[r] ? sum[r] / cnt[r] : 0.0;
+    mean += corr[r];
+  }
+  mean /= per_rev;
+  for (double& c : corr) c -= mean;
+  return corr;
+}
+
+}  // namespace flywheel
