@@ -6,7 +6,7 @@ JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy
 
-.PHONY: all deps configure build demo test bench clean
+.PHONY: all deps configure build demo test bench datasets clean
 
 all: build
 
@@ -27,6 +27,14 @@ demo: build
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS)
+
+# Regenerates every bundled data set (deterministic from the configs' seeds).
+datasets: build
+	./$(BUILD)/flywheel synth configs/synth/d12_testbed_table32.json --out datasets/d12_testbed --quiet
+	./$(BUILD)/flywheel synth configs/synth/d12_truck_mike_table33.json --out datasets/d12_truck_mike --quiet
+	./$(BUILD)/flywheel synth configs/synth/d12_truck_moa_table33.json --out datasets/d12_truck_moa --quiet
+	./$(BUILD)/flywheel import --trace configs/operating_points/mwm6_1500rpm_full_load.json \
+	  --engine configs/mwm6_mendes.json --out datasets/mendes2008/mwm6_1500rpm_full_load.json
 
 bench: build
 	./benchmarks/run_benchmarks.sh

@@ -10,6 +10,10 @@ namespace flywheel::cli {
 
 namespace {
 const char* kHelp = R"(usage: flywheel import RAW.json --engine ENGINE.json --out POINT.json [options]
+       flywheel import --trace OP.json --engine ENGINE.json --out POINT.json
+
+The second form turns an operating point's digitised pressure trace (closure and
+scaling as the operating point states) into an angle-domain pressure set.
 
 Turns a raw record (S6 bore time differences, Rotec pulse and trigger time stamps,
 pressure samples; DIAdem DAT or CSV channels named in RAW.json) into angle-domain data:
@@ -26,9 +30,38 @@ options:
 }  // namespace
 
 int RunImport(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"engine", "out", "spacing", "step-deg"}, {"help", "json"});
+  Args a = ParseArgs(argc, argv, {"engine", "out", "spacing", "step-deg", "trace"}, {"help", "json"});
   if (a.Has("help")) {
     std::cout << kHelp;
+    return kOk;
+  }
+  if (a.Has("trace")) {
+    if (!a.positional.empty()) throw UsageError("--trace takes no raw record");
+    if (!a.Has("engine") || !a.Has("out")) throw UsageError("--engine and --out are required");
+    const EngineConfig eng = LoadEngineConfig(a.Get("engine"));
+    const int nc = static_cast<int>(eng.model.cylinders.size());
+    const std::string opf = a.Get("trace");
+    const OperatingPoint op = LoadOperatingPoint(opf, nc);
+    const nlohmann::json oj = ReadJsonFile(opf);
+    PointDataset d;
+    d.name = op.name;
+    d.engine = eng.model.name;
+    d.speed_rpm = op.mean_speed * 30.0 / M_PI;
+    d.load_torque = op.load_torque;
+    d.exhaust_pressure = 0.0;
+    d.provenance = {{"source", op.pressure.source}, {"from_operating_point", opf},
+                    {"note", "digitised trace, closed and scaled as the operating point states; no speed signal"}};
+    PressureSignal ps;
+    ps.cylinder = oj["pressure"].value("measured_cylinder", 1);
+    ps.step = a.GetDouble("step-deg", 0.5) * M_PI / 180.0;
+    const int ng = static_cast<int>(std::llround(4 * M_PI / ps.step));
+    for (int g = 0; g < ng; ++g) {
+      ps.pressure.push_back(op.pressure.traces[0](g * ps.step));
+      ps.sigma.push_back(0.0);
+    }
+    d.pressure.push_back(ps);
+    WriteFileAtomic(a.Get("out"), PointToJson(d).dump(1) + "\n");
+    std::cout << "import: " << d.name << ": pressure of cylinder " << ps.cylinder << " on " << ng << " samples\n";
     return kOk;
   }
   if (a.positional.size() != 1) throw UsageError("expected one raw record (RAW.json)");

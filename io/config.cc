@@ -8,6 +8,7 @@
 #include <set>
 #include <sstream>
 
+#include "io/dataset.h"
 #include "io/json_reader.h"
 
 namespace flywheel {
@@ -520,7 +521,14 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
   else if (bal == "none") op.balance = Balance::kNone;
   else root.Fail("balance", "\"friction\", \"load\" or \"none\"", "\"" + bal + "\"");
   op.friction_scale = root.Has("friction_scale") ? root.Positive("friction_scale") : 1.0;
-  if (nc > 0) {
+  if (nc > 0 && root.Has("pressure") && root.Child("pressure").Has("dataset")) {
+    // Pressure from an angle-domain dataset (flywheel import / synth).
+    JsonNode pj = root.Child("pressure");
+    pj.ExpectObject({"dataset", "cylinder", "crankcase_pressure_bar", "note"});
+    const PointDataset d = ReadPoint(ResolvePath(file, pj.String("dataset")));
+    op.pressure = PressureFromPoint(d, nc, pj.Integer("cylinder", 0));
+    op.pressure.crankcase_pressure = pj.NonNegative("crankcase_pressure_bar", 1.0) * 1e5;
+  } else if (nc > 0) {
     JsonNode pj = root.Child("pressure");
     pj.ExpectObject({"file", "delimiter", "angle_unit", "pressure_unit", "firing_tdc_deg", "closure",
                      "peak_bar", "scale", "crankcase_pressure_bar", "measured_cylinder", "note"});

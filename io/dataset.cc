@@ -156,6 +156,19 @@ PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
 
 // ---- raw records -------------------------------------------------------------------------
 namespace {
+// Keeps every d-th mark counted from the reference angle (the Rotec pulses that
+// coincide with teeth).
+AngleMap DecimateMap(const AngleMap& map, int d, double pitch, double ref) {
+  AngleMap dm;
+  for (size_t i = 0; i < map.t.size(); ++i) {
+    const long long k = std::llround((map.angle[i] - ref) / pitch);
+    if (((k % d) + d) % d != 0) continue;
+    dm.t.push_back(map.t[i]);
+    dm.angle.push_back(map.angle[i]);
+    dm.resolution.push_back(map.resolution[i]);
+  }
+  return dm;
+}
 RawChannel ReadChannel(const JsonNode& src, const std::string& file,
                        std::map<std::string, DatFile>* dat_cache) {
   src.ExpectObject({"dat", "channel", "csv", "column"});
@@ -343,17 +356,7 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     // Keep those unless told otherwise.
     const std::string scaler = s.String("scaler", "extrapolate");
     int decim = scaler == "extrapolate" ? opt.rotec_decimate : 1;
-    if (decim > 1) {
-      AngleMap dm;
-      for (size_t i = 0; i < map.t.size(); ++i) {
-        const long long k = std::llround((map.angle[i] - trig) / pitch);
-        if (((k % decim) + decim) % decim != 0) continue;
-        dm.t.push_back(map.t[i]);
-        dm.angle.push_back(map.angle[i]);
-        dm.resolution.push_back(map.resolution[i]);
-      }
-      map = dm;
-    }
+    if (decim > 1) map = DecimateMap(map, decim, pitch, trig);
     const double spitch = pitch * decim;
     const int sppr = ppr / decim;
     if (opt.spacing.count("rotec")) ApplySpacingCorrection(&map, opt.spacing.at("rotec"), spitch);
@@ -440,7 +443,9 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
     int b = -1;
     for (int i = 0; i < m.num_masses(); ++i)
       if (m.masses[i].name == body) b = i;
-    if (b < 0) throw InputError(raw.file, "body", "a mass of " + m.name, "\"" + body + "\"");
+    // A body the model does not have (a measurement disc in a model without one) is
+    // stood in for by the model's encoder body.
+    if (b < 0) b = m.encoder_mass;
     MotionRecord mr;
     mr.bodies = {body};
     mr.angle.assign(1, {});
@@ -483,7 +488,10 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
                                   raw.rotec_pulses.real32, "rotec pulses");
     const int cyl = r.Child("pressure").Integer("cylinder");
     PhaseFromPressure(&map, raw.pressure_time.values, raw.pressure_voltage.values, m.cylinders[cyl - 1].phase);
-    estimate("rotec", map, ppr, s.String("body", "flywheel"));
+    // The same marks the import keeps (ImportOptions::rotec_decimate).
+    const int decim = s.String("scaler", "extrapolate") == "extrapolate" ? ImportOptions().rotec_decimate : 1;
+    if (decim > 1) map = DecimateMap(map, decim, 2 * M_PI / ppr, s.Number("trigger_angle_deg", 0.0) * kDeg);
+    estimate("rotec", map, ppr / decim, s.String("body", "flywheel"));
   }
   if (raw.has_s6) {
     JsonNode s = r.Child("s6");

@@ -87,6 +87,10 @@ struct SynthConfig {
   std::string raw_format = "dat";    // dat | csv
   double rotec_spacing_rms = 0.0, s6_spacing_rms = 0.0;  // [rad], drawn from the seed
   int reference_pressure_cylinder = 0;  // no pressure chain: carry this cylinder's synthesised trace
+  // If set: the engine config with which the campaign's motored point is modelled to
+  // estimate the wheels' spacing errors (written to spacing.json); the fired points are
+  // then imported with that compensation, as a user would.
+  std::string spacing_model;
 };
 SynthConfig LoadSynthConfig(const std::string& path);
 

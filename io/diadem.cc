@@ -943,6 +943,9 @@ void WriteDat(const std::string& dat_path, const std::vector<DatChannel>& channe
   for (const Out& o : outs) {
     std::string data;
     if (st == "CHANNEL") {
+      size_t total = 0;
+      for (size_t i : o.members) total += conv[i].size() * DatTypeSize(channels[i].type);
+      data.reserve(total);
       long long at = 1;
       for (size_t i : o.members) {
         first[i] = at;

@@ -40,7 +40,7 @@ SynthConfig LoadSynthConfig(const std::string& path) {
   JsonNode r(j, path, "");
   r.ExpectObject({"name", "description", "note", "truth_engine", "seed", "cycles", "warmup_cycles",
                   "motion_step_deg", "variation", "instruments", "points", "raw_format", "write_raw",
-                  "reference_pressure_cylinder"});
+                  "reference_pressure_cylinder", "spacing_model"});
   SynthConfig c;
   c.file = path;
   c.name = r.String("name");
@@ -58,6 +58,8 @@ SynthConfig LoadSynthConfig(const std::string& path) {
     r.Fail("motion_step_deg", "a step dividing 720 deg", std::to_string(c.options.motion_step_deg));
   c.write_raw = r.Bool("write_raw", true);
   c.reference_pressure_cylinder = r.Integer("reference_pressure_cylinder", 0);
+  if (r.Has("spacing_model"))
+    c.spacing_model = fs::absolute(ResolvePath(path, r.String("spacing_model"))).lexically_normal().string();
   c.raw_format = r.String("raw_format", "dat");
   if (c.raw_format != "dat" && c.raw_format != "csv") r.Fail("raw_format", "\"dat\" or \"csv\"", "\"" + c.raw_format + "\"");
   if (r.Has("variation")) {
@@ -169,6 +171,8 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
   campaign["generated_by"] = "flywheel synth " + fs::path(cfg.file).filename().string();
   campaign["seed"] = cfg.options.seed;
   campaign["points"] = nlohmann::json::array();
+  std::vector<std::string> raw_paths;
+  std::vector<PressureSet> nominal_pressure;
   try {
     for (size_t i = 0; i < cfg.points.size(); ++i) {
       const SynthPoint& sp = cfg.points[i];
@@ -251,29 +255,6 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       WriteDat((rawdir / (base + ".DAT")).string(), ch, (i % 2) ? ByteOrder::kBig : ByteOrder::kLittle, "CHANNEL",
                {{101, "flywheel synthetic record " + sp.name}, {103, "flywheel synth"}});
       WriteFileAtomic((rawdir / (base + ".json")).string(), meta.dump(1) + "\n");
-      // Angle domain, by the same import a user runs.
-      const RawRecord raw = ReadRawRecord((rawdir / (base + ".json")).string());
-      ImportOptions io;
-      PointDataset d = ImportRecord(raw, m, io);
-      if (!inst.pressure) {
-        const int rc = cfg.reference_pressure_cylinder;
-        if (rc < 1 || rc > static_cast<int>(m.cylinders.size()))
-          throw InputError(cfg.file, "reference_pressure_cylinder",
-                           "a cylinder whose synthesised pressure the points carry (there is no pressure chain)",
-                           std::to_string(rc));
-        PressureSignal ps;
-        ps.cylinder = rc;
-        ps.step = 0.5 * kDeg;
-        ps.cycles = 0;
-        for (int g = 0; g < 1440; ++g) {
-          ps.pressure.push_back(R.mean_pressure.traces[rc - 1](g * ps.step));
-          ps.sigma.push_back(0.0);
-        }
-        d.pressure.push_back(ps);
-        d.provenance["pressure_note"] = "not measured on this record: the synthesised nominal pressure of cylinder " +
-                                        std::to_string(rc) + " at the same operating point (as the thesis used test-bed curves)";
-      }
-      WriteFileAtomic((stage / "points" / (base + ".json")).string(), PointToJson(d).dump(1) + "\n");
       // Truth.
       nlohmann::json tj;
       tj["format"] = "flywheel-truth/1";
@@ -301,7 +282,57 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       tj["rotec_spacing_error_rad"] = inst.rotec_setup.disc.spacing_error;
       tj["s6_spacing_error_rad"] = inst.s6_setup.rim.spacing_error;
       WriteFileAtomic((stage / "truth" / (base + ".json")).string(), tj.dump(1) + "\n");
-      if (!cfg.write_raw) fs::remove_all(rawdir);
+      raw_paths.push_back((rawdir / (base + ".json")).string());
+      nominal_pressure.push_back(R.mean_pressure);
+    }
+    // Spacing errors from the motored point, modelled with spacing_model.
+    ImportOptions io;
+    if (!cfg.spacing_model.empty()) {
+      int mi = -1;
+      for (size_t i = 0; i < cfg.points.size(); ++i)
+        if (cfg.points[i].motored) mi = static_cast<int>(i);
+      if (mi < 0) throw InputError(cfg.file, "spacing_model", "a motored point in \"points\" to estimate spacing from", "none");
+      const EngineConfig sm = LoadEngineConfig(cfg.spacing_model);
+      if (verbose) std::cerr << "synth: spacing errors from " << cfg.points[mi].name << " with " << sm.model.name << "\n";
+      const SpacingEstimate est = EstimateSpacingFromMotored(ReadRawRecord(raw_paths[mi]), sm, cfg.options.solver);
+      nlohmann::json sj;
+      sj["format"] = "flywheel-spacing/1";
+      sj["note"] = "estimated by flywheel synth from the motored record " + cfg.points[mi].name + " modelled with " + sm.model.name;
+      for (const auto& [k, c] : est.correction)
+        sj[k] = {{"correction_rad", c}, {"marks_per_rev", c.size()}, {"source", "raw/" + cfg.points[mi].name + ".json"}};
+      WriteFileAtomic((stage / "spacing.json").string(), sj.dump(1) + "\n");
+      io.spacing = est.correction;
+      campaign["spacing"] = "spacing.json";
+    }
+    for (size_t i = 0; i < cfg.points.size(); ++i) {
+      const SynthPoint& sp = cfg.points[i];
+      const std::string base = sp.name;
+      const SynthPointResult R{.mean_pressure = nominal_pressure[i]};
+      // Angle domain, by the same import a user runs.
+      const RawRecord raw = ReadRawRecord(raw_paths[i]);
+      ImportOptions iop = io;
+      if (sp.motored) iop.spacing.clear();
+      PointDataset d = ImportRecord(raw, m, iop);
+      if (!iop.spacing.empty()) d.provenance["spacing_compensation"] = "spacing.json";
+      if (!inst.pressure) {
+        const int rc = cfg.reference_pressure_cylinder;
+        if (rc < 1 || rc > static_cast<int>(m.cylinders.size()))
+          throw InputError(cfg.file, "reference_pressure_cylinder",
+                           "a cylinder whose synthesised pressure the points carry (there is no pressure chain)",
+                           std::to_string(rc));
+        PressureSignal ps;
+        ps.cylinder = rc;
+        ps.step = 0.5 * kDeg;
+        ps.cycles = 0;
+        for (int g = 0; g < 1440; ++g) {
+          ps.pressure.push_back(R.mean_pressure.traces[rc - 1](g * ps.step));
+          ps.sigma.push_back(0.0);
+        }
+        d.pressure.push_back(ps);
+        d.provenance["pressure_note"] = "not measured on this record: the synthesised nominal pressure of cylinder " +
+                                        std::to_string(rc) + " at the same operating point (as the thesis used test-bed curves)";
+      }
+      WriteFileAtomic((stage / "points" / (base + ".json")).string(), PointToJson(d).dump(1) + "\n");
       campaign["points"].push_back({{"name", sp.name}, {"file", "points/" + base + ".json"},
                                     {"raw", cfg.write_raw ? "raw/" + base + ".json" : ""},
                                     {"truth", "truth/" + base + ".json"},
@@ -309,6 +340,7 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
                                     {"motored", sp.motored}});
       (void)Bar;
     }
+    if (!cfg.write_raw) fs::remove_all(stage / "raw");
     WriteFileAtomic((stage / "campaign.json").string(), campaign.dump(1) + "\n");
   } catch (...) {
     if (!std::getenv("FLYWHEEL_KEEP_STAGING")) fs::remove_all(stage);  // for debugging a failed synth

@@ -122,9 +122,10 @@ AngleMap MapFromS6(const std::vector<long long>& ticks, int bores, double clock)
 
 void ApplySpacingCorrection(AngleMap* map, const std::vector<double>& corr, double pitch) {
   const int n = static_cast<int>(corr.size());
+  map->correction.assign(map->angle.size(), 0.0);
   for (size_t i = 0; i < map->angle.size(); ++i) {
     const long long k = std::llround(map->angle[i] / pitch);
-    map->angle[i] += corr[((k % n) + n) % n];
+    map->correction[i] = corr[((k % n) + n) % n];
   }
 }
 
@@ -162,7 +163,7 @@ double PhaseFromPressure(AngleMap* map, const std::vector<double>& pt, const std
 IntervalSpeed SpeedFromMap(const AngleMap& m) {
   IntervalSpeed s;
   for (size_t i = 1; i < m.t.size(); ++i) {
-    const double dth = m.angle[i] - m.angle[i - 1], dt = m.t[i] - m.t[i - 1];
+    const double dth = m.True(i) - m.True(i - 1), dt = m.t[i] - m.t[i - 1];
     const double w = dth / dt;
     s.angle.push_back(0.5 * (m.angle[i] + m.angle[i - 1]));
     s.speed.push_back(w);
@@ -239,7 +240,7 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
     if (it == m.t.begin() || it == m.t.end()) continue;
     const size_t k = it - m.t.begin();
     const double a = (time[j] - m.t[k - 1]) / (m.t[k] - m.t[k - 1]);
-    own.push_back((1 - a) * m.angle[k - 1] + a * m.angle[k] - phase);
+    own.push_back((1 - a) * m.True(k - 1) + a * m.True(k) - phase);
     pr.push_back(u[j] / gain);
   }
   if (own.size() < 10) throw RawDataError("pressure", 0, "no pressure samples inside the speed record");

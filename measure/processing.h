@@ -41,8 +41,11 @@ double StampResolution(double t, double clock, bool real32);
 // correction), time t[i].
 struct AngleMap {
   std::vector<double> t;        // [s]
-  std::vector<double> angle;    // [rad] absolute, 0 = a TDC of cylinder 1
+  std::vector<double> angle;    // [rad] nominal, absolute, 0 = a TDC of cylinder 1 (labels)
   std::vector<double> resolution;  // per stamp [s]
+  std::vector<double> correction;  // [rad] spacing correction per mark (empty: none);
+                                   // the mark's true angle is angle + correction
+  double True(size_t i) const { return angle[i] + (correction.empty() ? 0.0 : correction[i]); }
 };
 
 // Checks stamps: finite, strictly increasing, no gap larger than gap_factor × the
