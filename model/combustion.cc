@@ -172,13 +172,13 @@ CycleModel MakeModel(const EngineGeometryForCombustion& g, const CombustionParam
           "valve events must run EVO < IVO, EVC < IVC within one 720° cycle");
   m.exh = {0.0, evc, std::min(P.valve_ramp_deg, 0.5 * evc)};
   m.intk = {ivo, m.open_len - ivo, std::min(P.valve_ramp_deg, 0.5 * (m.open_len - ivo))};
-  const double soc_from_ivc = WrapDeg(P.soc_deg - P.ivc_deg);
-  Require(std::abs(P.ivc_deg + soc_from_ivc - P.soc_deg) < 1e-9 &&
-              P.soc_deg < P.ivc_deg + (kCycleDeg - m.open_len),
-          "soc_deg must lie between ivc_deg and evo_deg (same window, ivc < soc < evo)");
+  // Start of combustion in the window [ivc, ivc + 720) that the Wiebe functions use.
+  m.P.soc_deg = P.ivc_deg + WrapDeg(P.soc_deg - P.ivc_deg);
+  Require(m.P.soc_deg > P.ivc_deg && m.P.soc_deg < P.ivc_deg + (kCycleDeg - m.open_len),
+          "soc_deg must lie between ivc_deg and evo_deg");
   double dx;
-  m.n_evo = m.fired ? P.n_c + (P.n_e - P.n_c) * m.chi * m.Burn(P.ivc_deg + WrapDeg(P.evo_deg - P.ivc_deg), &dx)
-                    : P.n_c;
+  const double evo_w = P.ivc_deg + WrapDeg(P.evo_deg - P.ivc_deg);
+  m.n_evo = m.fired ? P.n_c + (P.n_e - P.n_c) * m.chi * m.Burn(evo_w, &dx) : P.n_c;
   return m;
 }
 
@@ -198,10 +198,12 @@ double MeanPistonSpeed(const EngineGeometryForCombustion& g, double rpm) {
 }
 
 double BurnFraction(const CombustionParams& P, double phi_deg, double* dx) {
-  double dwp, dwd;
+  // Angle and start of combustion in the window [ivc, ivc + 720).
   const double w = P.ivc_deg + WrapDeg(phi_deg - P.ivc_deg);
-  const double wp = Wiebe(w, P.soc_deg, P.premixed_duration_deg, P.premixed_m, P.wiebe_a, &dwp);
-  const double wd = Wiebe(w, P.soc_deg + P.diffusion_delay_deg, P.diffusion_duration_deg,
+  const double soc = P.ivc_deg + WrapDeg(P.soc_deg - P.ivc_deg);
+  double dwp, dwd;
+  const double wp = Wiebe(w, soc, P.premixed_duration_deg, P.premixed_m, P.wiebe_a, &dwp);
+  const double wd = Wiebe(w, soc + P.diffusion_delay_deg, P.diffusion_duration_deg,
                           P.diffusion_m, P.wiebe_a, &dwd);
   const double b = P.premixed_fraction;
   if (dx) *dx = b * dwp + (1.0 - b) * dwd;

@@ -14,8 +14,8 @@
 //   n(φ)  closed part (IVC..EVO): n_c + (n_e − n_c)·χ·x(φ), χ = min(1, Φ/Φ_sat), Φ the
 //         overall equivalence ratio m_f·14.5 / m_air, m_air = p_boost V_ivc / (R T_ivc).
 //         χ is an addition to the brief's blend: without it the switch to the lower n_e is a
-//         free source of work (≈ 160 J/cycle, 0.8 bar IMEP, at the default point) that does
-//         not vanish as m_f → 0, so W(m_f) would jump at 0 and light-load fuel would be
+//         free source of work (≈ 160 J/cycle, 0.8 bar IMEP, in a trial at 2.8 bar boost) that
+//         does not vanish as m_f → 0, so W(m_f) would jump at 0 and light-load fuel would be
 //         badly underestimated. With χ the exponent drops only as far as the charge has
 //         been heated (lean, light-load cycles stay near n_c). χ = 0 when m_f = 0 (motored).
 //         open part (EVO..IVC):   n(EVO) + (n_c − n(EVO))·F_i(φ), F_i the intake valve's
@@ -65,8 +65,8 @@ struct CombustionParams {
   double n_e = 1.28;                // expansion polytropic exponent [E] 1.25–1.32
   double p_boost = 2.8e5;           // intake-manifold (boost) pressure, abs [Pa] [E] 2–3 bar
   double p_exhaust = 2.65e5;        // exhaust-manifold pressure, abs [Pa] [E]
-  double t_ivc = 330.0;             // charge temperature at IVC [K] [E]; only for the
-                                    // trapped-air / λ report, not in the pressure model
+  double t_ivc = 330.0;             // charge temperature at IVC [K] [E]; for the trapped
+                                    // air (λ report and the Φ of χ), not the gas law
   double lhv = 42.7e6;              // diesel lower heating value [J/kg] [S]
   double eta_c = 0.98;              // combustion efficiency [E]
   double wall_heat_fraction = 0.15; // share of the released heat lost to the walls while
@@ -131,10 +131,11 @@ double IndicatedMeanEffectivePressure(const EngineGeometryForCombustion& geom,
 // Largest sample [Pa] (the Fritsch–Carlson pieces never overshoot their samples).
 double PeakPressure(const PeriodicHermite& trace);
 
-// Fuel per cycle [kg] whose trace has IndicatedWork = target_work [J]. W(m_f) is increasing;
-// Illinois (bracketed secant) to 1e-9 relative in fuel. Throws std::invalid_argument when the
-// target is not above the motored work (fuel 0: the pumping loop alone) or not reachable with
-// a fuel up to 4× the stoichiometric mass of a charge at p_boost... (see .cc).
+// Fuel per cycle [kg] whose trace has IndicatedWork = target_work [J]. W(m_f) is increasing
+// and continuous (also at 0, thanks to χ); bracket [0, m_hi] (m_hi from a 30 % conversion
+// guess, doubled until it brackets), then Illinois (bracketed secant) to 1e-9 relative in
+// fuel (≈ 1e-9 relative in work). Throws std::invalid_argument when the target is not above
+// the motored work (fuel 0: the pumping loop alone, slightly negative) or is not finite.
 double FuelForIndicatedWork(const EngineGeometryForCombustion& geom,
                             const CombustionParams& params, double target_work,
                             double step_deg = 0.1);

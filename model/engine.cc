@@ -64,14 +64,19 @@ std::vector<double> MeanInertias(const EngineModel& m, const std::vector<double>
   // Cycle mean of s'(φ)² by the trapezoidal rule on 360 points (spectrally accurate
   // for a smooth periodic integrand).
   const int ns = 360;
-  double mean_ds2 = 0.0;
+  const double lam = r / l;
+  double mean_ds2 = 0.0, mean_b2 = 0.0;
   for (int k = 0; k < ns; ++k) {
     const double phi = 2.0 * M_PI * k / ns;
     const auto v = SliderKinematics::Eval(phi, r, l);
     mean_ds2 += v.ds * v.ds;
+    // β'² of the dynamically equivalent rod (its ΔJ term).
+    mean_b2 += lam * lam * std::cos(phi) * std::cos(phi) / (1.0 - lam * lam * std::sin(phi) * std::sin(phi));
   }
   mean_ds2 /= ns;
-  for (const Cylinder& c : m.cylinders) J[c.mass] += mb * r * r + ma * mean_ds2;
+  mean_b2 /= ns;
+  const double dj = m.conrod.inertia_excess >= 0 ? p[m.conrod.inertia_excess] : 0.0;
+  for (const Cylinder& c : m.cylinders) J[c.mass] += mb * r * r + ma * mean_ds2 + dj * mean_b2;
   return J;
 }
 

@@ -38,9 +38,14 @@ ModalResult ComputeModes(const EngineModel& m, const std::vector<double>& p,
   A.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
   A.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
   Eigen::EigenSolver<Eigen::MatrixXd> ev(A, false);
+  double lam_max = 0.0;
+  for (int k = 0; k < 2 * n; ++k) lam_max = std::max(lam_max, std::abs(ev.eigenvalues()[k]));
   for (int k = 0; k < 2 * n; ++k) {
     const std::complex<double> lam = ev.eigenvalues()[k];
     if (lam.imag() <= 1e-9 * std::max(1.0, std::abs(lam))) continue;  // one of each pair
+    // An undamped free system's rigid mode is a defective double zero; rounding splits
+    // it into ±√(ε‖A‖)·i, which is not an oscillatory mode.
+    if (std::abs(lam) <= 1e-6 * lam_max) continue;
     DampedMode d;
     d.frequency_hz = lam.imag() / (2.0 * M_PI);
     d.natural_hz = std::abs(lam) / (2.0 * M_PI);

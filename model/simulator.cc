@@ -342,8 +342,9 @@ Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p
   // Zero harmonic: static deflection (pseudo-inverse: rigid and neutral directions 0).
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(n), v0 = Eigen::VectorXd::Zero(n);
   Eigen::VectorXd mean = tau.colwise().mean().transpose();
-  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(L.K);
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod;
   cod.setThreshold(1e-10);
+  cod.compute(L.K);
   x0 = cod.solve(mean);
   // Harmonics k = 1..M/2−1, order k/2, frequency ν = k w / 2 (time), θ_e = w t.
   using cd = std::complex<double>;
@@ -508,8 +509,9 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       sx[nz] = dwdu > 0 ? opt.pss_tol_speed / dwdu : 1.0;
     }
     const Eigen::MatrixXd As = sx.cwiseInverse().asDiagonal() * A * sx.asDiagonal();
-    chord.compute(As);
+    // The threshold must be set before compute(): the rank is fixed there.
     chord.setThreshold(1e-10);
+    chord.compute(As);
   };
   build_chord(nullptr);
   bool nonlinear = false;
