@@ -349,11 +349,13 @@ Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p
   // Harmonics k = 1..M/2−1, order k/2, frequency ν = k w / 2 (time), θ_e = w t.
   using cd = std::complex<double>;
   const int kmax = std::min(M / 2 - 1, 96);  // up to order 48
+  std::vector<cd> phasor(M);
   for (int k = 1; k <= kmax; ++k) {
+    for (int s = 0; s < M; ++s) phasor[s] = std::exp(cd(0, -2.0 * M_PI * k * s / M));
     Eigen::VectorXcd F(n);
     for (int i = 0; i < n; ++i) {
       cd acc = 0.0;
-      for (int s = 0; s < M; ++s) acc += tau(s, i) * std::exp(cd(0, -2.0 * M_PI * k * s / M));
+      for (int s = 0; s < M; ++s) acc += tau(s, i) * phasor[s];
       F[i] = 2.0 * acc / double(M);  // x(θ) = Re Σ X_k e^{i k θ/2}
     }
     const double nu = 0.5 * k * w;
