@@ -36,6 +36,7 @@ int RunPrintConfig(int argc, char** argv) {
                    {"parametrisation", e.param == Parametrisation::kLog ? "log" : "linear"},
                    {"null", e.has_null ? nlohmann::json(e.null_value) : nlohmann::json(nullptr)},
                    {"differentiable_at_null", e.has_null && e.param == Parametrisation::kLinear},
+                   {"null_limit", e.null_limit.empty() ? nlohmann::json(nullptr) : nlohmann::json(e.null_limit)},
                    {"doc", e.doc}});
     std::cout << j.dump(1) << "\n";
     return kOk;

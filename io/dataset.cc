@@ -181,6 +181,14 @@ RawChannel ReadChannel(const JsonNode& src, const std::string& file,
     c.values = ch.values;
     c.real32 = ch.type == DatType::kReal32;
     c.where = dpath + ":" + ch.name;
+    if (ch.has_invalid && std::isfinite(it->second.invalid_value)) {
+      // The invalid-value marker (key 111) as stored in the channel's type.
+      const double marker = c.real32 ? static_cast<double>(static_cast<float>(it->second.invalid_value))
+                                     : it->second.invalid_value;
+      for (size_t i = 0; i < c.values.size(); ++i)
+        if (c.values[i] == marker)
+          throw InputError(c.where, "sample " + std::to_string(i), "a valid sample", "the invalid-value marker (key 111)");
+    }
   } else if (src.Has("csv")) {
     const std::string cpath = ResolvePath(file, src.String("csv"));
     const std::string col = src.String("column");
@@ -337,6 +345,10 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     } catch (const RawDataError& e) {
       throw wrap(e, raw.rotec_pulses.where);
     }
+    if (map.angle.empty() || map.angle.back() - map.angle.front() < 4 * M_PI)
+      throw wrap(RawDataError("rotec pulses", static_cast<long long>(raw.rotec_pulses.values.size()),
+                              "record shorter than one whole cycle"),
+                 raw.rotec_pulses.where);
     const int cyl = raw.has_pressure ? r.Child("pressure").Integer("cylinder") : 0;
     if (raw.has_pressure) {
       if (cyl < 1 || cyl > static_cast<int>(engine.cylinders.size()))

@@ -116,7 +116,12 @@ AngleMap MapFromS6(const std::vector<long long>& ticks, int bores, double clock)
     m.angle.push_back(pitch * static_cast<double>(i + 1));
     m.resolution.push_back(1.0 / clock);
   }
-  CheckStamps(m.t, "s6");
+  try {
+    CheckStamps(m.t, "s6");
+  } catch (const RawDataError& e) {
+    // Stamp i is the sum of ticks 0..i−1: name the tick.
+    throw RawDataError("s6", e.index > 0 ? e.index - 1 : 0, e.detail);
+  }
   return m;
 }
 
@@ -231,6 +236,7 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
   AnglePressure P;
   // Angle of each sample: linear between the marks that wedge it (eqs. 3.5–3.7).
   std::vector<double> own, pr;
+  std::vector<long long> src;  // the file's sample index of each mapped sample
   for (size_t j = 0; j < time.size(); ++j) {
     if (!std::isfinite(time[j]) || !std::isfinite(u[j]))
       throw RawDataError("pressure", static_cast<long long>(j), "sample is not finite");
@@ -242,13 +248,15 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
     const double a = (time[j] - m.t[k - 1]) / (m.t[k] - m.t[k - 1]);
     own.push_back((1 - a) * m.True(k - 1) + a * m.True(k) - phase);
     pr.push_back(u[j] / gain);
+    src.push_back(static_cast<long long>(j));
   }
   if (own.size() < 10) throw RawDataError("pressure", 0, "no pressure samples inside the speed record");
   // Whole own cycles: [4πc, 4π(c+1)).
   const long long c0 = static_cast<long long>(std::ceil(own.front() / kCycle));
   const long long c1 = static_cast<long long>(std::floor(own.back() / kCycle));
   const int K = static_cast<int>(c1 - c0);
-  if (K < 1) throw RawDataError("pressure", static_cast<long long>(own.size()), "record shorter than one whole cycle");
+  if (K < 1) throw RawDataError("pressure", src.back(), "record shorter than one whole cycle");
+  std::vector<long long> cycle_start(K, 0);
   const int ng = static_cast<int>(std::llround(kCycle / step));
   std::vector<std::vector<double>> grid(K, std::vector<double>(ng, 0.0));
   size_t j = 0;
@@ -258,7 +266,8 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
     while (j < own.size() && own[j] < base) ++j;
     const size_t js = j;
     while (j < own.size() && own[j] < base + kCycle) ++j;
-    if (j - js < 4) throw RawDataError("pressure", static_cast<long long>(js), "too few samples in a cycle");
+    if (j - js < 4) throw RawDataError("pressure", src[std::min(js, src.size() - 1)], "too few samples in a cycle");
+    cycle_start[c] = src[std::min(js, src.size() - 1)];
     // Peg: the cycle's lowest pressure is the exhaust pressure.
     double lo = *std::min_element(pr.begin() + js, pr.begin() + j);
     const double off = p_exh - lo;
@@ -278,7 +287,9 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
   for (int c = 0; c < K; ++c) {
     const double mx = *std::max_element(grid[c].begin(), grid[c].end());
     if (!(mx > 3.0 * p_exh))
-      throw RawDataError("pressure", c, "cycle never rises above 3x the exhaust pressure: not a cylinder pressure or wrong gain");
+      throw RawDataError("pressure", cycle_start[c],
+                         "cycle " + std::to_string(c + 1) +
+                             " (from this sample) never rises above 3x the exhaust pressure: not a cylinder pressure or wrong gain");
   }
   P.cycles = K;
   P.angle.resize(ng);
@@ -303,7 +314,14 @@ std::vector<double> EstimateSpacing(const AngleMap& m, const std::vector<double>
   std::vector<double> sum(per_rev, 0.0);
   std::vector<int> cnt(per_rev, 0);
   double cum = 0.0;
-  for (size_t i = 1; i < m.t.size(); ++i) {
+  // Reference each revolution at mark 0: start from the first mark 0 in the map.
+  size_t i0 = 0;
+  while (i0 < m.angle.size()) {
+    const long long k = std::llround(m.angle[i0] / pitch);
+    if (((k % per_rev) + per_rev) % per_rev == 0) break;
+    ++i0;
+  }
+  for (size_t i = i0 + 1; i < m.t.size(); ++i) {
     const double inc_true = wtrue[i - 1] * (m.t[i] - m.t[i - 1]);
     cum += inc_true - (m.angle[i] - m.angle[i - 1]);
     const long long k = std::llround(m.angle[i] / pitch);

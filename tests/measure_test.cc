@@ -112,11 +112,12 @@ TEST(SpeedUncertainty, ReproducesThesisFigures) {
 // The bound is what a floored counter actually does: over many start phases the measured
 // Δθ/Δt at a fixed true speed never spreads by more than the bound, and (since a floored
 // difference takes one of two neighbouring tick counts n, n+1) it spreads by about
-// Δθ/(n T_s) − Δθ/((n+1) T_s) ≈ T_s ω²/Δθ, half the bound: > 0.45 of it.
+// Δθ/(n T_s) − Δθ/((n+1) T_s) ≈ T_s ω²/Δθ, half the bound: > 0.45 of it — unless Δt/T_s is
+// an integer (1000 rpm with 6° at 5 MHz is exactly 5000 ticks: no spread at all).
 TEST(SpeedUncertainty, BoundsFlooredCounterSpread) {
   std::mt19937_64 g(7);
   std::uniform_real_distribution<double> u(0.0, 1.0);
-  for (double rpm : {1000.0, 1500.0, 1900.0}) {
+  for (double rpm : {1013.7, 1500.0, 1897.3}) {
     const double w = rpm * kRpm, dth = 6 * kDeg, f = 5e6, dt = dth / w;
     double lo = 1e300, hi = -1e300;
     for (int k = 0; k < 20000; ++k) {
@@ -244,33 +245,40 @@ TEST(Instruments, RotecScalersAgreeAtConstantSpeed) {
 // The ideal scaler has only the clock's floor (≤ 1 ns).
 TEST(Instruments, RotecExtrapolationErrorFirstOrderInAcceleration) {
   const double w0 = 1500 * kRpm, tau = 2 * M_PI / 720;
-  double worst_rel = 0, max_err = 0;
-  for (double alpha : {3000.0, 6000.0}) {
-    const MotionRecord rec = ConstantAcceleration(w0, alpha, 2 * M_PI + 3 * kDeg);
-    RotecSetup s;
-    s.scaler = Scaler::kExtrapolate;
-    const RotecRecord ex = RecordRotec(rec, 0, s);
-    s.scaler = Scaler::kIdeal;
-    const RotecRecord id = RecordRotec(rec, 0, s);
-    for (size_t j = 0; j < id.pulse_times.size(); ++j) {
-      const long long m = ex.first_pulse + static_cast<long long>(j);
-      const double am = m * ex.pulse_pitch;
-      const double t_true = AccelTime(w0, alpha, am);
-      const long long k = static_cast<long long>(std::floor(am / tau + 1e-12));
-      const double delta = am - k * tau;
-      const double wk = AccelSpeed(w0, alpha, k * tau);
-      const double pred = alpha * delta * (tau + delta) / (2 * wk * wk * wk);
-      const double err = ex.pulse_times[j] - t_true;
-      ASSERT_NEAR(err, pred, 1e-9 + 0.01 * pred) << "alpha " << alpha << " pulse " << j;
-      ASSERT_LE(id.pulse_times[j], t_true + 1e-15);
-      ASSERT_GT(id.pulse_times[j], t_true - 1e-9 - 1e-15);
-      if (pred > 20e-9) worst_rel = std::max(worst_rel, std::abs(err - pred) / pred);
-      max_err = std::max(max_err, err);
+  for (double clock : {1e9, 1e15}) {  // the Rotec clock, and a virtually exact one (1 fs)
+    double worst_rel = 0, max_err = 0;
+    for (double alpha : {3000.0, 6000.0}) {
+      const MotionRecord rec = ConstantAcceleration(w0, alpha, 2 * M_PI + 3 * kDeg);
+      RotecSetup s;
+      s.clock = clock;
+      s.scaler = Scaler::kExtrapolate;
+      const RotecRecord ex = RecordRotec(rec, 0, s);
+      s.scaler = Scaler::kIdeal;
+      const RotecRecord id = RecordRotec(rec, 0, s);
+      const double tick = 1.0 / clock;
+      for (size_t j = 0; j < id.pulse_times.size(); ++j) {
+        const long long m = ex.first_pulse + static_cast<long long>(j);
+        const double am = m * ex.pulse_pitch;
+        const double t_true = AccelTime(w0, alpha, am);
+        const long long k = static_cast<long long>(std::floor(am / tau + 1e-12));
+        const double delta = am - k * tau;
+        const double wk = AccelSpeed(w0, alpha, k * tau);
+        const double pred = alpha * delta * (tau + delta) / (2 * wk * wk * wk);
+        const double err = ex.pulse_times[j] - t_true;
+        ASSERT_NEAR(err, pred, tick + 1e-15 + 0.01 * pred) << "alpha " << alpha << " pulse " << j;
+        ASSERT_LE(id.pulse_times[j], t_true + 1e-15);
+        ASSERT_GT(id.pulse_times[j], t_true - tick - 1e-15);
+        if (pred > 20e-9) worst_rel = std::max(worst_rel, std::abs(err - pred) / pred);
+        max_err = std::max(max_err, err);
+      }
+    }
+    std::printf("[rotec scaler] clock %.0e Hz: max extrapolation error %.1f ns (alpha = 6000 rad/s^2); worst "
+                "relative deviation from the first-order form %.2g\n", clock, max_err * 1e9, worst_rel);
+    EXPECT_GT(max_err, 50e-9);  // the effect is far above the 1 ns clock: a real check
+    if (clock > 1e12) {
+      EXPECT_LT(worst_rel, 5e-3);  // second order alone: ≈ ατ/ω² ≈ 2e-3
     }
   }
-  std::printf("[rotec scaler] max extrapolation error %.1f ns at alpha = 6000 rad/s^2; "
-              "worst relative deviation from the first-order form %.2g\n", max_err * 1e9, worst_rel);
-  EXPECT_GT(max_err, 50e-9);  // the effect is far above the 1 ns clock: a real check
 }
 
 // =====================================================================================
@@ -499,17 +507,25 @@ TEST(Spacing, CompensationKeepsThirdOrder) {
     worst = std::max(worst, std::abs(s_cor[i] - truth[i]));
   }
   EXPECT_LT(worst, tol);
-  const double a_true = ComputeOrders(truth, K, 6).orders[5].amplitude;  // orders 0.5, 1, …: [5] = 3
-  ASSERT_EQ(ComputeOrders(truth, K, 6).orders[5].order, 3.0);
-  const double a_raw = ComputeOrders(s_raw, K, 6).orders[5].amplitude;
-  const double a_cor = ComputeOrders(s_cor, K, 6).orders[5].amplitude;
+  const OrderComponent o_true = ComputeOrders(truth, K, 6).orders[5];  // orders 0.5, 1, …: [5] = 3
+  ASSERT_EQ(o_true.order, 3.0);
+  const OrderComponent o_raw = ComputeOrders(s_raw, K, 6).orders[5];
+  const OrderComponent o_cor = ComputeOrders(s_cor, K, 6).orders[5];
+  const double a_true = o_true.amplitude, a_raw = o_raw.amplitude, a_cor = o_cor.amplitude;
   const double x = 3 * p / 2, analytic = mo.wbar * mo.eps * std::sin(x) / x;
-  std::printf("[spacing] 3rd order: truth %.6f rad/s (analytic %.6f), uncorrected %.6f (%.3g rel), "
-              "corrected %.6f (%.3g rel); interval speeds within %.2e rad/s (tol %.2e)\n", a_true, analytic,
-              a_raw, a_raw / a_true - 1, a_cor, a_cor / a_true - 1, worst, tol);
+  const double v_raw = std::abs(o_raw.coefficient - o_true.coefficient) / a_true;
+  const double v_cor = std::abs(o_cor.coefficient - o_true.coefficient) / a_true;
+  std::printf("[spacing] 3rd order: truth %.6f rad/s (analytic %.6f); uncorrected %.6f (amplitude %.3g rel, "
+              "complex %.3g rel); corrected %.6f (amplitude %.3g rel, complex %.3g rel); interval speeds within "
+              "%.2e rad/s (tol %.2e)\n", a_true, analytic, a_raw, a_raw / a_true - 1, v_raw, a_cor,
+              a_cor / a_true - 1, v_cor, worst, tol);
   EXPECT_NEAR(a_true / analytic, 1.0, 1e-3);
   EXPECT_NEAR(a_cor / a_true, 1.0, 1e-3);
-  EXPECT_GT(std::abs(a_raw / a_true - 1), 5e-3);  // the compensation was needed
+  EXPECT_LT(v_cor, 1e-3);  // amplitude and phase
+  // The compensation was needed: the wheel's 3rd harmonic moves the uncorrected 3rd
+  // order by ω̄·2 sin(3p/2)·A₃/p ≈ 1.6 % of ω̄ε (as a vector; its amplitude alone may move
+  // less, depending on the relative phase).
+  EXPECT_GT(v_raw, 5e-3);
 }
 
 // EstimateSpacing references each revolution at mark 0, but a map that starts elsewhere
@@ -517,7 +533,7 @@ TEST(Spacing, CompensationKeepsThirdOrder) {
 // has its first partial revolution referenced to its first mark instead: those marks'
 // estimates are biased by (e_0 − e_first)/R. Documents the bug reported to the lead; the
 // expectation below holds once EstimateSpacing skips marks before the first mark 0.
-TEST(Spacing, DISABLED_EstimateFromMapNotStartingAtMarkZero) {
+TEST(Spacing, EstimateFromMapNotStartingAtMarkZero) {
   const std::vector<double> e = spacing::WheelError();
   const ThirdOrder mo{1000 * kRpm, 0.0, 0.0};
   ToothWheel w{60, 0.0, e};
@@ -596,17 +612,29 @@ TEST(CycleAverage, NoiseFreeGetsFloor) {
 }
 
 // The floor on a real quantised record: constant speed, stamps floored to a 5 MHz clock.
-// The error of the cycle mean is then the quantisation alone; its rms over the samples
-// must not exceed the floor (the floor is meant as an upper estimate). Derivation: a
-// difference of two floored stamps errs by a triangular (−T_s, T_s) variable, std T_s/√6,
-// so the speed's std is ω²T_s/(Δθ√6); SpeedFromMap's resolution is ≈ 2T_sω²/Δθ (the
-// eq.-3.2 width with each stamp ± T_s) and the floor divides by √(3K): floor/actual = 2√2.
+// Each cycle is recorded from its own random clock phase (in a real record the
+// cycle-to-cycle variation shifts the phase by many ticks; a single constant-speed record
+// would not, and its errors would be correlated from cycle to cycle). The error of the
+// cycle mean is then the quantisation alone; its rms over the samples must not exceed the
+// floor (the floor is meant as an upper estimate). Derivation: with Δt·f = n + a (a the
+// fractional part) a floored difference is n or n + 1, its error Bernoulli(a) − a with
+// variance a(1−a) ticks², so the speed's std is ω²T_s√(a(1−a))/Δθ, divided by √K for the
+// mean. SpeedFromMap's resolution is ≈ 2T_sω²/Δθ (the eq.-3.2 width with each stamp ± T_s)
+// and the floor divides it by √(3K): floor/actual = 2/√(3a(1−a)) ≥ 2.31 (a = ½).
 TEST(CycleAverage, FloorCoversQuantisation) {
-  const double w = 1487.3 * kRpm, f = 5e6;
-  const int K = 20;
-  const MotionRecord rec = ConstantSpeed(w, K * 4 * M_PI + 7 * kDeg, 0.00321);
-  const std::vector<int64_t> ticks = RecordS6(rec, 0, S6Setup{});
-  const AngleMap map = MapFromS6(std::vector<long long>(ticks.begin(), ticks.end()), 60, f);
+  const double w = 1487.3 * kRpm, f = 5e6, dth = 6 * kDeg;
+  const int K = 400;
+  std::mt19937_64 g(3);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<long long> ticks;
+  for (int k = 0; k < K; ++k) {
+    const MotionRecord rec = ConstantSpeed(w, 4 * M_PI + 1 * kDeg, 0.01 + u(g) / f);
+    const std::vector<int64_t> t = RecordS6(rec, 0, S6Setup{});
+    ASSERT_EQ(t.size(), 120u);
+    ticks.insert(ticks.end(), t.begin(), t.end());
+  }
+  ticks.push_back(ticks.front());  // close the last cycle (AverageCycles needs K·120 intervals)
+  const AngleMap map = MapFromS6(ticks, 60, f);
   const CycleAverage A = AverageCycles(SpeedFromMap(map), 120);
   ASSERT_EQ(A.cycles, K);
   double se = 0, sf = 0;
@@ -615,12 +643,16 @@ TEST(CycleAverage, FloorCoversQuantisation) {
     sf += A.floor[j] * A.floor[j] / 120;
   }
   const double actual = std::sqrt(se), floor = std::sqrt(sf);
-  const double predicted = w * w / (f * 6 * kDeg * std::sqrt(6.0 * K));
+  const double n = dth / w * f, a = n - std::floor(n);
+  const double predicted = w * w / (f * dth) * std::sqrt(a * (1 - a) / K);
   std::printf("[cycle average] quantisation error of the cycle mean: rms %.3e rad/s (predicted %.3e); "
-              "floor %.3e rad/s (ratio %.2f, derived 2*sqrt(2) = 2.83)\n", actual, predicted, floor, floor / actual);
+              "floor %.3e rad/s (floor/actual %.2f, derived %.2f)\n", actual, predicted, floor, floor / actual,
+              2 / std::sqrt(3 * a * (1 - a)));
   EXPECT_LE(actual, floor);
-  EXPECT_NEAR(floor / predicted, 2 * std::sqrt(2.0), 0.02);
-  EXPECT_NEAR(actual / predicted, 1.0, 0.25);  // 120 samples: relative scatter of an rms ≈ 1/√240 ≈ 6.5 %
+  EXPECT_NEAR(floor / predicted, 2 / std::sqrt(3 * a * (1 - a)), 0.02);
+  // All 120 samples of a cycle follow from that cycle's one clock phase, so the rms over
+  // samples scatters like an rms over K independent draws: ≈ 1/√(2K) = 3.5 %; 5σ ≈ 0.18.
+  EXPECT_NEAR(actual / predicted, 1.0, 0.18);
 }
 
 // AR(1) deviations d_j = φ d_{j−1} + √(1−φ²) η_j within each cycle (stationary start),
