@@ -44,6 +44,9 @@ int RunSimulate(int argc, char** argv) {
   OperatingInputs in{&L.op.pressure, r.load_torque, r.friction_scale};
   const TraceSignals s = ComputeSignals(m, L.engine.params, in, r.trace);
   const auto j = SimulationJson(L.engine, L.op, r, s);
+  // Everything that can be refused is built before anything is written.
+  const std::string exported =
+      a.Has("export-model") ? ExportModel(L.engine, L.op, r, L.solver).dump() + "\n" : std::string();
   if (a.Has("out")) {
     const std::string pj = a.Get("out") + ".json", pc = a.Get("out") + ".csv";
     const std::string csv = SimulationCsv(L.engine, r, s);
@@ -55,8 +58,7 @@ int RunSimulate(int argc, char** argv) {
       throw;
     }
   }
-  if (a.Has("export-model"))
-    WriteFileAtomic(a.Get("export-model"), ExportModel(L.engine, L.op, r, L.solver).dump() + "\n");
+  if (a.Has("export-model")) WriteFileAtomic(a.Get("export-model"), exported);
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
     return kOk;

@@ -1,5 +1,7 @@
 #include "io/output.h"
 
+#include "io/errors.h"
+
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -163,6 +165,18 @@ nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, co
                            const SolverOptions& opt) {
   const EngineModel& m = cfg.model;
   const auto& p = cfg.params;
+  // The peer implements the simple model's equations (with gear frames); refuse rather
+  // than export a model whose extensions it would silently drop.
+  std::string ext;
+  for (const Element& e : m.elements)
+    if (e.law != ElementLaw::kLinear) ext = "the nonlinear law of element '" + e.name + "'";
+  if (!m.aux_torques.empty()) ext = "auxiliary or turbo-compound torques";
+  if (m.conrod.inertia_excess >= 0) ext = "the dynamically equivalent rod";
+  if (m.sensor_offset >= 0) ext = "the sensor angle offset";
+  if (m.friction.coulomb >= 0 || m.friction.piston_force >= 0) ext = "non-viscous friction";
+  if (!ext.empty())
+    throw InputError(cfg.file, "extensions", "a model the SciPy peer can reproduce (simple model, gear stages)",
+                     ext + ", which --export-model does not export");
   nlohmann::json j;
   j["note"] = "Resolved model for the SciPy peer: SI units, angles in rad; state layout as model/engine.h";
   nlohmann::json masses = nlohmann::json::array();
@@ -207,6 +221,10 @@ nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, co
   }
   j["y0"] = std::vector<double>(r.y0.data(), r.y0.data() + r.y0.size());
   j["rtol"] = opt.rtol;
+  j["atol_angle"] = opt.atol_angle;
+  j["atol_speed"] = opt.atol_speed;
+  j["atol_time"] = opt.atol_time;
+  j["max_step"] = opt.max_step;
   j["output_step"] = opt.output_step;
   j["reference_theta"] = r.trace.theta;
   std::vector<double> sp(r.trace.theta.size());

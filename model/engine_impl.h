@@ -111,7 +111,8 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
       tau[i] -= P.w_fric[i] * (P.coulomb * tanh(omega[i]) + P.quadratic * omega[i] * abs(omega[i]));
   }
   tau[m.load_mass] -= P.load;
-  // Elements: Δ = θ_from − g θ_to; −T on from, +g T on to.
+  // Elements: Δ = a θ_from − b θ_to with (a, b) = (1, g) in from's frame or (1/g, 1) in
+  // to's frame; T = law(Δ, Δ̇) acts −a T on from and +b T on to.
   const int ne = static_cast<int>(m.elements.size());
   for (int e = 0; e < ne; ++e) {
     const Element& el = m.elements[e];
