@@ -67,7 +67,7 @@ void SetDefault(ParameterRegistry* reg, int idx, double v, const JsonNode& node,
 
 // Element law: an object, or a string naming a preset file (relative to the config).
 void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::string& base, Element* el,
-                     ParameterRegistry* reg) {
+                     ParameterRegistry* reg, EngineModel* model) {
   nlohmann::json preset;
   std::string lfile = file;
   const nlohmann::json* lj = &ej.json()["law"];
@@ -79,9 +79,32 @@ void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::str
     lpath = "";
   }
   JsonNode law(*lj, lfile, lpath);
-  law.ExpectObject({"type", "k1", "c1", "k2", "c2", "eps_angle", "eps_speed", "note"});
   const std::string type = law.String("type");
-  if (type != "nonlinear_damper") law.Fail("type", "\"nonlinear_damper\"", "\"" + type + "\"");
+  if (type == "staged") {
+    law.ExpectObject({"type", "deflection_deg", "torque", "linearise_at_torque", "note"});
+    JsonNode xs = law.Child("deflection_deg"), ys = law.Child("torque");
+    if (xs.ArraySize() != ys.ArraySize() || xs.ArraySize() < 2)
+      law.Fail("torque", "as many torques as deflections (at least 2 knots)", std::to_string(ys.ArraySize()));
+    std::vector<double> x, y;
+    for (size_t i = 0; i < xs.ArraySize(); ++i) {
+      if (!xs.json()[i].is_number()) xs.Fail("[" + std::to_string(i) + "]", "a number", Describe(xs.json()[i]));
+      if (!ys.json()[i].is_number()) ys.Fail("[" + std::to_string(i) + "]", "a number", Describe(ys.json()[i]));
+      x.push_back(xs.json()[i].get<double>() * kDeg);
+      y.push_back(ys.json()[i].get<double>());
+      if (i > 0 && !(x[i] > x[i - 1])) xs.Fail("[" + std::to_string(i) + "]", "increasing deflections", std::to_string(x[i] / kDeg));
+      if (i > 0 && !(y[i] >= y[i - 1])) ys.Fail("[" + std::to_string(i) + "]", "non-decreasing torques (a monotone curve)", std::to_string(y[i]));
+    }
+    StageCurve c;
+    c.Build(x, y, law.Number("linearise_at_torque", 0.0));
+    el->law = ElementLaw::kStaged;
+    el->curve = static_cast<int>(model->curves.size());
+    model->curves.push_back(c);
+    el->curve_gain = reg->Add(LinearParam(base + ".curve_gain", "-", 0.0, -0.9, 10.0, 0.01,
+                                          "relative change of the stage curve of " + el->name));
+    return;
+  }
+  law.ExpectObject({"type", "k1", "c1", "k2", "c2", "eps_angle", "eps_speed", "note"});
+  if (type != "nonlinear_damper") law.Fail("type", "\"nonlinear_damper\" or \"staged\"", "\"" + type + "\"");
   el->law = ElementLaw::kNonlinearDamper;
   // A preset may set k1 and c1 (the linear part); they replace the element's values.
   if (law.Has("k1")) {
@@ -269,7 +292,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
                         m.masses[el.from].name + "' (inertia reflected as J/g^2, g = " +
                         std::to_string(el.ratio) + "); the difference falls as 1/k";
     }
-    if (ej.Has("law")) ParseElementLaw(ej, file, base, &el, &reg);
+    if (ej.Has("law")) ParseElementLaw(ej, file, base, &el, &reg, &m);
     m.elements.push_back(el);
   }
 

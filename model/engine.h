@@ -47,7 +47,22 @@ struct Mass {
 // for |Δ̇| ≫ ε_v the c2 term is c2·sgn(Δ̇)Δ̇². Its tangent stiffness at Δ = 0 is
 // k1 + k2/√ε, which is what modal analysis and the chord matrix use; the c2 term
 // has zero slope at Δ̇ = 0, so they use c1. Null: k2 = c2 = 0 (the linear element).
-enum class ElementLaw { kLinear, kNonlinearDamper };
+// kStaged (a clutch damper's stiffness stages): T = (1 + g)·F(Δ) + kΔ + cΔ̇, F a monotone
+// C¹ cubic Hermite through the curve's knots (Δ_j, T_j), continued linearly beyond the
+// end knots; g the curve gain (null 0), k an optional parallel linear spring. Modal
+// analysis and the chord matrix use (1 + g)·F'(Δ_lin) + k, Δ_lin where F = T_lin (the
+// operating torque the curve is linearised at, e.g. full load).
+enum class ElementLaw { kLinear, kNonlinearDamper, kStaged };
+
+// A monotone torque–deflection curve (Fritsch–Carlson slopes; linear beyond the ends).
+struct StageCurve {
+  std::vector<double> x, y, d;   // knots [rad], [N m], slopes [N m/rad]
+  double linearise_at = 0.0;     // deflection Δ_lin [rad] of the stated linearisation torque
+  void Build(std::vector<double> x, std::vector<double> y, double linearise_torque);
+  void Eval(double delta, double* value, double* slope) const;
+  double Integral(double delta) const;   // ∫_0^Δ F [J]
+  double SlopeAtLinearisation() const;
+};
 
 struct Element {
   std::string name;
@@ -65,6 +80,8 @@ struct Element {
   int c2 = -1;                // [N m s² rad^-2], null 0 (kNonlinearDamper)
   double eps_angle = 1e-2;    // ε [rad] regularisation of the √ term
   double eps_speed = 1e-1;    // ε_v [rad/s] regularisation of the Δ̇² term
+  int curve = -1;             // index into EngineModel::curves (kStaged)
+  int curve_gain = -1;        // registry index of g [-], null 0 (kStaged)
 };
 
 // An auxiliary torque on a mass at one order n of the crank angle (camshaft,
@@ -141,6 +158,7 @@ class EngineModel {
   ConrodParams conrod;
   FrictionParams friction;
   std::vector<AuxTorque> aux_torques;
+  std::vector<StageCurve> curves;   // staged element laws
   // Angle between the speed sensor's zero and firing TDC of cylinder 1 [rad], null 0:
   // the model's angles are the sensor's; cylinder and auxiliary forcing see
   // θ − offset (the phase shifts the thesis saw in 4.4.2 and 4.5.2).
@@ -185,6 +203,7 @@ template <typename T>
 struct Resolved {
   std::vector<T> J, c_abs, k, c;           // per mass / per element
   std::vector<T> k2, c2;                   // per element (nonlinear law; 0 otherwise)
+  std::vector<T> curve_gain;               // per element (staged law; 0 otherwise)
   std::vector<T> w_fric;                   // friction distribution weights (Σ = 1)
   T r, l, area, m_a, m_b;                  // geometry
   T p_scale, p_offset, p_shift;            // pressure
@@ -237,9 +256,10 @@ std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<doub
 
 // Element torque for the element's law, and its potential energy.
 template <typename T>
-T ElementTorque(const Element& el, const T& k, const T& c, const T& k2, const T& c2, const T& d,
-                const T& dd);
-double ElementPotential(const Element& el, double k, double k2, double d);
+T ElementTorque(const EngineModel& m, const Element& el, const T& k, const T& c, const T& k2,
+                const T& c2, const T& gain, const T& d, const T& dd);
+double ElementPotential(const EngineModel& m, const Element& el, double k, double k2, double gain,
+                        double d);
 
 // Counts right-hand-side evaluations (double, per thread) for benchmarks.
 long long& RhsEvaluationCounter();

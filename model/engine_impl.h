@@ -12,15 +12,31 @@ T ParamOr(const T* p, int idx, double fallback) {
 }
 }  // namespace detail
 
+namespace detail {
+inline double CurveValue(const StageCurve& c, double d) {
+  double v, s;
+  c.Eval(d, &v, &s);
+  return v;
+}
+template <int N>
+ceres::Jet<double, N> CurveValue(const StageCurve& c, const ceres::Jet<double, N>& d) {
+  double v, s;
+  c.Eval(d.a, &v, &s);
+  return ceres::Jet<double, N>(v, s * d.v);
+}
+}  // namespace detail
+
 template <typename T>
-T ElementTorque(const Element& el, const T& k, const T& c, const T& k2, const T& c2, const T& d,
-                const T& dd) {
+T ElementTorque(const EngineModel& m, const Element& el, const T& k, const T& c, const T& k2,
+                const T& c2, const T& gain, const T& d, const T& dd) {
   using std::pow;
   using std::sqrt;
   T t = k * d + c * dd;
   if (el.law == ElementLaw::kNonlinearDamper) {
     const T e2(el.eps_angle * el.eps_angle), v2(el.eps_speed * el.eps_speed);
     t += k2 * d / sqrt(sqrt(d * d + e2)) + c2 * dd * sqrt(dd * dd + v2);
+  } else if (el.law == ElementLaw::kStaged) {
+    t += (T(1.0) + gain) * detail::CurveValue(m.curves[el.curve], d);
   }
   return t;
 }
@@ -46,11 +62,13 @@ Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in)
   P.c.resize(ne);
   P.k2.resize(ne);
   P.c2.resize(ne);
+  P.curve_gain.resize(ne);
   for (int e = 0; e < ne; ++e) {
     P.k[e] = p[m.elements[e].stiffness];
     P.c[e] = p[m.elements[e].damping];
     P.k2[e] = ParamOr(p, m.elements[e].k2, 0.0);
     P.c2[e] = ParamOr(p, m.elements[e].c2, 0.0);
+    P.curve_gain[e] = ParamOr(p, m.elements[e].curve_gain, 0.0);
   }
   const int nc = static_cast<int>(m.cylinders.size());
   if (nc > 0) {
@@ -121,7 +139,7 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
     const double b = el.frame_to ? 1.0 : el.ratio;
     const T d = T(a) * theta[el.from] - T(b) * theta[el.to];
     const T dd = T(a) * omega[el.from] - T(b) * omega[el.to];
-    const T te = ElementTorque(el, P.k[e], P.c[e], P.k2[e], P.c2[e], d, dd);
+    const T te = ElementTorque(m, el, P.k[e], P.c[e], P.k2[e], P.c2[e], P.curve_gain[e], d, dd);
     tau[el.from] -= T(a) * te;
     tau[el.to] += T(b) * te;
     if (element_torque) element_torque[e] = te;

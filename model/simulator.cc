@@ -247,7 +247,8 @@ std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vecto
       const Eigen::VectorXd y = states.row(k).transpose();
       Unpack(m, grid[k], y.data(), th.data(), om.data());
       J1 d(a * th[el.from] - b * th[el.to], 0), dd(a * om[el.from] - b * om[el.to], 1);
-      const J1 t = ElementTorque(el, J1(P.k[e]), J1(P.c[e]), J1(P.k2[e]), J1(P.c2[e]), d, dd);
+      const J1 t = ElementTorque(m, el, J1(P.k[e]), J1(P.c[e]), J1(P.k2[e]), J1(P.c2[e]),
+                                 J1(P.curve_gain[e]), d, dd);
       ks += t.v[0];
       cs += t.v[1];
     }
@@ -271,6 +272,9 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
     double k = p[e.stiffness], c = p[e.damping];
     // Nonlinear damper law: tangent stiffness at Δ = 0 (k1 + k2/√ε); c2 term has zero slope.
     if (e.law == ElementLaw::kNonlinearDamper && e.k2 >= 0) k += p[e.k2] / std::sqrt(e.eps_angle);
+    // Staged law: the curve's slope at its stated linearisation torque.
+    if (e.law == ElementLaw::kStaged)
+      k += (1.0 + (e.curve_gain >= 0 ? p[e.curve_gain] : 0.0)) * m.curves[e.curve].SlopeAtLinearisation();
     if (eff) {
       const size_t ei = &e - m.elements.data();
       k = (*eff)[ei].stiffness;
