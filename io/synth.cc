@@ -32,7 +32,6 @@ std::vector<double> DrawSpacing(int marks, double rms, std::uint64_t seed) {
   return e;
 }
 
-std::string Bar(double pa) { return std::to_string(pa / 1e5); }
 }  // namespace
 
 SynthConfig LoadSynthConfig(const std::string& path) {
@@ -338,7 +337,6 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
                                     {"truth", "truth/" + base + ".json"},
                                     {"speed_rpm", sp.speed_rpm}, {"load_fraction", sp.load_fraction},
                                     {"motored", sp.motored}});
-      (void)Bar;
     }
     if (!cfg.write_raw) fs::remove_all(stage / "raw");
     WriteFileAtomic((stage / "campaign.json").string(), campaign.dump(1) + "\n");

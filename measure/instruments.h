@@ -108,7 +108,7 @@ std::vector<double> RecordIndiscope(const MotionRecord& rec, int disc_body, cons
 // drifting slowly: u = k·a·p + k·b + m0 + drift·t + noise, sampled at `rate` with its
 // own time stamps, quantised by an ADC of `bits` over ±range.
 struct PressureChainSetup {
-  double gain = 1e-6 / 1e5 * 1e5;  // k·a [V/Pa]: default 1 V per 10 bar = 1e-6 V/Pa
+  double gain = 1e-6;              // k·a [V/Pa]: 1 V per 10 bar
   double offset = 0.5;             // k·b + m0 [V]
   double drift = 0.02;             // [V/s]
   double noise = 0.002;            // [V rms]
