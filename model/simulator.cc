@@ -553,7 +553,21 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     }
     if (has_u) rmax_speed = std::max(rmax_speed, std::abs(res[nz]));
     R.residual_history.push_back(rmax_speed);
-    const bool converged = rmax_speed <= opt.pss_tol_speed && rmax_angle <= opt.pss_tol_angle;
+    // The chord step estimates the distance to the fixed point (the residual alone
+    // understates it by the slow modes' 1/(1 − μ)): converged when both the residual
+    // and the step are within tolerance.
+    if (nonlinear) {
+      std::vector<ElementTangent> eff = OrbitTangents(m, p, in, grid, out);
+      build_chord(&eff);
+    }
+    Eigen::VectorXd du = sx.asDiagonal() * chord.solve(sx.cwiseInverse().asDiagonal() * res);
+    double step_speed = 0.0, step_angle = 0.0;
+    for (int i = 0; i < n; ++i) {
+      if (m.q_index(i) >= 0) step_angle = std::max(step_angle, std::abs(du[m.q_index(i)]));
+      step_speed = std::max(step_speed, std::abs(du[m.omega_index(i)]));
+    }
+    const bool converged = rmax_speed <= opt.pss_tol_speed && rmax_angle <= opt.pss_tol_angle &&
+                           step_speed <= 10.0 * opt.pss_tol_speed && step_angle <= 10.0 * opt.pss_tol_angle;
     if (converged || it + 1 == opt.pss_max_iterations) {
       R.y0 = y0;
       R.trace.theta = grid;
@@ -572,11 +586,6 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       }
       break;
     }
-    if (nonlinear) {
-      std::vector<ElementTangent> eff = OrbitTangents(m, p, in, grid, out);
-      build_chord(&eff);
-    }
-    Eigen::VectorXd du = sx.asDiagonal() * chord.solve(sx.cwiseInverse().asDiagonal() * res);
     z -= du.head(nz);
     if (has_u) u -= du[nz];
     if (op.balance == Balance::kFriction && !(u > 0.0)) {
