@@ -169,6 +169,70 @@ AngleMap DecimateMap(const AngleMap& map, int d, double pitch, double ref) {
   }
   return dm;
 }
+InputError WrapRaw(const RawDataError& e, const std::string& where) {
+  return InputError(where, e.channel + " sample " + std::to_string(e.index), "valid raw data", e.detail);
+}
+
+// S6 tick counts, which must be integers.
+std::vector<long long> S6Ticks(const RawRecord& raw) {
+  std::vector<long long> ticks;
+  for (size_t i = 0; i < raw.s6_ticks.values.size(); ++i) {
+    const double v = raw.s6_ticks.values[i];
+    if (!std::isfinite(v) || v != std::round(v))
+      throw InputError(raw.s6_ticks.where, "sample " + std::to_string(i), "an integer tick count", std::to_string(v));
+    ticks.push_back(static_cast<long long>(v));
+  }
+  return ticks;
+}
+
+// The Rotec angle map of a raw record: pulses placed from the trigger, checked to cover a
+// cycle, phased by the synchronised pressure when there is one, and reduced to the pulses
+// that coincide with teeth when the scaler extrapolates (every `decimate`-th: 1800/720 =
+// 5/2, every 5th pulse is every 2nd tooth, 1°). `phased` says whether pressure set the phase.
+struct RotecMap {
+  AngleMap map;
+  double pitch = 0.0;   // of the kept marks [rad]
+  int per_rev = 0;      // kept marks per revolution
+  int decimate = 1;
+  bool phased = false;
+};
+RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimate) {
+  JsonNode r(raw.meta, raw.file, "");
+  JsonNode s = r.Child("rotec");
+  const double clock = s.Positive("clock_hz");
+  const int ppr = s.Integer("pulses_per_rev", 1800);
+  const double trig = s.Number("trigger_angle_deg", 0.0) * kDeg;
+  const double pitch = 2 * M_PI / ppr;
+  RotecMap R;
+  try {
+    R.map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, pitch, trig, clock,
+                           raw.rotec_pulses.real32, "rotec pulses");
+  } catch (const RawDataError& e) {
+    throw WrapRaw(e, raw.rotec_pulses.where);
+  }
+  if (R.map.angle.empty() || R.map.angle.back() - R.map.angle.front() < 4 * M_PI)
+    throw WrapRaw(RawDataError("rotec pulses", static_cast<long long>(raw.rotec_pulses.values.size()),
+                               "record shorter than one whole cycle"),
+                  raw.rotec_pulses.where);
+  if (raw.has_pressure) {
+    const int cyl = r.Child("pressure").Integer("cylinder");
+    if (cyl < 1 || cyl > static_cast<int>(engine.cylinders.size()))
+      r.Child("pressure").Fail("cylinder", "a cylinder of engine " + engine.name, std::to_string(cyl));
+    try {
+      PhaseFromPressure(&R.map, raw.pressure_time.values, raw.pressure_voltage.values,
+                        engine.cylinders[cyl - 1].phase);
+    } catch (const RawDataError& e) {
+      throw WrapRaw(e, raw.pressure_voltage.where);
+    }
+    R.phased = true;
+  }
+  R.decimate = s.String("scaler", "extrapolate") == "extrapolate" ? decimate : 1;
+  if (R.decimate > 1) R.map = DecimateMap(R.map, R.decimate, pitch, trig);
+  R.pitch = pitch * R.decimate;
+  R.per_rev = ppr / R.decimate;
+  return R;
+}
+
 RawChannel ReadChannel(const JsonNode& src, const std::string& file,
                        std::map<std::string, DatFile>* dat_cache) {
   src.ExpectObject({"dat", "channel", "csv", "column"});
@@ -281,21 +345,12 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
   if (r.Has("provenance")) d.provenance = raw.meta["provenance"];
   d.provenance["imported_from"] = fs::path(raw.file).filename().string();
   const double w = d.speed_rpm / kRpm;
-  auto wrap = [&](const RawDataError& e, const std::string& where) -> InputError {
-    return InputError(where, e.channel + " sample " + std::to_string(e.index), "valid raw data", e.detail);
-  };
   // S6.
   if (raw.has_s6) {
     JsonNode s = r.Child("s6");
     const double clock = s.Positive("clock_hz");
     const int bores = s.Integer("bores", 60);
-    std::vector<long long> ticks;
-    for (size_t i = 0; i < raw.s6_ticks.values.size(); ++i) {
-      const double v = raw.s6_ticks.values[i];
-      if (!std::isfinite(v) || v != std::round(v))
-        throw InputError(raw.s6_ticks.where, "sample " + std::to_string(i), "an integer tick count", std::to_string(v));
-      ticks.push_back(static_cast<long long>(v));
-    }
+    const std::vector<long long> ticks = S6Ticks(raw);
     try {
       AngleMap map = MapFromS6(ticks, bores, clock);
       if (opt.spacing.count("s6")) ApplySpacingCorrection(&map, opt.spacing.at("s6"), 2 * M_PI / bores);
@@ -328,49 +383,20 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
       sg.note = "mean speed over each bore interval, placed at mid-angle (eqs. 3.8-3.10); sigma: std of the cycle mean, floored at the clock resolution; the two intervals beside the virtual bore (TDC) carry the bridging error in their sigma";
       d.speed.push_back(sg);
     } catch (const RawDataError& e) {
-      throw wrap(e, raw.s6_ticks.where);
+      throw WrapRaw(e, raw.s6_ticks.where);
     }
   }
   // Rotec (and the pressure on its time base).
   if (raw.has_rotec) {
     JsonNode s = r.Child("rotec");
-    const double clock = s.Positive("clock_hz");
-    const int ppr = s.Integer("pulses_per_rev", 1800);
-    const double trig = s.Number("trigger_angle_deg", 0.0) * kDeg;
-    const double pitch = 2 * M_PI / ppr;
-    AngleMap map;
-    try {
-      map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, pitch, trig, clock,
-                           raw.rotec_pulses.real32, "rotec pulses");
-    } catch (const RawDataError& e) {
-      throw wrap(e, raw.rotec_pulses.where);
-    }
-    if (map.angle.empty() || map.angle.back() - map.angle.front() < 4 * M_PI)
-      throw wrap(RawDataError("rotec pulses", static_cast<long long>(raw.rotec_pulses.values.size()),
-                              "record shorter than one whole cycle"),
-                 raw.rotec_pulses.where);
-    const int cyl = raw.has_pressure ? r.Child("pressure").Integer("cylinder") : 0;
-    if (raw.has_pressure) {
-      if (cyl < 1 || cyl > static_cast<int>(engine.cylinders.size()))
-        r.Child("pressure").Fail("cylinder", "a cylinder of engine " + engine.name, std::to_string(cyl));
-      try {
-        PhaseFromPressure(&map, raw.pressure_time.values, raw.pressure_voltage.values,
-                          engine.cylinders[cyl - 1].phase);
-      } catch (const RawDataError& e) {
-        throw wrap(e, raw.pressure_voltage.where);
-      }
-    } else {
+    RotecMap rm = RotecMapOf(raw, engine, opt.rotec_decimate);
+    AngleMap& map = rm.map;
+    if (!rm.phased)
       d.provenance["phase_note"] = "no synchronised pressure: the cycle phase assumes the trigger's revolution fires cylinder 1";
-    }
-    // The frequency scaler's in-between pulses are extrapolated (timing error wherever
-    // the disc accelerates); under the scaler assumption only every `decimate`-th pulse
-    // coincides with a tooth (1800/720 = 5/2: every 5th pulse, every 2nd tooth, 1°).
-    // Keep those unless told otherwise.
-    const std::string scaler = s.String("scaler", "extrapolate");
-    int decim = scaler == "extrapolate" ? opt.rotec_decimate : 1;
-    if (decim > 1) map = DecimateMap(map, decim, pitch, trig);
-    const double spitch = pitch * decim;
-    const int sppr = ppr / decim;
+    const int cyl = raw.has_pressure ? r.Child("pressure").Integer("cylinder") : 0;
+    const int decim = rm.decimate;
+    const double spitch = rm.pitch;
+    const int sppr = rm.per_rev;
     if (opt.spacing.count("rotec")) ApplySpacingCorrection(&map, opt.spacing.at("rotec"), spitch);
     try {
       const IntervalSpeed is = SpeedFromMap(map);
@@ -396,7 +422,7 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
                 "";
       d.speed.push_back(sg);
     } catch (const RawDataError& e) {
-      throw wrap(e, raw.rotec_pulses.where);
+      throw WrapRaw(e, raw.rotec_pulses.where);
     }
     if (raw.has_pressure) {
       JsonNode ps = r.Child("pressure");
@@ -416,7 +442,7 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
         sg.peg_offset_mean = ap.peg_offset.empty() ? 0.0 : s / ap.peg_offset.size();
         d.pressure.push_back(sg);
       } catch (const RawDataError& e) {
-        throw wrap(e, raw.pressure_voltage.where);
+        throw WrapRaw(e, raw.pressure_voltage.where);
       }
     }
   } else if (raw.has_pressure) {
@@ -493,24 +519,14 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
     est.rms[inst] = std::sqrt(ss / corr.size());
   };
   {
-    JsonNode s = r.Child("rotec");
-    const int ppr = s.Integer("pulses_per_rev", 1800);
-    AngleMap map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, 2 * M_PI / ppr,
-                                  s.Number("trigger_angle_deg", 0.0) * kDeg, s.Positive("clock_hz"),
-                                  raw.rotec_pulses.real32, "rotec pulses");
-    const int cyl = r.Child("pressure").Integer("cylinder");
-    PhaseFromPressure(&map, raw.pressure_time.values, raw.pressure_voltage.values, m.cylinders[cyl - 1].phase);
     // The same marks the import keeps (ImportOptions::rotec_decimate).
-    const int decim = s.String("scaler", "extrapolate") == "extrapolate" ? ImportOptions().rotec_decimate : 1;
-    if (decim > 1) map = DecimateMap(map, decim, 2 * M_PI / ppr, s.Number("trigger_angle_deg", 0.0) * kDeg);
-    estimate("rotec", map, ppr / decim, s.String("body", "flywheel"));
+    const RotecMap rm = RotecMapOf(raw, m, ImportOptions().rotec_decimate);
+    estimate("rotec", rm.map, rm.per_rev, r.Child("rotec").String("body", "flywheel"));
   }
   if (raw.has_s6) {
     JsonNode s = r.Child("s6");
-    std::vector<long long> ticks;
-    for (double v : raw.s6_ticks.values) ticks.push_back(static_cast<long long>(std::llround(v)));
     const int bores = s.Integer("bores", 60);
-    estimate("s6", MapFromS6(ticks, bores, s.Positive("clock_hz")), bores, s.String("body", "flywheel"));
+    estimate("s6", MapFromS6(S6Ticks(raw), bores, s.Positive("clock_hz")), bores, s.String("body", "flywheel"));
   }
   return est;
 }

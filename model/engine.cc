@@ -119,8 +119,7 @@ double ElementPotential(const EngineModel& m, const Element& el, double k, doubl
 double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta) {
   double e = 0.0;
   for (const Element& el : m.elements) {
-    const double a = el.frame_to ? 1.0 / el.ratio : 1.0, b = el.frame_to ? 1.0 : el.ratio;
-    const double d = a * theta[el.from] - b * theta[el.to];
+    const double d = el.a() * theta[el.from] - el.b() * theta[el.to];
     e += ElementPotential(m, el, p[el.stiffness], el.k2 >= 0 ? p[el.k2] : 0.0,
                           el.curve_gain >= 0 ? p[el.curve_gain] : 0.0, d);
   }

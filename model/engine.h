@@ -82,6 +82,10 @@ struct Element {
   double eps_speed = 1e-1;    // ε_v [rad/s] regularisation of the Δ̇² term
   int curve = -1;             // index into EngineModel::curves (kStaged)
   int curve_gain = -1;        // registry index of g [-], null 0 (kStaged)
+
+  // Δ = a·θ_from − b·θ_to in the element's frame: (a, b) = (1, g) or (1/g, 1).
+  double a() const { return frame_to ? 1.0 / ratio : 1.0; }
+  double b() const { return frame_to ? 1.0 : ratio; }
 };
 
 // An auxiliary torque on a mass at one order n of the crank angle (camshaft,

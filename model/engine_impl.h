@@ -41,6 +41,15 @@ T ElementTorque(const EngineModel& m, const Element& el, const T& k, const T& c,
   return t;
 }
 
+// Gas pressure of cylinder c at its own angle φ (trace tr chosen by the caller):
+// p_g = s·(1 + g_c)·p_ref(φ − δ − δ_c) + o + o_c − p_crankcase.
+template <typename T>
+T GasPressure(const Resolved<T>& P, const PressureSet& ps, const PeriodicHermite& tr, int c,
+              const T& phi) {
+  const T pref = tr(phi - P.p_shift - P.d_c[c]);
+  return P.p_scale * (T(1.0) + P.g_c[c]) * pref + P.p_offset + P.o_c[c] - T(ps.crankcase_pressure);
+}
+
 template <typename T>
 Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in) {
   using detail::ParamOr;
@@ -135,8 +144,7 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
   for (int e = 0; e < ne; ++e) {
     const Element& el = m.elements[e];
     // Deflection in the element's frame; a = ∂Δ/∂θ_from, b = −∂Δ/∂θ_to.
-    const double a = el.frame_to ? 1.0 / el.ratio : 1.0;
-    const double b = el.frame_to ? 1.0 : el.ratio;
+    const double a = el.a(), b = el.b();
     const T d = T(a) * theta[el.from] - T(b) * theta[el.to];
     const T dd = T(a) * omega[el.from] - T(b) * omega[el.to];
     const T te = ElementTorque(m, el, P.k[e], P.c[e], P.k2[e], P.c2[e], P.curve_gain[e], d, dd);
@@ -167,9 +175,7 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
       const T phi = theta[i] - T(cy.phase) - P.sensor_offset;
       const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
       const PeriodicHermite& tr = in.pressure->Trace(c, ScalarPart(theta[i]) / m.rho(i), cy.phase);
-      const T pref = tr(phi - P.p_shift - P.d_c[c]);
-      const T pg = P.p_scale * (T(1.0) + P.g_c[c]) * pref + P.p_offset + P.o_c[c] -
-                   T(in.pressure->crankcase_pressure);
+      const T pg = GasPressure(P, *in.pressure, tr, c, phi);
       const T w2 = omega[i] * omega[i];
       tau[i] += P.area * kin.ds * pg - P.m_a * kin.ds * kin.d2s * w2;
       jd[i] += mbr2 + P.m_a * kin.ds * kin.ds;

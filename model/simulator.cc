@@ -241,7 +241,7 @@ std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vecto
   std::vector<double> th(n), om(n);
   for (size_t e = 0; e < m.elements.size(); ++e) {
     const Element& el = m.elements[e];
-    const double a = el.frame_to ? 1.0 / el.ratio : 1.0, b = el.frame_to ? 1.0 : el.ratio;
+    const double a = el.a(), b = el.b();
     double ks = 0, cs = 0;
     for (int k = 0; k < states.rows(); ++k) {
       const Eigen::VectorXd y = states.row(k).transpose();
@@ -283,7 +283,7 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
     (void)g;
     const int a = e.from, b = e.to;
     // Δ = α θ_a − β θ_b: K block [[α²k, −αβk], [−αβk, β²k]] (from V = ½kΔ²).
-    const double al = e.frame_to ? 1.0 / e.ratio : 1.0, be = e.frame_to ? 1.0 : e.ratio;
+    const double al = e.a(), be = e.b();
     L.K(a, a) += al * al * k; L.K(a, b) -= al * be * k; L.K(b, a) -= al * be * k; L.K(b, b) += be * be * k;
     L.C(a, a) += al * al * c; L.C(a, b) -= al * be * c; L.C(b, a) -= al * be * c; L.C(b, b) += be * be * c;
   }
@@ -607,49 +607,40 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   std::fill(P0.aux_b.begin(), P0.aux_b.end(), 0.0);
   std::fill(P0.c2.begin(), P0.c2.end(), 0.0);
   P0.coulomb = P0.quadratic = P0.piston_force = P0.piston_pressure = 0.0;
-  std::vector<double> tq1(n), tq0(n), jdd(n);
-  auto power = [&](int k, double* pa, double* pr, double* pl, double* pgas, double* pext) {
-    *pa = 0; *pr = 0;
-    for (int i = 0; i < n; ++i) *pa += P.friction_scale * P.c_abs[i] * s.omega(k, i) * s.omega(k, i);
-    for (size_t ei = 0; ei < m.elements.size(); ++ei) {
-      const Element& el = m.elements[ei];
-      const double al = el.frame_to ? 1.0 / el.ratio : 1.0, be = el.frame_to ? 1.0 : el.ratio;
-      const double dd = al * s.omega(k, el.from) - be * s.omega(k, el.to);
-      *pr += P.c[ei] * dd * dd;
-    }
-    *pl = P.load * s.omega(k, m.load_mass);
-    *pgas = 0;
-    for (size_t c = 0; c < m.cylinders.size(); ++c) {
-      const Cylinder& cy = m.cylinders[c];
-      const double phi = s.theta(k, cy.mass) - cy.phase - P.sensor_offset;
-      const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
-      const PeriodicHermite& tr = in.pressure->Trace(c, s.theta(k, cy.mass) / m.rho(cy.mass), cy.phase);
-      const double pg = P.p_scale * (1.0 + P.g_c[c]) * tr(phi - P.p_shift - P.d_c[c]) +
-                        P.p_offset + P.o_c[c] - in.pressure->crankcase_pressure;
-      *pgas += P.area * kin.ds * pg * s.omega(k, cy.mass);
-    }
-    std::vector<double> thv(n), omv(n);
+  // Powers at every grid point (absolute, relative, load, gas, extensions), then the
+  // trapezoidal rule in time.
+  std::vector<double> tq1(n), tq0(n), jdd(n), thv(n), omv(n);
+  Eigen::MatrixXd pw(np, 5);
+  for (int k = 0; k < np; ++k) {
     for (int i = 0; i < n; ++i) {
       thv[i] = s.theta(k, i);
       omv[i] = s.omega(k, i);
     }
+    double pa = 0, pr = 0, pgas = 0, pext = 0;
+    for (int i = 0; i < n; ++i) pa += P.friction_scale * P.c_abs[i] * omv[i] * omv[i];
+    for (size_t ei = 0; ei < m.elements.size(); ++ei) {
+      const Element& el = m.elements[ei];
+      const double dd = el.a() * omv[el.from] - el.b() * omv[el.to];
+      pr += P.c[ei] * dd * dd;
+    }
+    for (size_t c = 0; c < m.cylinders.size(); ++c) {
+      const Cylinder& cy = m.cylinders[c];
+      const double phi = thv[cy.mass] - cy.phase - P.sensor_offset;
+      const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
+      const PeriodicHermite& tr = in.pressure->Trace(c, thv[cy.mass] / m.rho(cy.mass), cy.phase);
+      pgas += P.area * kin.ds * GasPressure(P, *in.pressure, tr, static_cast<int>(c), phi) * omv[cy.mass];
+    }
     Torques(m, P, in, thv.data(), omv.data(), tq1.data(), jdd.data());
     Torques(m, P0, in, thv.data(), omv.data(), tq0.data(), jdd.data());
-    *pext = 0;
-    for (int i = 0; i < n; ++i) *pext += (tq1[i] - tq0[i]) * omv[i];
-  };
-  double ea = 0, er = 0, el = 0, eg = 0, ex = 0;
-  for (int k = 0; k < np; ++k) {
-    const double t0 = s.time[k];
-    const double t1 = (k + 1 < np) ? s.time[k + 1] : R.cycle_time;
-    double a0, r0, l0, g0, x0, a1, r1, l1, g1, x1;
-    power(k, &a0, &r0, &l0, &g0, &x0);
-    power((k + 1) % np, &a1, &r1, &l1, &g1, &x1);
-    const double dt = t1 - t0;
-    ea += 0.5 * (a0 + a1) * dt; er += 0.5 * (r0 + r1) * dt;
-    el += 0.5 * (l0 + l1) * dt; eg += 0.5 * (g0 + g1) * dt;
-    ex += 0.5 * (x0 + x1) * dt;
+    for (int i = 0; i < n; ++i) pext += (tq1[i] - tq0[i]) * omv[i];
+    pw.row(k) << pa, pr, P.load * omv[m.load_mass], pgas, pext;
   }
+  Eigen::Vector<double, 5> work = Eigen::Vector<double, 5>::Zero();
+  for (int k = 0; k < np; ++k) {
+    const double t1 = (k + 1 < np) ? s.time[k + 1] : R.cycle_time;
+    work += 0.5 * (pw.row(k) + pw.row((k + 1) % np)).transpose() * (t1 - s.time[k]);
+  }
+  const double ea = work[0], er = work[1], el = work[2], eg = work[3], ex = work[4];
   R.extension_work = ex;
   // Output grid: every sub-th point of the fine grid.
   if (sub > 1) {
