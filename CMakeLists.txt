@@ -21,6 +21,7 @@ add_library(flywheel_model
   model/pressure.cc
   model/engine.cc
   model/simulator.cc
+  model/sensitivity.cc
   model/modal.cc
   model/orders.cc
   model/combustion.cc

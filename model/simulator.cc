@@ -1,5 +1,6 @@
 #include "model/simulator.h"
 
+#include <algorithm>
 #include <cmath>
 #include <complex>
 #include <cstring>
@@ -413,7 +414,7 @@ TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
 // ---------------------------------------------------------------------------
 PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
                              const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator) {
+                             CycleIntegrator* integrator, const std::vector<double>* extra_angles) {
   PeriodicResult R;
   std::unique_ptr<CycleIntegrator> own;
   if (!integrator) {
@@ -527,15 +528,40 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   // Internal grid no coarser than 0.25° (energy bookkeeping), subsampled for output.
   const int sub = std::max(1, static_cast<int>(std::ceil(opt.output_step / (0.25 * M_PI / 180.0) - 1e-9)));
   const std::vector<double> grid = CycleGrid(opt.output_step / sub);
+  // Extra output angles merged into the grid (dense output: the steps do not change).
+  std::vector<double> merged = grid;
+  std::vector<int> grid_pos(grid.size()), extra_pos;
+  const bool has_extra = extra_angles && !extra_angles->empty();
+  if (has_extra) {
+    for (double a : *extra_angles) {
+      if (!(a >= 0.0 && a <= kCycle)) {
+        R.status = {false, 0, 0.0, "extra output angle outside [0, 720] deg"};
+        return R;
+      }
+      merged.push_back(a);
+    }
+    std::sort(merged.begin(), merged.end());
+    merged.erase(std::unique(merged.begin(), merged.end()), merged.end());
+    auto pos = [&](double a) {
+      return static_cast<int>(std::lower_bound(merged.begin(), merged.end(), a) - merged.begin());
+    };
+    for (size_t k = 0; k < grid.size(); ++k) grid_pos[k] = pos(grid[k]);
+    for (double a : *extra_angles) extra_pos.push_back(pos(a));
+  }
   Eigen::VectorXd y0(2 * n), y_end;
-  Eigen::MatrixXd out;
+  Eigen::MatrixXd out, out_merged;
   CycleTrace fine;
   for (int it = 0; it < opt.pss_max_iterations; ++it) {
     if (op.balance == Balance::kFriction) in.friction_scale = u;
     if (op.balance == Balance::kLoad) in.load_torque = u;
     y0.head(nz) = z;
     y0[m.time_index()] = 0.0;
-    SimStatus st = integrator->Integrate(p, in, y0, 0.0, kCycle, &grid, &out, &y_end);
+    SimStatus st = integrator->Integrate(p, in, y0, 0.0, kCycle, has_extra ? &merged : &grid,
+                                         has_extra ? &out_merged : &out, &y_end);
+    if (st.ok && has_extra) {
+      out.resize(grid.size(), out_merged.cols());
+      for (size_t k = 0; k < grid.size(); ++k) out.row(k) = out_merged.row(grid_pos[k]);
+    }
     R.iterations = it + 1;
     if (!st.ok) {
       R.status = st;
@@ -577,6 +603,10 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       fine.y = out;
       R.cycle_time = tc;
       R.mean_speed = kCycle / tc;
+      if (has_extra) {
+        R.extra_states.resize(extra_pos.size(), out_merged.cols());
+        for (size_t j = 0; j < extra_pos.size(); ++j) R.extra_states.row(j) = out_merged.row(extra_pos[j]);
+      }
       R.friction_scale = in.friction_scale;
       R.load_torque = in.load_torque;
       if (!converged) {

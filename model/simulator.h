@@ -126,6 +126,9 @@ struct PeriodicResult {
   // (input, > 0) and non-viscous friction and nonlinear damping (< 0). The balance:
   // gas_work + extension_work = load_work + dissipated_absolute + dissipated_relative.
   double extension_work = 0.0;
+  // States at the caller's extra encoder angles (rows, in the order given), from the
+  // same converged cycle as `trace` (output points do not change the integration).
+  Eigen::MatrixXd extra_states;
 };
 
 // Finds the periodic steady state by a chord iteration on the cycle map (Poincaré
@@ -138,7 +141,8 @@ struct PeriodicResult {
 // rotation.
 PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params,
                              const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator = nullptr);
+                             CycleIntegrator* integrator = nullptr,
+                             const std::vector<double>* extra_angles = nullptr);
 
 // Initial state for rigid rotation at mean speed w (angles zero, ω_i = ρ_i w).
 Eigen::VectorXd RigidState(const EngineModel& model, double w);

@@ -1,0 +1,398 @@
+#include "model/sensitivity.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include <cvodes/cvodes.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_context.h>
+#include <sunlinsol/sunlinsol_dense.h>
+#include <sunmatrix/sunmatrix_dense.h>
+
+#include "ceres/jet.h"
+
+namespace flywheel {
+
+namespace {
+constexpr int kChunk = 8;
+using Jet = ceres::Jet<double, kChunk>;
+constexpr double kCycle = 4.0 * M_PI;
+}  // namespace
+
+struct SensitivityIntegrator::Impl {
+  const EngineModel& model;
+  SolverOptions opt;
+  SUNContext ctx = nullptr;
+  void* mem = nullptr;
+  N_Vector y = nullptr, atol = nullptr;
+  N_Vector* yS = nullptr;
+  N_Vector* atolS = nullptr;
+  int ns = 0;
+  SUNMatrix A = nullptr;
+  SUNLinearSolver LS = nullptr;
+  // Per call.
+  const OperatingInputs* in = nullptr;
+  std::vector<double> params;
+  const std::vector<Direction>* dirs = nullptr;
+  Resolved<double> P;
+  Resolved<Jet> PJ0;                 // Jet parameters with zero derivative parts
+  std::vector<Resolved<Jet>> PJ;     // per chunk: parameters seeded with the directions
+  bool rhs_failed_speed = false;
+  bool sens_initialised = false;
+
+  Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
+  ~Impl() { Free(); }
+  void Free() {
+    if (mem) CVodeFree(&mem);
+    if (LS) SUNLinSolFree(LS);
+    if (A) SUNMatDestroy(A);
+    if (yS) N_VDestroyVectorArray(yS, ns);
+    if (atolS) N_VDestroyVectorArray(atolS, ns);
+    if (y) N_VDestroy(y);
+    if (atol) N_VDestroy(atol);
+    if (ctx) SUNContext_Free(&ctx);
+    mem = nullptr; LS = nullptr; A = nullptr; yS = nullptr; atolS = nullptr;
+    y = nullptr; atol = nullptr; ctx = nullptr;
+    sens_initialised = false;
+  }
+
+  static int Rhs(realtype t, N_Vector yv, N_Vector ydot, void* ud) {
+    auto* self = static_cast<Impl*>(ud);
+    const double* yd = N_VGetArrayPointer(yv);
+    double* dd = N_VGetArrayPointer(ydot);
+    const int n = self->model.num_states();
+    for (int i = 0; i < n; ++i)
+      if (!std::isfinite(yd[i])) return 1;
+    if (!AngleRhs(self->model, self->P, *self->in, t, yd, dd)) {
+      self->rhs_failed_speed = true;
+      return 1;
+    }
+    for (int i = 0; i < n; ++i)
+      if (!std::isfinite(dd[i])) return 1;
+    return 0;
+  }
+
+  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector,
+                 N_Vector) {
+    auto* self = static_cast<Impl*>(ud);
+    const double* yd = N_VGetArrayPointer(yv);
+    const int n = self->model.num_states();
+    std::vector<Jet> yj(n), fj(n);
+    for (int c0 = 0; c0 < n; c0 += kChunk) {
+      for (int i = 0; i < n; ++i) {
+        yj[i] = Jet(yd[i]);
+        if (i >= c0 && i < c0 + kChunk) yj[i].v[i - c0] = 1.0;
+      }
+      if (!AngleRhs(self->model, self->PJ0, *self->in, t, yj.data(), fj.data())) return 1;
+      for (int r = 0; r < n; ++r)
+        for (int c = c0; c < std::min(n, c0 + kChunk); ++c) SM_ELEMENT_D(J, r, c) = fj[r].v[c - c0];
+    }
+    return 0;
+  }
+
+  // ṡ_k = ∂f/∂y s_k + ∂f/∂p d_k for every direction, 8 at a time in one Jet pass.
+  static int SensRhs(int Ns, realtype t, N_Vector yv, N_Vector, N_Vector* ySv, N_Vector* ySdot,
+                     void* ud, N_Vector, N_Vector) {
+    auto* self = static_cast<Impl*>(ud);
+    const double* yd = N_VGetArrayPointer(yv);
+    const int n = self->model.num_states();
+    std::vector<Jet> yj(n), fj(n);
+    for (int c0 = 0, chunk = 0; c0 < Ns; c0 += kChunk, ++chunk) {
+      const int cn = std::min(Ns, c0 + kChunk) - c0;
+      for (int i = 0; i < n; ++i) {
+        yj[i] = Jet(yd[i]);
+        for (int k = 0; k < cn; ++k) yj[i].v[k] = N_VGetArrayPointer(ySv[c0 + k])[i];
+      }
+      if (!AngleRhs(self->model, self->PJ[chunk], *self->in, t, yj.data(), fj.data())) return 1;
+      for (int k = 0; k < cn; ++k) {
+        double* sd = N_VGetArrayPointer(ySdot[c0 + k]);
+        for (int r = 0; r < n; ++r) {
+          sd[r] = fj[r].v[k];
+          if (!std::isfinite(sd[r])) return 1;
+        }
+      }
+    }
+    return 0;
+  }
+
+  static void ErrHandler(int, const char*, const char*, char*, void*) {}
+
+  void Setup(const Eigen::VectorXd& y0, double theta0, int nsens) {
+    const int n = model.num_states();
+    const bool rebuild = !mem || nsens != ns;
+    if (rebuild) {
+      Free();
+      ns = nsens;
+      SUNContext_Create(nullptr, &ctx);
+      y = N_VNew_Serial(n, ctx);
+      atol = N_VNew_Serial(n, ctx);
+      std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
+      mem = CVodeCreate(CV_BDF, ctx);
+      CVodeInit(mem, Rhs, theta0, y);
+      double* a = N_VGetArrayPointer(atol);
+      for (int i = 0; i < model.num_masses(); ++i) {
+        if (model.q_index(i) >= 0) a[model.q_index(i)] = opt.atol_angle;
+        a[model.omega_index(i)] = opt.atol_speed;
+      }
+      a[model.time_index()] = opt.atol_time;
+      CVodeSVtolerances(mem, opt.rtol, atol);
+      A = SUNDenseMatrix(n, n, ctx);
+      LS = SUNLinSol_Dense(y, A, ctx);
+      CVodeSetLinearSolver(mem, LS, A);
+      CVodeSetJacFn(mem, Jac);
+      CVodeSetUserData(mem, this);
+      CVodeSetMaxNumSteps(mem, opt.max_steps);
+      CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
+      CVodeSetErrHandlerFn(mem, ErrHandler, nullptr);
+      if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
+      yS = N_VCloneVectorArray(ns, y);
+      atolS = N_VCloneVectorArray(ns, y);
+      for (int k = 0; k < ns; ++k) N_VScale(1.0, atol, atolS[k]);
+    } else {
+      std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
+      CVodeReInit(mem, theta0, y);
+    }
+  }
+};
+
+SensitivityIntegrator::SensitivityIntegrator(const EngineModel& model, const SolverOptions& opt)
+    : impl_(std::make_unique<Impl>(model, opt)) {}
+SensitivityIntegrator::~SensitivityIntegrator() = default;
+
+SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
+                                           const OperatingInputs& in, const Eigen::VectorXd& y0,
+                                           const std::vector<Direction>& dirs, double theta0,
+                                           double theta_end, const std::vector<double>& grid,
+                                           Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
+                                           Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end) {
+  Impl& I = *impl_;
+  const EngineModel& m = I.model;
+  const int n = m.num_states();
+  const int ns = static_cast<int>(dirs.size());
+  SimStatus st;
+  st.theta = theta0;
+  if (ns == 0 || y0.size() != n) {
+    st.ok = false;
+    st.message = ns == 0 ? "no sensitivity directions" : "initial state has wrong size";
+    return st;
+  }
+  I.in = &in;
+  I.params = params;
+  I.dirs = &dirs;
+  I.P = Resolve(m, params.data(), in);
+  {
+    std::vector<Jet> pj(params.begin(), params.end());
+    I.PJ0 = Resolve(m, pj.data(), in);
+    I.PJ.clear();
+    for (int c0 = 0; c0 < ns; c0 += kChunk) {
+      std::vector<Jet> q(params.begin(), params.end());
+      Jet fs(in.friction_scale), ld(in.load_torque);
+      for (int k = 0; k < std::min(kChunk, ns - c0); ++k) {
+        const Direction& d = dirs[c0 + k];
+        for (auto [idx, coef] : d.dp) q[idx].v[k] += coef;
+        fs.v[k] = d.d_friction_scale;
+        ld.v[k] = d.d_load;
+      }
+      Resolved<Jet> R = Resolve(m, q.data(), in);
+      R.friction_scale = fs;
+      R.load = ld;
+      I.PJ.push_back(std::move(R));
+    }
+  }
+  I.rhs_failed_speed = false;
+  I.Setup(y0, theta0, ns);
+  for (int k = 0; k < ns; ++k) {
+    if (dirs[k].dy0.size() != n) {
+      st.ok = false;
+      st.message = "sensitivity direction has wrong initial-state size";
+      return st;
+    }
+    std::memcpy(N_VGetArrayPointer(I.yS[k]), dirs[k].dy0.data(), sizeof(double) * n);
+  }
+  // (Re)initialise the sensitivities; tolerances as the states' (directions are scaled
+  // so that their responses are of the states' order).
+  static_assert(sizeof(realtype) == sizeof(double));
+  if (!I.sens_initialised) {
+    CVodeSensInit(I.mem, ns, CV_STAGGERED, Impl::SensRhs, I.yS);
+    I.sens_initialised = true;
+  } else {
+    CVodeSensReInit(I.mem, CV_STAGGERED, I.yS);
+  }
+  CVodeSensSVtolerances(I.mem, I.opt.rtol, I.atolS);
+  CVodeSetSensErrCon(I.mem, SUNTRUE);
+  CVodeSetStopTime(I.mem, theta_end);
+  states->resize(grid.size(), n);
+  sens->assign(grid.size(), Eigen::MatrixXd(n, ns));
+  double t = theta0;
+  size_t k = 0;
+  auto fail = [&](int f) {
+    st.ok = false;
+    st.cvode_flag = f;
+    st.theta = t;
+    const char* name = CVodeGetReturnFlagName(f);
+    st.message = std::string("CVODES (sensitivities) failed with ") + (name ? name : "?") +
+                 " at encoder angle " + std::to_string(t * 180.0 / M_PI) + " deg";
+    if (I.rhs_failed_speed) st.message += " (encoder speed fell to zero or below)";
+  };
+  auto store = [&](size_t row) {
+    const double* yd = N_VGetArrayPointer(I.y);
+    states->row(row) = Eigen::Map<const Eigen::VectorXd>(yd, n).transpose();
+    for (int j = 0; j < ns; ++j)
+      (*sens)[row].col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
+  };
+  while (k < grid.size() && grid[k] <= theta0 + 1e-14) {
+    states->row(k) = y0.transpose();
+    for (int j = 0; j < ns; ++j) (*sens)[k].col(j) = dirs[j].dy0;
+    ++k;
+  }
+  while (true) {
+    const double target = k < grid.size() ? grid[k] : theta_end;
+    int flag = CVode(I.mem, target, I.y, &t, CV_NORMAL);
+    if (flag < 0) {
+      fail(flag);
+      break;
+    }
+    flag = CVodeGetSens(I.mem, &t, I.yS);
+    if (flag < 0) {
+      fail(flag);
+      break;
+    }
+    if (k < grid.size()) {
+      store(k);
+      ++k;
+    }
+    if (k >= grid.size() && t >= theta_end - 1e-12 * std::max(1.0, theta_end)) break;
+  }
+  long v;
+  SolverStats s;
+  CVodeGetNumSteps(I.mem, &v); s.steps = v;
+  CVodeGetNumRhsEvals(I.mem, &v); s.rhs_evals = v;
+  CVodeGetNumJacEvals(I.mem, &v); s.jac_evals = v;
+  CVodeGetNumErrTestFails(I.mem, &v); s.error_test_fails = v;
+  CVodeGetNumNonlinSolvIters(I.mem, &v); s.nonlin_iters = v;
+  CVodeGetNumNonlinSolvConvFails(I.mem, &v); s.nonlin_conv_fails = v;
+  stats_.Add(s);
+  if (!st.ok) return st;
+  const double* yd = N_VGetArrayPointer(I.y);
+  *y_end = Eigen::Map<const Eigen::VectorXd>(yd, n);
+  s_end->resize(n, ns);
+  for (int j = 0; j < ns; ++j) s_end->col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
+  if (!y_end->allFinite() || !s_end->allFinite()) {
+    st.ok = false;
+    st.message = "non-finite state or sensitivity at the end of the cycle";
+  }
+  st.theta = t;
+  return st;
+}
+
+PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::vector<double>& p,
+                                             const OperatingPoint& op, const SolverOptions& opt,
+                                             const std::vector<double>& angles,
+                                             const std::vector<ParameterDirection>* directions,
+                                             CycleIntegrator* cycle, SensitivityIntegrator* sens) {
+  PeriodicSensitivity R;
+  R.angles = angles;
+  R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles);
+  R.cycle_equivalents = R.pss.cycle_equivalents;
+  if (!R.pss.status.ok) {
+    R.status = R.pss.status;
+    return R;
+  }
+  R.states = R.pss.extra_states;
+  if (!directions) return R;
+
+  const int n = m.num_masses();
+  const int nz = 2 * n - 1, ns_state = 2 * n;
+  const bool has_u = op.balance != Balance::kNone;
+  const int nu = nz + (has_u ? 1 : 0);
+  const int nx = static_cast<int>(directions->size());
+  // Direction scales: a unit of each unknown comparable to the periodic tolerances'
+  // ratio (angles 1e-3 rad, speeds 1 rad/s), the balance 1 % of its value.
+  Eigen::VectorXd sz(nu);
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) sz[m.q_index(i)] = 1e-3;
+    sz[m.omega_index(i)] = 1.0;
+  }
+  const double u0 = op.balance == Balance::kFriction ? R.pss.friction_scale : R.pss.load_torque;
+  if (has_u) sz[nz] = 0.01 * std::max(std::abs(u0), 1e-6);
+  std::vector<SensitivityIntegrator::Direction> dirs(nu + nx);
+  for (int j = 0; j < nu + nx; ++j) dirs[j].dy0 = Eigen::VectorXd::Zero(ns_state);
+  for (int j = 0; j < nz; ++j) dirs[j].dy0[j] = sz[j];
+  if (has_u) {
+    if (op.balance == Balance::kFriction) dirs[nz].d_friction_scale = sz[nz];
+    else dirs[nz].d_load = sz[nz];
+  }
+  for (int j = 0; j < nx; ++j) dirs[nu + j].dp = (*directions)[j].dp;
+
+  OperatingInputs in;
+  in.pressure = &op.pressure;
+  in.load_torque = R.pss.load_torque;
+  in.friction_scale = R.pss.friction_scale;
+  std::unique_ptr<SensitivityIntegrator> own;
+  if (!sens) {
+    own = std::make_unique<SensitivityIntegrator>(m, opt);
+    sens = own.get();
+  }
+  Eigen::MatrixXd st_unused;
+  std::vector<Eigen::MatrixXd> S;
+  Eigen::VectorXd y_end;
+  Eigen::MatrixXd S_end;
+  // Sensitivities at the requested angles; 4π (the end) is always available.
+  std::vector<double> grid = angles;
+  std::vector<int> order(grid.size());
+  for (size_t k = 0; k < order.size(); ++k) order[k] = static_cast<int>(k);
+  std::sort(order.begin(), order.end(), [&](int a, int b) { return grid[a] < grid[b]; });
+  std::vector<double> sorted(grid.size());
+  for (size_t k = 0; k < order.size(); ++k) sorted[k] = grid[order[k]];
+  const SolverStats before = sens->stats();
+  SimStatus st = sens->Integrate(p, in, R.pss.y0, dirs, 0.0, kCycle, sorted, &st_unused, &S, &y_end, &S_end);
+  R.sens_stats = sens->stats();
+  {
+    SolverStats d = R.sens_stats;
+    d.steps -= before.steps; d.rhs_evals -= before.rhs_evals; d.jac_evals -= before.jac_evals;
+    d.error_test_fails -= before.error_test_fails; d.nonlin_iters -= before.nonlin_iters;
+    d.nonlin_conv_fails -= before.nonlin_conv_fails;
+    R.sens_stats = d;
+  }
+  R.cycle_equivalents += 1 + nu + nx;
+  if (!st.ok) {
+    R.status = st;
+    R.status.message = "sensitivity cycle: " + st.message;
+    return R;
+  }
+  // Augmented cycle-map Jacobian in scaled unknowns, rows scaled by the tolerances.
+  const int it = m.time_index();
+  const double tc = y_end[it];
+  Eigen::VectorXd row_scale(nu);
+  for (int i = 0; i < n; ++i) {
+    if (m.q_index(i) >= 0) row_scale[m.q_index(i)] = 1.0 / opt.pss_tol_angle;
+    row_scale[m.omega_index(i)] = 1.0 / opt.pss_tol_speed;
+  }
+  if (has_u) row_scale[nz] = 1.0 / opt.pss_tol_speed;
+  Eigen::MatrixXd G(nu, nu + nx);
+  G.topRows(nz) = S_end.topRows(nz);
+  for (int j = 0; j < nz; ++j) G(j, j) -= sz[j];
+  if (has_u) G.row(nz) = (-kCycle / (tc * tc)) * S_end.row(it);
+  G = row_scale.asDiagonal() * G;
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod;
+  cod.setThreshold(1e-10);
+  cod.compute(G.leftCols(nu));
+  R.map_rank_deficiency = nu - static_cast<int>(cod.rank());
+  {
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(G.leftCols(nu));
+    const auto& sv = svd.singularValues();
+    R.map_conditioning = sv[0] > 0 ? sv[sv.size() - 1] / sv[0] : 0.0;
+  }
+  const Eigen::MatrixXd D = -cod.solve(G.rightCols(nx));   // scaled d(z, u)/dx
+  R.dstates.assign(angles.size(), Eigen::MatrixXd());
+  for (size_t k = 0; k < sorted.size(); ++k)
+    R.dstates[order[k]] = S[k].leftCols(nu) * D + S[k].rightCols(nx);
+  const Eigen::MatrixXd dend = S_end.leftCols(nu) * D + S_end.rightCols(nx);
+  R.d_cycle_time = dend.row(it);
+  R.d_balance = Eigen::RowVectorXd::Zero(nx);
+  if (has_u) R.d_balance = sz[nz] * D.row(nz);
+  return R;
+}
+
+}  // namespace flywheel
