@@ -48,6 +48,16 @@ add_library(flywheel_io
 target_link_libraries(flywheel_io PUBLIC flywheel_model nlohmann_json::nlohmann_json)
 target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
 
+# ---- estimator/: calibration, uncertainty, sensitivity (Ceres) ---------------
+add_library(flywheel_estimator
+  estimator/fit.cc
+  estimator/fit_config.cc
+  estimator/report.cc
+  estimator/sensitivity_report.cc
+)
+target_link_libraries(flywheel_estimator PUBLIC flywheel_io)
+target_compile_options(flywheel_estimator PRIVATE -Wall -Wextra)
+
 # ---- CLI --------------------------------------------------------------------
 add_executable(flywheel
   cli/main.cc
@@ -59,15 +69,18 @@ add_executable(flywheel
   cli/cmd_synth.cc
   cli/cmd_import.cc
   cli/cmd_spacing.cc
+  cli/cmd_fit.cc
+  cli/cmd_check.cc
+  cli/cmd_sensitivity.cc
 )
-target_link_libraries(flywheel PRIVATE flywheel_io)
+target_link_libraries(flywheel PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
 # ---- tests ------------------------------------------------------------------
 enable_testing()
 file(GLOB FLYWHEEL_TEST_SOURCES ${CMAKE_SOURCE_DIR}/tests/*_test.cc)
 add_executable(flywheel_tests ${FLYWHEEL_TEST_SOURCES})
-target_link_libraries(flywheel_tests PRIVATE flywheel_io GTest::gtest_main)
+target_link_libraries(flywheel_tests PRIVATE flywheel_estimator GTest::gtest_main)
 target_compile_definitions(flywheel_tests PRIVATE
   FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   FLYWHEEL_CLI="$<TARGET_FILE:flywheel>")
@@ -78,5 +91,5 @@ gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
 
 # ---- benchmarks -------------------------------------------------------------
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)
-target_link_libraries(flywheel_bench PRIVATE flywheel_io benchmark::benchmark)
+target_link_libraries(flywheel_bench PRIVATE flywheel_estimator benchmark::benchmark)
 target_compile_definitions(flywheel_bench PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

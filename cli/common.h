@@ -49,5 +49,8 @@ int RunPrintConfig(int argc, char** argv);
 int RunSynth(int argc, char** argv);
 int RunImport(int argc, char** argv);
 int RunSpacing(int argc, char** argv);
+int RunFit(int argc, char** argv);
+int RunCheck(int argc, char** argv);
+int RunSensitivity(int argc, char** argv);
 
 }  // namespace flywheel::cli

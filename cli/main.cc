@@ -17,6 +17,9 @@ commands:
   synth          make a synthetic campaign (raw records, angle-domain data, truth)
   import         raw instrument records to angle-domain operating-point data
   spacing        wheel spacing errors from a motored record
+  fit            calibrate model parameters to measured flywheel speed (Ceres)
+  check          CI gate: run a fit and test its quality against thresholds
+  sensitivity    normalised sensitivities of the speed orders to every parameter
 
 exit codes: 0 success, 1 a check gate failed, 2 bad input or usage, 3 numerical failure
 )";
@@ -37,6 +40,9 @@ int main(int argc, char** argv) {
     if (cmd == "synth") return RunSynth(argc - 1, argv + 1);
     if (cmd == "import") return RunImport(argc - 1, argv + 1);
     if (cmd == "spacing") return RunSpacing(argc - 1, argv + 1);
+    if (cmd == "fit") return RunFit(argc - 1, argv + 1);
+    if (cmd == "check") return RunCheck(argc - 1, argv + 1);
+    if (cmd == "sensitivity") return RunSensitivity(argc - 1, argv + 1);
     std::cerr << "flywheel: unknown command '" << cmd << "'\n\n" << kUsage;
     return kBadInput;
   } catch (const flywheel::InputError& e) {

@@ -148,7 +148,7 @@ struct SensitivityIntegrator::Impl {
       if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
       yS = N_VCloneVectorArray(ns, y);
       atolS = N_VCloneVectorArray(ns, y);
-      for (int k = 0; k < ns; ++k) N_VScale(1.0, atol, atolS[k]);
+      for (int k = 0; k < ns; ++k) N_VScale(opt.sens_atol_factor, atol, atolS[k]);
     } else {
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       CVodeReInit(mem, theta0, y);
@@ -210,8 +210,9 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
     }
     std::memcpy(N_VGetArrayPointer(I.yS[k]), dirs[k].dy0.data(), sizeof(double) * n);
   }
-  // (Re)initialise the sensitivities; tolerances as the states' (directions are scaled
-  // so that their responses are of the states' order).
+  // (Re)initialise the sensitivities. Error control on, with their own tolerances
+  // (SolverOptions::sens_rtol, sens_atol_factor × the states' atol): at the states'
+  // tolerances the sensitivities' small components force about 4× the steps.
   static_assert(sizeof(realtype) == sizeof(double));
   if (!I.sens_initialised) {
     CVodeSensInit(I.mem, ns, CV_STAGGERED, Impl::SensRhs, I.yS);
@@ -219,7 +220,7 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
   } else {
     CVodeSensReInit(I.mem, CV_STAGGERED, I.yS);
   }
-  CVodeSensSVtolerances(I.mem, I.opt.rtol, I.atolS);
+  CVodeSensSVtolerances(I.mem, std::max(I.opt.rtol, I.opt.sens_rtol), I.atolS);
   CVodeSetSensErrCon(I.mem, SUNTRUE);
   CVodeSetStopTime(I.mem, theta_end);
   states->resize(grid.size(), n);
@@ -290,10 +291,16 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
                                              const OperatingPoint& op, const SolverOptions& opt,
                                              const std::vector<double>& angles,
                                              const std::vector<ParameterDirection>* directions,
-                                             CycleIntegrator* cycle, SensitivityIntegrator* sens) {
+                                             CycleIntegrator* cycle, SensitivityIntegrator* sens,
+                                             const PeriodicResult* known) {
   PeriodicSensitivity R;
   R.angles = angles;
-  R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles);
+  if (known && known->status.ok && known->extra_states.rows() == static_cast<long>(angles.size())) {
+    R.pss = *known;
+    R.pss.cycle_equivalents = 0.0;   // nothing integrated for it here
+  } else {
+    R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles);
+  }
   R.cycle_equivalents = R.pss.cycle_equivalents;
   if (!R.pss.status.ok) {
     R.status = R.pss.status;
@@ -311,8 +318,8 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
   // ratio (angles 1e-3 rad, speeds 1 rad/s), the balance 1 % of its value.
   Eigen::VectorXd sz(nu);
   for (int i = 0; i < n; ++i) {
-    if (m.q_index(i) >= 0) sz[m.q_index(i)] = 1e-3;
-    sz[m.omega_index(i)] = 1.0;
+    if (m.q_index(i) >= 0) sz[m.q_index(i)] = 1e-7;
+    sz[m.omega_index(i)] = 1e-4;
   }
   const double u0 = op.balance == Balance::kFriction ? R.pss.friction_scale : R.pss.load_torque;
   if (has_u) sz[nz] = 0.01 * std::max(std::abs(u0), 1e-6);

@@ -94,6 +94,9 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& model,
                                              const std::vector<double>& angles,
                                              const std::vector<ParameterDirection>* directions,
                                              CycleIntegrator* cycle = nullptr,
-                                             SensitivityIntegrator* sens = nullptr);
+                                             SensitivityIntegrator* sens = nullptr,
+                                             const PeriodicResult* known = nullptr);
+// `known`: the periodic solution already found for these parameters, operating point,
+// options and angles (a cache); it is used as is instead of solving again.
 
 }  // namespace flywheel

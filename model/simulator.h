@@ -37,6 +37,11 @@ struct SolverOptions {
   double pss_tol_speed = 1.0e-3 * M_PI / 30.0;  // [rad/s] (0.001 rpm, as print-config solver shows)
   double pss_tol_angle = 1.0e-7;  // [rad]
   int pss_max_iterations = 25;
+  // Forward sensitivities (model/sensitivity.h), error-controlled with these
+  // tolerances: relative (never tighter than rtol) and the states' absolute ones
+  // times a factor.
+  double sens_rtol = 1e-6;
+  double sens_atol_factor = 100.0;
 };
 
 struct SimStatus {

@@ -1,0 +1,605 @@
+#include "estimator/fit.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <complex>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <sstream>
+
+#include <ceres/ceres.h>
+#include <ceres/covariance.h>
+
+namespace flywheel {
+
+namespace {
+constexpr double kCycle = 4.0 * M_PI;
+constexpr double kRpm = 30.0 / M_PI;
+
+int MassIndex(const EngineModel& m, const std::string& name) {
+  for (int i = 0; i < m.num_masses(); ++i)
+    if (m.masses[i].name == name) return i;
+  return -1;
+}
+}  // namespace
+
+FitLayout MakeLayout(const FitSpec& spec) {
+  FitLayout L;
+  for (size_t i = 0; i < spec.params.size(); ++i)
+    (spec.params[i].per_point ? L.per_point : L.shared).push_back(static_cast<int>(i));
+  for (size_t k = 0; k < spec.points.size(); ++k)
+    if (!spec.points[k].holdout) L.fit_points.push_back(static_cast<int>(k));
+  return L;
+}
+
+std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& L, const std::vector<double>& x,
+                             int point) {
+  std::vector<double> p = spec.engine.params;
+  for (size_t s = 0; s < L.shared.size(); ++s) {
+    const FreeParameter& f = spec.params[L.shared[s]];
+    p[f.index] = f.FromX(x[s]);
+  }
+  const auto it = std::find(L.fit_points.begin(), L.fit_points.end(), point);
+  for (size_t j = 0; j < L.per_point.size(); ++j) {
+    const FreeParameter& f = spec.params[L.per_point[j]];
+    if (it == L.fit_points.end()) {
+      p[f.index] = f.initial;
+    } else {
+      const size_t slot = L.shared.size() + (it - L.fit_points.begin()) * L.per_point.size() + j;
+      p[f.index] = f.FromX(x[slot]);
+    }
+  }
+  return p;
+}
+
+// ---------------------------------------------------------------------------
+// SpeedBlock
+// ---------------------------------------------------------------------------
+SpeedBlock::SpeedBlock(const FitSpec& spec, int point, int signal)
+    : spec_(spec), point_(point), model_(spec.engine.model) {
+  const FitPoint& fp = spec.points[point];
+  samples_ = fp.signals[signal];
+  const int body = MassIndex(model_, samples_.body);
+  if (body < 0)
+    throw InputError(fp.file, "speed[" + std::to_string(signal) + "].body",
+                     "a mass of engine '" + model_.name + "'", "\"" + samples_.body + "\"");
+  // The instrument's body is the encoder: mark passage times are states at its angles.
+  model_.encoder_mass = body;
+  model_.Finalize();
+  op_ = fp.op;
+  op_.balance = spec.balance;
+  // Mean speed: the time mean over the samples when they cover the cycle, else the
+  // point's nominal.
+  const double cover = samples_.interval * samples_.speed.size();
+  if (std::abs(cover - kCycle) < 1e-6) {
+    double t = 0.0;
+    for (double w : samples_.speed) t += samples_.interval / w;
+    op_.mean_speed = kCycle / t;
+  }
+  // Marks: mid-angle ± interval/2, reduced to [0, 4π) with a count of whole cycles.
+  std::vector<double> raw;
+  std::vector<int> wraps;
+  for (double th : samples_.angle) {
+    for (double mk : {th - 0.5 * samples_.interval, th + 0.5 * samples_.interval}) {
+      double k = std::floor(mk / kCycle);
+      double a = mk - k * kCycle;
+      if (a > kCycle - 1e-9) {  // rounding just below a cycle end
+        a = 0.0;
+        k += 1;
+      }
+      if (a < 1e-12) a = 0.0;
+      raw.push_back(a);
+      wraps.push_back(static_cast<int>(k));
+    }
+  }
+  angles_ = raw;
+  std::sort(angles_.begin(), angles_.end());
+  // Merge angles closer than 1e-9 rad (the same mark reached from two intervals).
+  std::vector<double> u;
+  for (double a : angles_)
+    if (u.empty() || a - u.back() > 1e-9) u.push_back(a);
+  angles_ = u;
+  if (angles_.empty() || angles_.back() < kCycle) angles_.push_back(kCycle);
+  auto find = [&](double a) {
+    const auto it = std::lower_bound(angles_.begin(), angles_.end(), a - 1e-9);
+    return static_cast<int>(it - angles_.begin());
+  };
+  for (size_t j = 0; j < samples_.angle.size(); ++j) {
+    ia_.push_back(find(raw[2 * j]));
+    ka_.push_back(wraps[2 * j]);
+    ib_.push_back(find(raw[2 * j + 1]));
+    kb_.push_back(wraps[2 * j + 1]);
+  }
+  cycle_ = std::make_unique<CycleIntegrator>(model_, spec.solver);
+  sens_ = std::make_unique<SensitivityIntegrator>(model_, spec.solver);
+}
+
+Eigen::VectorXd SpeedBlock::Whiten(const Eigen::VectorXd& r) const {
+  const double rho = spec_.whiten ? samples_.lag1 : 0.0;
+  if (rho == 0.0) return r;
+  Eigen::VectorXd w(r.size());
+  const double c = 1.0 / std::sqrt(1.0 - rho * rho);
+  w[0] = r[0];
+  for (int k = 1; k < r.size(); ++k) w[k] = c * (r[k] - rho * r[k - 1]);
+  return w;
+}
+
+Eigen::VectorXd SpeedBlock::RawResidual() const {
+  Eigen::VectorXd r(num_residuals());
+  for (int j = 0; j < num_residuals(); ++j) r[j] = samples_.speed[j] - sim_[j];
+  return r;
+}
+
+bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs,
+                          Eigen::VectorXd* residual, Eigen::MatrixXd* jacobian, std::string* error) {
+  const bool reuse = have_last_ && p == last_p_ && last_.status.ok;
+  PeriodicSensitivity ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(),
+                                                    sens_.get(), reuse ? &last_.pss : nullptr);
+  cycle_eq_ = ps.cycle_equivalents;
+  if (!ps.status.ok) {
+    if (error) *error = ps.status.message;
+    have_last_ = false;
+    return false;
+  }
+  const int it = model_.time_index();
+  const int n = num_residuals();
+  const double T = ps.pss.cycle_time;
+  auto tm = [&](int idx, int k) { return ps.states(idx, it) + k * T; };
+  sim_.resize(n);
+  Eigen::VectorXd r(n);
+  for (int j = 0; j < n; ++j) {
+    const double dt = tm(ib_[j], kb_[j]) - tm(ia_[j], ka_[j]);
+    if (!(dt > 0.0)) {
+      if (error) *error = "non-increasing mark passage times";
+      return false;
+    }
+    sim_[j] = samples_.interval / dt;
+    r[j] = (samples_.speed[j] - sim_[j]) / samples_.sigma[j];
+  }
+  *residual = Whiten(r);
+  if (dirs && jacobian) {
+    const int nx = static_cast<int>(dirs->size());
+    Eigen::MatrixXd J(n, nx);
+    for (int j = 0; j < n; ++j) {
+      const double dt = tm(ib_[j], kb_[j]) - tm(ia_[j], ka_[j]);
+      const Eigen::RowVectorXd ddt = ps.dstates[ib_[j]].row(it) + kb_[j] * ps.d_cycle_time -
+                                     ps.dstates[ia_[j]].row(it) - ka_[j] * ps.d_cycle_time;
+      // r = (meas − Δθ/Δt)/σ  →  ∂r/∂x = Δθ/(Δt² σ) ∂Δt/∂x
+      J.row(j) = (samples_.interval / (dt * dt * samples_.sigma[j])) * ddt;
+    }
+    jacobian->resize(n, nx);
+    for (int c = 0; c < nx; ++c) jacobian->col(c) = Whiten(J.col(c));
+  }
+  last_ = std::move(ps);
+  last_.dstates.clear();
+  last_p_ = p;
+  have_last_ = true;
+  return true;
+}
+
+// ---------------------------------------------------------------------------
+// Ceres glue
+// ---------------------------------------------------------------------------
+namespace {
+
+struct Shared {
+  std::atomic<long> failed{0};
+  std::mutex mu;
+  std::string last_failure;
+};
+
+class BlockCost : public ceres::CostFunction {
+ public:
+  BlockCost(const FitSpec& spec, const FitLayout& L, SpeedBlock* block, int slot, Shared* sh)
+      : spec_(spec), L_(L), block_(block), slot_(slot), sh_(sh) {
+    set_num_residuals(block->num_residuals());
+    if (!L.shared.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L.shared.size()));
+    if (!L.per_point.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L.per_point.size()));
+  }
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+    std::vector<double> x(L_.num_coordinates(), 0.0);
+    int b = 0;
+    const int ns = static_cast<int>(L_.shared.size()), npp = static_cast<int>(L_.per_point.size());
+    if (ns) {
+      for (int i = 0; i < ns; ++i) x[i] = params[b][i];
+      ++b;
+    }
+    if (npp)
+      for (int i = 0; i < npp; ++i) x[ns + slot_ * npp + i] = params[b][i];
+    const std::vector<double> p = ValuesAt(spec_, L_, x, block_->point());
+    for (int i = 0; i < ns + npp; ++i) {
+      const double v = i < ns ? x[i] : x[ns + slot_ * npp + (i - ns)];
+      if (!std::isfinite(v)) return false;
+    }
+    std::vector<ParameterDirection> dirs;
+    const bool want = jacobians && ((ns && jacobians[0]) || (npp && jacobians[ns ? 1 : 0]));
+    if (want) {
+      for (int i = 0; i < ns; ++i) {
+        const FreeParameter& f = spec_.params[L_.shared[i]];
+        dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
+      }
+      for (int i = 0; i < npp; ++i) {
+        const FreeParameter& f = spec_.params[L_.per_point[i]];
+        dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
+      }
+    }
+    Eigen::VectorXd r;
+    Eigen::MatrixXd J;
+    std::string err;
+    if (!block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err)) {
+      ++sh_->failed;
+      std::lock_guard<std::mutex> lk(sh_->mu);
+      sh_->last_failure = spec_.points[block_->point()].name + "/" + block_->samples().instrument + ": " + err;
+      return false;   // Ceres rejects the step and shrinks the trust region
+    }
+    const int m = block_->num_residuals();
+    for (int k = 0; k < m; ++k) residuals[k] = r[k];
+    if (want) {
+      b = 0;
+      if (ns) {
+        if (jacobians[0])
+          for (int k = 0; k < m; ++k)
+            for (int i = 0; i < ns; ++i) jacobians[0][k * ns + i] = J(k, i);
+        ++b;
+      }
+      if (npp && jacobians[b])
+        for (int k = 0; k < m; ++k)
+          for (int i = 0; i < npp; ++i) jacobians[b][k * npp + i] = J(k, ns + i);
+    }
+    return true;
+  }
+
+ private:
+  const FitSpec& spec_;
+  const FitLayout& L_;
+  SpeedBlock* block_;
+  int slot_;
+  Shared* sh_;
+};
+
+class PriorCost : public ceres::CostFunction {
+ public:
+  PriorCost(int size, int i, double x0, double sigma) : i_(i), x0_(x0), s_(sigma) {
+    set_num_residuals(1);
+    mutable_parameter_block_sizes()->push_back(size);
+  }
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+    residuals[0] = (params[0][i_] - x0_) / s_;
+    if (jacobians && jacobians[0]) {
+      for (int k = 0; k < parameter_block_sizes()[0]; ++k) jacobians[0][k] = 0.0;
+      jacobians[0][i_] = 1.0 / s_;
+    }
+    return true;
+  }
+
+ private:
+  int i_;
+  double x0_, s_;
+};
+
+class Progress : public ceres::IterationCallback {
+ public:
+  explicit Progress(bool on) : on_(on) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
+    if (on_)
+      std::fprintf(stderr, "fit: iter %3d  cost %.6e  change %+.3e  |step| %.3e  |grad| %.3e  radius %.2e  %s  %.1f s\n",
+                   s.iteration, s.cost, -s.cost_change, s.step_norm, s.gradient_max_norm,
+                   s.trust_region_radius, s.step_is_successful ? "accepted" : "rejected",
+                   s.cumulative_time_in_seconds);
+    return ceres::SOLVER_CONTINUE;
+  }
+
+ private:
+  bool on_;
+};
+
+void OrderAmplitudes(const std::vector<double>& th, const Eigen::VectorXd& e, double max_order,
+                     std::vector<double>* orders, std::vector<double>* amp) {
+  orders->clear();
+  amp->clear();
+  const int m = static_cast<int>(th.size());
+  if (m < 4) return;
+  for (double n = 0.5; n <= max_order + 1e-9; n += 0.5) {
+    std::complex<double> c = 0.0;
+    for (int k = 0; k < m; ++k) c += e[k] * std::exp(std::complex<double>(0, -n * th[k]));
+    orders->push_back(n);
+    amp->push_back(2.0 * std::abs(c) / m);
+  }
+}
+
+BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w, bool ok, const std::string& err) {
+  BlockReport R;
+  const FitPoint& fp = spec.points[b.point()];
+  R.point = fp.name;
+  R.instrument = b.samples().instrument;
+  R.body = b.samples().body;
+  R.holdout = fp.holdout;
+  R.ok = ok;
+  R.error = err;
+  R.samples = b.num_residuals();
+  R.mean_speed_rpm = b.mean_speed() * kRpm;
+  if (!ok) return R;
+  R.friction_scale = b.last_periodic().friction_scale;
+  R.chi2 = w.squaredNorm();
+  R.rms_whitened = std::sqrt(R.chi2 / std::max(1, R.samples));
+  const Eigen::VectorXd e = b.RawResidual() * kRpm;
+  R.rms_rpm = std::sqrt(e.squaredNorm() / std::max(1, R.samples));
+  R.max_abs_rpm = e.cwiseAbs().maxCoeff();
+  const auto& s = b.samples();
+  OrderAmplitudes(s.angle, e, 12.0, &R.orders, &R.order_residual_rpm);
+  for (int wdw = 0; wdw < 12; ++wdw) {
+    const double lo = wdw * 60.0, hi = lo + 60.0;
+    double acc = 0.0;
+    int cnt = 0;
+    for (int k = 0; k < R.samples; ++k) {
+      const double d = s.angle[k] * 180.0 / M_PI;
+      if (d >= lo && d < hi) {
+        acc += e[k] * e[k];
+        ++cnt;
+      }
+    }
+    R.window_start_deg.push_back(lo);
+    R.window_rms_rpm.push_back(cnt ? std::sqrt(acc / cnt) : 0.0);
+  }
+  for (int k = 0; k < R.samples; ++k) {
+    R.theta_deg.push_back(s.angle[k] * 180.0 / M_PI);
+    R.measured_rpm.push_back(s.speed[k] * kRpm);
+    R.simulated_rpm.push_back(b.simulated()[k] * kRpm);
+    R.sigma_rpm.push_back(s.sigma[k] * kRpm);
+    R.residual_rpm.push_back(e[k]);
+  }
+  return R;
+}
+
+std::string Combination(const FitSpec& spec, const FitLayout& L, const Eigen::VectorXd& v) {
+  std::vector<std::pair<double, int>> c;
+  for (int i = 0; i < v.size(); ++i)
+    if (std::abs(v[i]) > 0.05) c.push_back({v[i], i});
+  std::sort(c.begin(), c.end(), [](auto a, auto b) { return std::abs(a.first) > std::abs(b.first); });
+  std::ostringstream os;
+  os.precision(2);
+  for (size_t k = 0; k < c.size(); ++k) {
+    const int i = c[k].second;
+    std::string nm;
+    const int ns = static_cast<int>(L.shared.size()), npp = static_cast<int>(L.per_point.size());
+    if (i < ns) {
+      nm = spec.params[L.shared[i]].name;
+    } else {
+      const int slot = (i - ns) / npp, j = (i - ns) % npp;
+      nm = spec.params[L.per_point[j]].name + "@" + spec.points[L.fit_points[slot]].name;
+    }
+    const bool lg = (i < ns ? spec.params[L.shared[i]] : spec.params[L.per_point[(i - ns) % npp]]).param ==
+                    Parametrisation::kLog;
+    os << (k ? (c[k].first < 0 ? " - " : " + ") : (c[k].first < 0 ? "-" : "")) << std::fixed
+       << std::abs(c[k].first) << "*" << (lg ? "log(" + nm + ")" : nm);
+  }
+  return os.str();
+}
+
+}  // namespace
+
+bool SimulateMeasurements(FitSpec* spec, const std::vector<double>& p, std::string* error) {
+  for (size_t k = 0; k < spec->points.size(); ++k)
+    for (size_t s = 0; s < spec->points[k].signals.size(); ++s) {
+      SpeedBlock b(*spec, static_cast<int>(k), static_cast<int>(s));
+      Eigen::VectorXd r;
+      if (!b.Evaluate(p, nullptr, &r, nullptr, error)) return false;
+      auto& sig = spec->points[k].signals[s];
+      for (size_t j = 0; j < sig.speed.size(); ++j) sig.speed[j] = b.simulated()[j];
+    }
+  return true;
+}
+
+FitResult RunFit(const FitSpec& spec) {
+  FitResult R;
+  const auto t0 = std::chrono::steady_clock::now();
+  const FitLayout L = MakeLayout(spec);
+  const int ns = static_cast<int>(L.shared.size()), npp = static_cast<int>(L.per_point.size());
+  R.num_coordinates = L.num_coordinates();
+  if (L.fit_points.empty()) {
+    R.message = "no operating points to fit (all held out)";
+    return R;
+  }
+  if (R.num_coordinates == 0) {
+    R.message = "no free parameters";
+    return R;
+  }
+  // Blocks.
+  std::vector<std::unique_ptr<SpeedBlock>> blocks, held;
+  for (int k : L.fit_points)
+    for (size_t s = 0; s < spec.points[k].signals.size(); ++s)
+      blocks.push_back(std::make_unique<SpeedBlock>(spec, k, static_cast<int>(s)));
+  for (size_t k = 0; k < spec.points.size(); ++k)
+    if (spec.points[k].holdout)
+      for (size_t s = 0; s < spec.points[k].signals.size(); ++s)
+        held.push_back(std::make_unique<SpeedBlock>(spec, static_cast<int>(k), static_cast<int>(s)));
+  // Coordinates.
+  std::vector<double> xs(ns), xpp(npp * L.fit_points.size());
+  for (int i = 0; i < ns; ++i) xs[i] = spec.params[L.shared[i]].ToX(spec.params[L.shared[i]].initial);
+  for (size_t k = 0; k < L.fit_points.size(); ++k)
+    for (int j = 0; j < npp; ++j) xpp[k * npp + j] = spec.params[L.per_point[j]].ToX(spec.params[L.per_point[j]].initial);
+  ceres::Problem::Options po;
+  ceres::Problem problem(po);
+  Shared sh;
+  std::vector<double*> pblocks;
+  if (ns) pblocks.push_back(xs.data());
+  for (auto& b : blocks) {
+    const int slot = static_cast<int>(std::find(L.fit_points.begin(), L.fit_points.end(), b->point()) - L.fit_points.begin());
+    std::vector<double*> pb;
+    if (ns) pb.push_back(xs.data());
+    if (npp) pb.push_back(xpp.data() + slot * npp);
+    problem.AddResidualBlock(new BlockCost(spec, L, b.get(), slot, &sh), nullptr, pb);
+  }
+  if (npp)
+    for (size_t k = 0; k < L.fit_points.size(); ++k) pblocks.push_back(xpp.data() + k * npp);
+  // Bounds and priors.
+  auto bound = [&](double* blk, int i, const FreeParameter& f) {
+    const bool lg = f.param == Parametrisation::kLog;
+    if (!lg || f.lower > 0) problem.SetParameterLowerBound(blk, i, f.ToX(f.lower));
+    problem.SetParameterUpperBound(blk, i, f.ToX(f.upper));
+  };
+  int n_priors = 0;
+  for (int i = 0; i < ns; ++i) {
+    const FreeParameter& f = spec.params[L.shared[i]];
+    bound(xs.data(), i, f);
+    if (f.has_prior) {
+      problem.AddResidualBlock(new PriorCost(ns, i, f.ToX(f.prior_value), f.prior_sigma), nullptr, xs.data());
+      ++n_priors;
+    }
+  }
+  for (size_t k = 0; k < L.fit_points.size(); ++k)
+    for (int j = 0; j < npp; ++j) {
+      const FreeParameter& f = spec.params[L.per_point[j]];
+      bound(xpp.data() + k * npp, j, f);
+      if (f.has_prior) {
+        problem.AddResidualBlock(new PriorCost(npp, j, f.ToX(f.prior_value), f.prior_sigma), nullptr,
+                                 xpp.data() + k * npp);
+        ++n_priors;
+      }
+    }
+  ceres::Solver::Options so;
+  so.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
+  so.linear_solver_type = ceres::DENSE_QR;
+  so.num_threads = std::max(1, spec.threads);
+  // With bounds, Ceres would follow each trust-region step with a projected line search
+  // that evaluates Jacobians (a sensitivity cycle per block) at trial points; the
+  // step's projection onto the bounds is enough here.
+  so.max_num_line_search_step_size_iterations = 0;
+  so.max_num_iterations = spec.max_iterations;
+  so.function_tolerance = spec.function_tolerance;
+  so.gradient_tolerance = spec.gradient_tolerance;
+  so.parameter_tolerance = spec.parameter_tolerance;
+  so.logging_type = ceres::SILENT;
+  so.minimizer_progress_to_stdout = false;
+  Progress progress(spec.progress);
+  so.callbacks.push_back(&progress);
+  ceres::Solver::Summary sum;
+  ceres::Solve(so, &problem, &sum);
+  R.ran = sum.termination_type != ceres::FAILURE || sum.iterations.size() > 1;
+  R.failed_evaluations = sh.failed.load();
+  R.iterations = static_cast<int>(sum.iterations.size()) - 1;
+  R.initial_cost = sum.initial_cost;
+  R.final_cost = sum.final_cost;
+  R.termination = ceres::TerminationTypeToString(sum.termination_type);
+  R.message = sum.message;
+  R.converged = sum.termination_type == ceres::CONVERGENCE;
+  if (sum.termination_type == ceres::FAILURE) {
+    R.ran = false;
+    R.message = "the fit could not run: " + sum.message + (sh.last_failure.empty() ? "" : " (" + sh.last_failure + ")");
+    R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return R;
+  }
+  if (R.failed_evaluations > 0)
+    R.warnings.push_back(std::to_string(R.failed_evaluations) +
+                         " simulation(s) failed during the fit and their steps were rejected; last: " + sh.last_failure);
+  // Final coordinates.
+  R.x.assign(xs.begin(), xs.end());
+  R.x.insert(R.x.end(), xpp.begin(), xpp.end());
+  const int n = R.num_coordinates;
+  // Jacobian at the solution (residual blocks and priors), in x.
+  double cost = 0.0;
+  std::vector<double> res;
+  ceres::CRSMatrix crs;
+  ceres::Problem::EvaluateOptions eo;
+  eo.parameter_blocks = pblocks;
+  eo.num_threads = so.num_threads;
+  const bool eval_ok = problem.Evaluate(eo, &cost, &res, nullptr, &crs);
+  R.num_residuals = static_cast<int>(res.size());
+  R.dof = R.num_residuals - n;
+  Eigen::MatrixXd J = Eigen::MatrixXd::Zero(crs.num_rows, crs.num_cols);
+  if (eval_ok) {
+    for (int r = 0; r < crs.num_rows; ++r)
+      for (int k = crs.rows[r]; k < crs.rows[r + 1]; ++k) J(r, crs.cols[k]) = crs.values[k];
+    R.sigma2_hat = R.dof > 0 ? 2.0 * cost / R.dof : 0.0;
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(J, Eigen::ComputeThinV);
+    R.singular_values = svd.singularValues();
+    const double smax = R.singular_values.size() ? R.singular_values[0] : 0.0;
+    for (int i = 0; i < R.singular_values.size(); ++i)
+      if (R.singular_values[i] <= 1e-6 * smax)
+        R.undetermined.push_back(Combination(spec, L, svd.matrixV().col(i)) +
+                                 " (singular value " + std::to_string(R.singular_values[i]) + ")");
+  } else {
+    R.warnings.push_back("the Jacobian at the solution could not be evaluated");
+  }
+  // Covariance (DENSE_SVD, pseudo-inverse over the determinable directions), σ̂²-scaled.
+  R.covariance_x = Eigen::MatrixXd::Zero(n, n);
+  {
+    ceres::Covariance::Options co;
+    co.algorithm_type = ceres::DENSE_SVD;
+    co.null_space_rank = -1;
+    co.min_reciprocal_condition_number = 1e-12;
+    co.num_threads = so.num_threads;
+    co.apply_loss_function = false;
+    ceres::Covariance cov(co);
+    std::vector<std::pair<const double*, const double*>> pairs;
+    for (size_t a = 0; a < pblocks.size(); ++a)
+      for (size_t b = a; b < pblocks.size(); ++b) pairs.push_back({pblocks[a], pblocks[b]});
+    if (eval_ok && cov.Compute(pairs, &problem)) {
+      std::vector<const double*> cb(pblocks.begin(), pblocks.end());
+      Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> C(n, n);
+      if (cov.GetCovarianceMatrix(cb, C.data())) {
+        R.covariance_x = C * R.sigma2_hat;
+        R.covariance_ok = true;
+      }
+    }
+    if (!R.covariance_ok) R.warnings.push_back("covariance could not be computed");
+  }
+  R.correlation = Eigen::MatrixXd::Zero(n, n);
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j) {
+      const double d = std::sqrt(R.covariance_x(i, i) * R.covariance_x(j, j));
+      R.correlation(i, j) = d > 0 ? R.covariance_x(i, j) / d : (i == j ? 1.0 : 0.0);
+    }
+  // Estimates.
+  auto add_row = [&](int coord, int pidx, const std::string& point) {
+    const FreeParameter& f = spec.params[pidx];
+    EstimateRow e;
+    e.name = f.name;
+    e.unit = f.unit;
+    e.point = point;
+    e.param = pidx;
+    e.initial = f.initial;
+    e.x = R.x[coord];
+    e.value = f.FromX(e.x);
+    e.sd_x = std::sqrt(std::max(0.0, R.covariance_x(coord, coord)));
+    e.ci_low = f.FromX(e.x - 1.96 * e.sd_x);
+    e.ci_high = f.FromX(e.x + 1.96 * e.sd_x);
+    e.sd_value = e.sd_x * f.DValueDX(e.value);
+    e.has_prior = f.has_prior;
+    const double lx = (f.param == Parametrisation::kLog && f.lower <= 0) ? -INFINITY : f.ToX(f.lower);
+    const double ux = f.ToX(f.upper);
+    const double tol = 1e-6 * std::max(1.0, std::abs(ux - lx) < INFINITY ? std::abs(ux - lx) : 1.0);
+    if (e.x - lx <= tol) e.at_bound = "lower";
+    if (ux - e.x <= tol) e.at_bound = "upper";
+    if (!e.at_bound.empty())
+      R.warnings.push_back(f.name + (point.empty() ? "" : "@" + point) + " is at its " + e.at_bound +
+                           " bound: its interval is not meaningful");
+    R.estimates.push_back(e);
+  };
+  for (int i = 0; i < ns; ++i) add_row(i, L.shared[i], "");
+  for (size_t k = 0; k < L.fit_points.size(); ++k)
+    for (int j = 0; j < npp; ++j) add_row(ns + static_cast<int>(k) * npp + j, L.per_point[j], spec.points[L.fit_points[k]].name);
+  for (int i = 0; i < n; ++i)
+    for (int j = i + 1; j < n; ++j)
+      if (std::abs(R.correlation(i, j)) > 0.95)
+        R.warnings.push_back("estimates " + R.estimates[i].name + (R.estimates[i].point.empty() ? "" : "@" + R.estimates[i].point) +
+                             " and " + R.estimates[j].name + (R.estimates[j].point.empty() ? "" : "@" + R.estimates[j].point) +
+                             " are correlated " + std::to_string(R.correlation(i, j)));
+  // Block reports at the solution: fitted, then held out (per-point parameters of a
+  // held-out point at their initial values).
+  for (auto* list : {&blocks, &held})
+    for (auto& b : *list) {
+      const std::vector<double> p = ValuesAt(spec, L, R.x, b->point());
+      Eigen::VectorXd w;
+      std::string err;
+      const bool ok = b->Evaluate(p, nullptr, &w, nullptr, &err);
+      R.blocks.push_back(Report(spec, *b, w, ok, err));
+    }
+  R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return R;
+}
+
+}  // namespace flywheel

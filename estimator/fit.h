@@ -1,0 +1,193 @@
+// Calibration of model parameters to measured flywheel speed (estimator stage).
+//
+// One residual block per operating point and speed instrument. Its residual is the
+// measured interval-mean speed minus the simulation passed through the same
+// instrument: the periodic steady state is integrated with the instrument's body as
+// the encoder (the independent variable), so the passage time of every mark is a
+// state at a known angle and the simulated sample is Δθ / (t_b − t_a), exactly what
+// the instrument computes — never instantaneous speed. Residuals are divided by the
+// sample's σ and whitened for the correlation between neighbouring samples (AR(1)
+// with the signal's lag-1 correlation ρ: w_1 = r_1, w_k = (r_k − ρ r_{k−1})/√(1 − ρ²)).
+//
+// Free coordinates x: log p for positive parameters with no zero null, p / scale for
+// null-able ones (the registry's parametrisation); bounds; optional priors (a
+// residual (x − x_prior)/σ_prior); each parameter shared by all points or one per
+// point. The Jacobian is exact: periodic-steady-state forward sensitivities
+// (model/sensitivity.h). Ceres (Levenberg–Marquardt) solves; blocks are evaluated in
+// parallel (num_threads), each block with its own CVODES workspaces.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "io/config.h"
+#include "io/errors.h"
+#include "model/sensitivity.h"
+
+namespace flywheel {
+
+struct FreeParameter {
+  std::string name;
+  int index = -1;               // registry index
+  Parametrisation param = Parametrisation::kLog;
+  double scale = 1.0;           // linear: x = value / scale
+  bool per_point = false;
+  double initial = 0.0;         // start value [SI]
+  double lower = 0.0, upper = 0.0;  // bounds [SI]
+  bool has_prior = false;
+  double prior_value = 0.0;     // [SI]
+  double prior_sigma = 0.0;     // in x (log: relative spread; linear: in units of scale)
+  std::string unit;
+
+  double ToX(double v) const { return param == Parametrisation::kLog ? std::log(v) : v / scale; }
+  double FromX(double x) const { return param == Parametrisation::kLog ? std::exp(x) : x * scale; }
+  double DValueDX(double v) const { return param == Parametrisation::kLog ? v : scale; }
+};
+
+// One instrument's angle-domain samples at one point (interval means at mid-angles).
+struct SpeedSamples {
+  std::string instrument, body;
+  double interval = 0.0;            // [rad]
+  std::vector<double> angle;        // mid-angles [rad], body's angle, 0 = TDC cylinder 1
+  std::vector<double> speed, sigma; // [rad/s]
+  double lag1 = 0.0;
+};
+
+struct FitPoint {
+  std::string name, file;
+  OperatingPoint op;                // pressure and load; mean speed from the samples
+  std::vector<SpeedSamples> signals;
+  bool holdout = false;
+};
+
+struct FitSpec {
+  std::string name, file, description;
+  EngineConfig engine;
+  SolverOptions solver;
+  std::vector<FreeParameter> params;
+  std::vector<FitPoint> points;
+  Balance balance = Balance::kFriction;   // friction by energy balance, or none (fitted)
+  bool whiten = true;
+  int threads = 2;
+  int max_iterations = 50;
+  double function_tolerance = 1e-8, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
+  bool progress = true;                   // one line per iteration on stderr
+  std::string domain = "angle";           // residuals in the angle domain
+};
+
+// Coordinates of the fit: shared parameters first, then per-point parameters for each
+// fitted (non-held-out) point in order.
+struct FitLayout {
+  std::vector<int> shared;                // indices into spec.params
+  std::vector<int> per_point;             // indices into spec.params
+  std::vector<int> fit_points;            // indices into spec.points
+  int num_coordinates() const {
+    return static_cast<int>(shared.size() + per_point.size() * fit_points.size());
+  }
+};
+FitLayout MakeLayout(const FitSpec& spec);
+
+// One residual block (point, instrument), usable on its own (tests, benchmarks).
+class SpeedBlock {
+ public:
+  SpeedBlock(const FitSpec& spec, int point, int signal);
+  int num_residuals() const { return static_cast<int>(samples_.speed.size()); }
+  const SpeedSamples& samples() const { return samples_; }
+  const EngineModel& model() const { return model_; }
+  int point() const { return point_; }
+  double mean_speed() const { return op_.mean_speed; }
+
+  // Residuals (whitened) at registry values p; with directions, the Jacobian
+  // (num_residuals × directions) too. Returns false with *error on a numerical failure.
+  bool Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs,
+                Eigen::VectorXd* residual, Eigen::MatrixXd* jacobian, std::string* error);
+  // After a successful Evaluate: simulated interval means [rad/s], unwhitened
+  // residuals (measured − simulated) [rad/s], the periodic solution.
+  const Eigen::VectorXd& simulated() const { return sim_; }
+  Eigen::VectorXd RawResidual() const;
+  const PeriodicResult& last_periodic() const { return last_.pss; }
+  double cycle_equivalents() const { return cycle_eq_; }
+  // The whitening operator applied to a vector of σ-normalised residuals.
+  Eigen::VectorXd Whiten(const Eigen::VectorXd& r) const;
+
+ private:
+  const FitSpec& spec_;
+  int point_ = -1;
+  EngineModel model_;
+  OperatingPoint op_;
+  SpeedSamples samples_;
+  std::vector<double> angles_;                // unique mark angles in [0, 4π], 4π last
+  std::vector<int> ia_, ib_, ka_, kb_;        // per sample: angle index and wraps of each mark
+  std::unique_ptr<CycleIntegrator> cycle_;
+  std::unique_ptr<SensitivityIntegrator> sens_;
+  PeriodicSensitivity last_;
+  std::vector<double> last_p_;
+  bool have_last_ = false;
+  Eigen::VectorXd sim_;
+  double cycle_eq_ = 0.0;
+};
+
+struct EstimateRow {
+  std::string name, unit, point;        // point empty for shared parameters
+  int param = -1;                        // index into spec.params
+  double initial = 0.0, value = 0.0, x = 0.0;
+  double sd_x = 0.0;                     // standard deviation in x (σ̂²-scaled)
+  double ci_low = 0.0, ci_high = 0.0;    // 95 % interval [SI] (x ± 1.96 sd_x mapped)
+  double sd_value = 0.0;                 // linearised [SI]
+  std::string at_bound;                  // "lower", "upper" or empty
+  bool has_prior = false;
+};
+
+struct BlockReport {
+  std::string point, instrument, body;
+  bool holdout = false;
+  bool ok = false;
+  std::string error;
+  int samples = 0;
+  double chi2 = 0.0;                     // Σ w² (whitened)
+  double rms_whitened = 0.0;
+  double rms_rpm = 0.0, max_abs_rpm = 0.0;
+  double mean_speed_rpm = 0.0, friction_scale = 0.0;
+  std::vector<double> orders, order_residual_rpm;   // amplitude of the residual's orders
+  std::vector<double> window_start_deg, window_rms_rpm;  // per 60° crank-angle window
+  std::vector<double> theta_deg, measured_rpm, simulated_rpm, sigma_rpm, residual_rpm;
+};
+
+struct FitResult {
+  bool ran = false;                      // the solver ran (false: could not start)
+  bool converged = false;
+  std::string message, termination;
+  int iterations = 0;
+  double initial_cost = 0.0, final_cost = 0.0;   // ½ Σ r² (Ceres convention)
+  double wall_seconds = 0.0;
+  long failed_evaluations = 0;           // simulations that failed inside the fit
+  int num_residuals = 0, num_coordinates = 0, dof = 0;
+  double sigma2_hat = 0.0;               // Σ r² / (m − n)
+  std::vector<EstimateRow> estimates;
+  Eigen::MatrixXd covariance_x, correlation;
+  bool covariance_ok = false;
+  Eigen::VectorXd singular_values;       // of the whitened Jacobian in x
+  std::vector<std::string> undetermined; // combinations of x the data cannot determine
+  std::vector<std::string> warnings;
+  std::vector<BlockReport> blocks;       // fitted blocks, then held-out ones
+  std::vector<double> x;                 // final coordinates
+};
+
+// Runs the fit. Never throws for numerical problems: they are in the result.
+FitResult RunFit(const FitSpec& spec);
+
+// Registry values for coordinates x (layout order), for point `point` (per-point
+// parameters of a held-out point stay at their initial values).
+std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& layout, const std::vector<double>& x,
+                             int point);
+
+// Simulated interval-mean speeds of every signal of every point at registry values
+// (for synthesising campaigns from a known truth): replaces each sample's speed.
+// Returns false with *error on failure.
+bool SimulateMeasurements(FitSpec* spec, const std::vector<double>& p, std::string* error);
+
+}  // namespace flywheel

@@ -1,0 +1,265 @@
+#include "estimator/fit_config.h"
+
+#include <cmath>
+#include <set>
+
+#include "io/dataset.h"
+#include "io/json_reader.h"
+
+namespace flywheel {
+
+namespace {
+constexpr double kRpmToRad = M_PI / 30.0;
+}
+
+std::vector<SpeedSamples> SamplesFromPoint(const PointDataset& d) {
+  std::vector<SpeedSamples> out;
+  for (const SpeedSignal& s : d.speed) {
+    SpeedSamples x;
+    x.instrument = s.instrument;
+    x.body = s.body;
+    x.interval = s.interval;
+    x.angle = s.angle;
+    x.speed = s.speed;
+    x.sigma = s.sigma;
+    x.lag1 = s.lag1_correlation;
+    out.push_back(x);
+  }
+  return out;
+}
+
+FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
+  FitSpec S;
+  S.file = file;
+  JsonNode root(j, file, "");
+  root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments",
+                     "friction", "parameters", "options"});
+  const std::string fmt = root.String("format");
+  if (fmt != "flywheel-fit/1") root.Fail("format", "\"flywheel-fit/1\"", "\"" + fmt + "\"");
+  S.name = root.String("name");
+  S.description = root.String("description", "");
+  S.engine = LoadEngineConfig(ResolvePath(file, root.String("engine")));
+  const EngineModel& m = S.engine.model;
+  const int nc = static_cast<int>(m.cylinders.size());
+  // Solver: defaults tuned for fitting, a file, or inline settings.
+  // Fit defaults: a periodic solve ten times tighter than the simulator's default, so
+  // that its convergence noise (residuals move by ~tol between neighbouring x) stays
+  // far below the measurement σ and below the optimiser's stopping tolerances.
+  S.solver.pss_tol_speed = 1e-5;
+  S.solver.pss_tol_angle = 1e-8;
+  if (root.Has("solver")) {
+    const auto& sj = root.json().at("solver");
+    if (sj.is_string()) S.solver = LoadSolverOptions(ResolvePath(file, sj.get<std::string>()));
+    else if (sj.is_object()) S.solver = ParseSolverOptions(sj, file + " (solver)");
+    else root.Fail("solver", "a solver file name or an object of solver settings", Describe(sj));
+  }
+  // Friction.
+  const std::string fr = root.String("friction", "energy_balance");
+  if (fr == "energy_balance") S.balance = Balance::kFriction;
+  else if (fr == "fitted") S.balance = Balance::kNone;
+  else root.Fail("friction", "\"energy_balance\" or \"fitted\"", "\"" + fr + "\"");
+  // Instruments.
+  std::set<std::string> instruments = {"s6"};
+  if (root.Has("instruments")) {
+    instruments.clear();
+    JsonNode in = root.Child("instruments");
+    for (size_t i = 0; i < in.ArraySize(); ++i) {
+      const auto& v = in.At(i).json();
+      if (!v.is_string()) in.Fail("[" + std::to_string(i) + "]", "an instrument name (s6, rotec)", Describe(v));
+      instruments.insert(v.get<std::string>());
+    }
+    if (instruments.empty()) root.Fail("instruments", "at least one instrument", "an empty list");
+  }
+  // Data.
+  JsonNode data = root.Child("data");
+  data.ExpectObject({"campaign", "points", "holdout", "files", "holdout_files", "note"});
+  struct Src { std::string file, name; bool holdout; };
+  std::vector<Src> srcs;
+  if (data.Has("campaign")) {
+    const std::string cf = ResolvePath(file, data.String("campaign"));
+    const nlohmann::json cj = ReadJsonFile(cf);
+    JsonNode croot(cj, cf, "");
+    JsonNode pts = croot.Child("points");
+    std::vector<Src> all;
+    for (size_t i = 0; i < pts.ArraySize(); ++i) {
+      JsonNode p = pts.At(i);
+      Src s{ResolvePath(cf, p.String("file")), p.String("name"), false};
+      if (p.Bool("motored", false)) continue;
+      all.push_back(s);
+    }
+    auto names = [&](const char* key) {
+      std::vector<std::string> v;
+      if (!data.Has(key)) return v;
+      JsonNode a = data.Child(key);
+      for (size_t i = 0; i < a.ArraySize(); ++i) {
+        const auto& e = a.At(i).json();
+        if (!e.is_string()) a.Fail("[" + std::to_string(i) + "]", "a point name of the campaign", Describe(e));
+        const std::string nm = e.get<std::string>();
+        bool found = false;
+        for (const auto& s : all) found |= s.name == nm;
+        if (!found) a.Fail("[" + std::to_string(i) + "]", "a fired point of campaign " + cf, "\"" + nm + "\"");
+        v.push_back(nm);
+      }
+      return v;
+    };
+    const std::vector<std::string> fit = names("points"), hold = names("holdout");
+    for (const auto& s : all) {
+      const bool h = std::find(hold.begin(), hold.end(), s.name) != hold.end();
+      const bool f = data.Has("points") ? std::find(fit.begin(), fit.end(), s.name) != fit.end() : !h;
+      if (f && h) data.Fail("holdout", "points not also listed under points", "\"" + s.name + "\" in both");
+      if (f || h) srcs.push_back({s.file, s.name, h});
+    }
+  }
+  for (const char* key : {"files", "holdout_files"}) {
+    if (!data.Has(key)) continue;
+    JsonNode a = data.Child(key);
+    for (size_t i = 0; i < a.ArraySize(); ++i) {
+      const auto& e = a.At(i).json();
+      if (!e.is_string()) a.Fail("[" + std::to_string(i) + "]", "a point dataset file name", Describe(e));
+      srcs.push_back({ResolvePath(file, e.get<std::string>()), "", std::string(key) == "holdout_files"});
+    }
+  }
+  if (srcs.empty()) data.Fail("", "at least one operating point (campaign points or files)", "none");
+  for (const Src& s : srcs) {
+    const PointDataset d = ReadPoint(s.file);
+    FitPoint fp;
+    fp.name = d.name;
+    fp.file = s.file;
+    fp.holdout = s.holdout;
+    fp.op.name = d.name;
+    fp.op.mean_speed = d.speed_rpm * kRpmToRad;
+    fp.op.load_torque = d.load_torque;
+    fp.op.balance = S.balance;
+    if (nc > 0) {
+      fp.op.pressure = PressureFromPoint(d, nc);
+      fp.op.pressure.crankcase_pressure = 1e5;
+    }
+    for (const SpeedSamples& x : SamplesFromPoint(d)) {
+      if (!instruments.count(x.instrument)) continue;
+      bool body = false;
+      for (const Mass& ms : m.masses) body |= ms.name == x.body;
+      if (!body)
+        throw InputError(s.file, "speed (instrument " + x.instrument + ").body",
+                         "a mass of engine '" + m.name + "' (the instrument's marks must be on a modelled body)",
+                         "\"" + x.body + "\"");
+      for (double sg : x.sigma)
+        if (!(sg > 0.0)) throw InputError(s.file, "speed (instrument " + x.instrument + ").sigma_rpm", "positive values", "a value <= 0");
+      if (!(std::abs(x.lag1) < 1.0))
+        throw InputError(s.file, "speed (instrument " + x.instrument + ").lag1_correlation", "a value in (-1, 1)",
+                         std::to_string(x.lag1));
+      fp.signals.push_back(x);
+    }
+    if (fp.signals.empty())
+      throw InputError(s.file, "speed", "a signal of the fit's instruments", "none of them");
+    S.points.push_back(fp);
+  }
+  // Parameters.
+  JsonNode ps = root.Child("parameters");
+  if (ps.ArraySize() == 0) root.Fail("parameters", "at least one free parameter", "an empty list");
+  std::set<std::string> seen;
+  for (size_t i = 0; i < ps.ArraySize(); ++i) {
+    JsonNode p = ps.At(i);
+    p.ExpectObject({"name", "initial", "initial_factor", "lower", "upper", "per_point", "prior", "note"});
+    FreeParameter f;
+    f.name = p.String("name");
+    f.index = m.registry.Find(f.name);
+    if (f.index < 0)
+      p.Fail("name", "a parameter of engine '" + m.name + "' (flywheel print-config ENGINE lists them)", "\"" + f.name + "\"");
+    if (!seen.insert(f.name).second) p.Fail("name", "each parameter once", "\"" + f.name + "\" again");
+    const ParameterInfo& info = m.registry.info(f.index);
+    f.param = info.param;
+    f.scale = info.scale;
+    f.unit = info.unit;
+    f.lower = p.Number("lower", info.lower);
+    f.upper = p.Number("upper", info.upper);
+    if (!(f.upper > f.lower)) p.Fail("upper", "a value above lower (" + std::to_string(f.lower) + ")", std::to_string(f.upper));
+    if (f.param == Parametrisation::kLog && !(f.upper > 0)) p.Fail("upper", "a positive bound (log-parametrised)", std::to_string(f.upper));
+    f.initial = S.engine.params[f.index];
+    if (p.Has("initial")) f.initial = p.Number("initial");
+    if (p.Has("initial_factor")) {
+      if (p.Has("initial")) p.Fail("initial_factor", "either initial or initial_factor", "both");
+      f.initial *= p.Positive("initial_factor");
+    }
+    if (!(f.initial >= f.lower && f.initial <= f.upper))
+      p.Fail("initial", "a start within [" + std::to_string(f.lower) + ", " + std::to_string(f.upper) + "]", std::to_string(f.initial));
+    if (f.param == Parametrisation::kLog && !(f.initial > 0)) p.Fail("initial", "a positive start (log-parametrised)", std::to_string(f.initial));
+    f.per_point = p.Bool("per_point", false);
+    if (p.Has("prior")) {
+      JsonNode pr = p.Child("prior");
+      pr.ExpectObject({"value", "sigma", "sigma_rel", "note"});
+      f.has_prior = true;
+      f.prior_value = pr.Number("value", S.engine.params[f.index]);
+      if (f.param == Parametrisation::kLog) {
+        if (!pr.Has("sigma_rel")) pr.Fail("sigma_rel", "the prior's relative spread (log-parametrised parameter)", "missing");
+        f.prior_sigma = pr.Positive("sigma_rel");
+        if (!(f.prior_value > 0)) pr.Fail("value", "a positive value", std::to_string(f.prior_value));
+      } else {
+        if (!pr.Has("sigma")) pr.Fail("sigma", "the prior's spread in " + info.unit + " (linear parameter)", "missing");
+        f.prior_sigma = pr.Positive("sigma") / f.scale;
+      }
+    }
+    S.params.push_back(f);
+  }
+  if (S.balance == Balance::kFriction)
+    for (const FreeParameter& f : S.params)
+      if (f.name.size() > 17 && f.name.compare(f.name.size() - 17, 17, ".absolute_damping") == 0)
+        throw InputError(file, "parameters (" + f.name + ")",
+                         "no absolute damping under friction: energy_balance (the balance sets its scale); "
+                         "use \"friction\": \"fitted\" to fit it",
+                         "a free absolute damping");
+  if (root.Has("options")) {
+    JsonNode o = root.Child("options");
+    o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",
+                    "whiten", "progress", "note"});
+    S.max_iterations = o.Integer("max_iterations", S.max_iterations);
+    if (S.max_iterations < 1) o.Fail("max_iterations", "at least 1", std::to_string(S.max_iterations));
+    S.threads = o.Integer("threads", S.threads);
+    if (S.threads < 1) o.Fail("threads", "at least 1", std::to_string(S.threads));
+    S.function_tolerance = o.Number("function_tolerance", S.function_tolerance);
+    S.gradient_tolerance = o.Number("gradient_tolerance", S.gradient_tolerance);
+    S.parameter_tolerance = o.Number("parameter_tolerance", S.parameter_tolerance);
+    S.whiten = o.Bool("whiten", S.whiten);
+    S.progress = o.Bool("progress", S.progress);
+  }
+  return S;
+}
+
+FitSpec LoadFitSpec(const std::string& path) { return ParseFitSpec(ReadJsonFile(path), path); }
+
+CheckSpec LoadCheckSpec(const std::string& path) {
+  const nlohmann::json j = ReadJsonFile(path);
+  CheckSpec C;
+  C.file = path;
+  JsonNode root(j, path, "");
+  root.ExpectObject({"format", "name", "description", "note", "fit", "thresholds"});
+  const std::string fmt = root.String("format");
+  if (fmt != "flywheel-check/1") root.Fail("format", "\"flywheel-check/1\"", "\"" + fmt + "\"");
+  C.name = root.String("name");
+  C.fit = LoadFitSpec(ResolvePath(path, root.String("fit")));
+  JsonNode t = root.Child("thresholds");
+  t.ExpectObject({"max_chi2_per_dof", "max_rms_rpm", "max_holdout_rms_rpm", "require_convergence", "parameters", "note"});
+  C.max_chi2_per_dof = t.Has("max_chi2_per_dof") ? t.Positive("max_chi2_per_dof") : -1.0;
+  C.max_rms_rpm = t.Has("max_rms_rpm") ? t.Positive("max_rms_rpm") : -1.0;
+  C.max_holdout_rms_rpm = t.Has("max_holdout_rms_rpm") ? t.Positive("max_holdout_rms_rpm") : -1.0;
+  C.require_convergence = t.Bool("require_convergence", true);
+  if (t.Has("parameters")) {
+    JsonNode ps = t.Child("parameters");
+    for (size_t i = 0; i < ps.ArraySize(); ++i) {
+      JsonNode p = ps.At(i);
+      p.ExpectObject({"name", "truth", "max_rel_error", "max_sigmas", "note"});
+      CheckParameter cp;
+      cp.name = p.String("name");
+      bool free = false;
+      for (const auto& f : C.fit.params) free |= f.name == cp.name && !f.per_point;
+      if (!free) p.Fail("name", "a shared free parameter of the fit", "\"" + cp.name + "\"");
+      cp.truth = p.Number("truth");
+      cp.max_rel_error = p.Has("max_rel_error") ? p.Positive("max_rel_error") : -1.0;
+      cp.max_sigmas = p.Has("max_sigmas") ? p.Positive("max_sigmas") : -1.0;
+      if (cp.max_rel_error < 0 && cp.max_sigmas < 0) p.Fail("max_rel_error", "max_rel_error and/or max_sigmas", "neither");
+      C.parameters.push_back(cp);
+    }
+  }
+  return C;
+}
+
+}  // namespace flywheel

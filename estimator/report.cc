@@ -1,0 +1,268 @@
+#include "estimator/report.h"
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <sstream>
+
+#include "io/output.h"
+
+namespace flywheel {
+
+namespace {
+std::string Num(double v) {
+  char b[64];
+  std::snprintf(b, sizeof b, "%.10g", v);
+  return b;
+}
+std::string XmlEscape(const std::string& s) {
+  std::string o;
+  for (char c : s) {
+    switch (c) {
+      case '<': o += "&lt;"; break;
+      case '>': o += "&gt;"; break;
+      case '&': o += "&amp;"; break;
+      case '"': o += "&quot;"; break;
+      default: o += c;
+    }
+  }
+  return o;
+}
+std::string Label(const EstimateRow& e) { return e.point.empty() ? e.name : e.name + "@" + e.point; }
+}  // namespace
+
+nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
+  using nlohmann::json;
+  json j;
+  j["format"] = "flywheel-fit-result/1";
+  j["fit"] = spec.name;
+  j["config"] = spec.file;
+  j["engine"] = spec.engine.model.name;
+  j["ran"] = r.ran;
+  j["converged"] = r.converged;
+  j["termination"] = r.termination;
+  j["message"] = r.message;
+  j["iterations"] = r.iterations;
+  j["initial_cost"] = r.initial_cost;
+  j["final_cost"] = r.final_cost;
+  j["wall_seconds"] = r.wall_seconds;
+  j["failed_evaluations"] = r.failed_evaluations;
+  j["num_residuals"] = r.num_residuals;
+  j["num_coordinates"] = r.num_coordinates;
+  j["dof"] = r.dof;
+  j["sigma2_hat"] = r.sigma2_hat;
+  j["note"] = "cost = 1/2 sum of squared whitened residuals (priors included); sd and intervals in the "
+              "fit coordinate x (log p or p/scale), scaled by sigma2_hat = 2 cost / dof; ci95 = x +- 1.96 sd mapped to values";
+  json est = json::array();
+  for (const auto& e : r.estimates)
+    est.push_back({{"name", e.name}, {"point", e.point}, {"unit", e.unit}, {"initial", e.initial}, {"value", e.value},
+                   {"x", e.x}, {"sd_x", e.sd_x}, {"sd_value", e.sd_value}, {"ci95", {e.ci_low, e.ci_high}},
+                   {"at_bound", e.at_bound}, {"prior", e.has_prior}});
+  j["estimates"] = est;
+  json corr = json::array();
+  for (int i = 0; i < r.correlation.rows(); ++i) {
+    json row = json::array();
+    for (int k = 0; k < r.correlation.cols(); ++k) row.push_back(r.correlation(i, k));
+    corr.push_back(row);
+  }
+  j["correlation"] = corr;
+  j["covariance_ok"] = r.covariance_ok;
+  std::vector<double> sv(r.singular_values.data(), r.singular_values.data() + r.singular_values.size());
+  j["singular_values"] = sv;
+  j["undetermined"] = r.undetermined;
+  j["warnings"] = r.warnings;
+  json bl = json::array();
+  for (const auto& b : r.blocks) {
+    json x = {{"point", b.point}, {"instrument", b.instrument}, {"body", b.body}, {"holdout", b.holdout},
+              {"ok", b.ok}, {"samples", b.samples}};
+    if (!b.ok) {
+      x["error"] = b.error;
+    } else {
+      x["chi2"] = b.chi2;
+      x["rms_whitened"] = b.rms_whitened;
+      x["rms_rpm"] = b.rms_rpm;
+      x["max_abs_rpm"] = b.max_abs_rpm;
+      x["mean_speed_rpm"] = b.mean_speed_rpm;
+      x["friction_scale"] = b.friction_scale;
+      x["residual_orders"] = b.orders;
+      x["residual_order_amplitude_rpm"] = b.order_residual_rpm;
+      x["window_start_deg"] = b.window_start_deg;
+      x["window_rms_rpm"] = b.window_rms_rpm;
+    }
+    bl.push_back(x);
+  }
+  j["blocks"] = bl;
+  return j;
+}
+
+std::string FitParametersCsv(const FitResult& r) {
+  std::ostringstream o;
+  o << "name,point,unit,initial,value,sd_value,ci95_low,ci95_high,x,sd_x,at_bound\n";
+  for (const auto& e : r.estimates)
+    o << e.name << "," << e.point << "," << e.unit << "," << Num(e.initial) << "," << Num(e.value) << ","
+      << Num(e.sd_value) << "," << Num(e.ci_low) << "," << Num(e.ci_high) << "," << Num(e.x) << "," << Num(e.sd_x)
+      << "," << e.at_bound << "\n";
+  return o.str();
+}
+
+std::string FitPointsCsv(const FitResult& r) {
+  std::ostringstream o;
+  o << "point,instrument,holdout,ok,samples,chi2,rms_whitened,rms_rpm,max_abs_rpm,mean_speed_rpm,friction_scale";
+  const BlockReport* any = nullptr;
+  for (const auto& b : r.blocks)
+    if (b.ok) { any = &b; break; }
+  if (any)
+    for (double n : any->orders) o << ",order_" << Num(n) << "_rpm";
+  o << "\n";
+  for (const auto& b : r.blocks) {
+    o << b.point << "," << b.instrument << "," << (b.holdout ? 1 : 0) << "," << (b.ok ? 1 : 0) << "," << b.samples << ","
+      << Num(b.chi2) << "," << Num(b.rms_whitened) << "," << Num(b.rms_rpm) << "," << Num(b.max_abs_rpm) << ","
+      << Num(b.mean_speed_rpm) << "," << Num(b.friction_scale);
+    if (any)
+      for (size_t k = 0; k < any->orders.size(); ++k) o << "," << (k < b.order_residual_rpm.size() ? Num(b.order_residual_rpm[k]) : "");
+    o << "\n";
+  }
+  return o.str();
+}
+
+std::string FitTracesCsv(const FitResult& r) {
+  std::ostringstream o;
+  o << "point,instrument,holdout,theta_deg,measured_rpm,simulated_rpm,sigma_rpm,residual_rpm\n";
+  for (const auto& b : r.blocks)
+    for (size_t k = 0; k < b.theta_deg.size(); ++k)
+      o << b.point << "," << b.instrument << "," << (b.holdout ? 1 : 0) << "," << Num(b.theta_deg[k]) << ","
+        << Num(b.measured_rpm[k]) << "," << Num(b.simulated_rpm[k]) << "," << Num(b.sigma_rpm[k]) << ","
+        << Num(b.residual_rpm[k]) << "\n";
+  return o.str();
+}
+
+std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
+  std::ostringstream o;
+  char b[512];
+  o << "fit " << spec.name << " (" << spec.engine.model.name << "): " << r.termination << " after " << r.iterations
+    << " iterations, " << Num(r.wall_seconds) << " s\n";
+  std::snprintf(b, sizeof b, "cost %.6g -> %.6g, %d residuals, %d coordinates, sigma2_hat %.4g (chi2/dof)\n",
+                r.initial_cost, r.final_cost, r.num_residuals, r.num_coordinates, r.sigma2_hat);
+  o << b;
+  std::snprintf(b, sizeof b, "%-44s %14s %14s %12s  %-29s %s\n", "parameter", "initial", "estimate", "sd", "95 % interval", "");
+  o << b;
+  for (const auto& e : r.estimates) {
+    char ci[64];
+    std::snprintf(ci, sizeof ci, "[%.5g, %.5g]", e.ci_low, e.ci_high);
+    std::snprintf(b, sizeof b, "%-44s %14.6g %14.6g %12.3g  %-29s %s%s\n", Label(e).c_str(), e.initial, e.value,
+                  e.sd_value, ci, e.unit.c_str(), e.at_bound.empty() ? "" : ("  AT " + e.at_bound + " BOUND").c_str());
+    o << b;
+  }
+  if (r.singular_values.size()) {
+    o << "singular values of the whitened Jacobian:";
+    for (int i = 0; i < r.singular_values.size(); ++i) o << " " << Num(r.singular_values[i]);
+    o << "\n";
+  }
+  for (const auto& u : r.undetermined) o << "undetermined: " << u << "\n";
+  std::snprintf(b, sizeof b, "%-22s %-6s %5s %8s %10s %10s %10s  %s\n", "point", "instr", "role", "samples", "rms [rpm]",
+                "chi2/n", "max [rpm]", "largest residual orders [rpm]");
+  o << b;
+  for (const auto& bl : r.blocks) {
+    if (!bl.ok) {
+      o << bl.point << " " << bl.instrument << ": simulation failed: " << bl.error << "\n";
+      continue;
+    }
+    std::vector<size_t> idx(bl.orders.size());
+    for (size_t k = 0; k < idx.size(); ++k) idx[k] = k;
+    std::sort(idx.begin(), idx.end(), [&](size_t a, size_t c) { return bl.order_residual_rpm[a] > bl.order_residual_rpm[c]; });
+    std::string ord;
+    for (size_t k = 0; k < std::min<size_t>(3, idx.size()); ++k) {
+      char t[48];
+      std::snprintf(t, sizeof t, "%s%g: %.3f", k ? ", " : "", bl.orders[idx[k]], bl.order_residual_rpm[idx[k]]);
+      ord += t;
+    }
+    std::snprintf(b, sizeof b, "%-22s %-6s %5s %8d %10.4f %10.3f %10.3f  %s\n", bl.point.c_str(), bl.instrument.c_str(),
+                  bl.holdout ? "held" : "fit", bl.samples, bl.rms_rpm, bl.chi2 / std::max(1, bl.samples), bl.max_abs_rpm,
+                  ord.c_str());
+    o << b;
+  }
+  for (const auto& w : r.warnings) o << "warning: " << w << "\n";
+  return o.str();
+}
+
+void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r) {
+  std::filesystem::create_directories(dir);
+  const std::string j = FitResultJson(spec, r).dump(1);
+  const std::string a = FitParametersCsv(r), b = FitPointsCsv(r), c = FitTracesCsv(r);
+  WriteFileAtomic(dir + "/fit.json", j + "\n");
+  WriteFileAtomic(dir + "/fit_parameters.csv", a);
+  WriteFileAtomic(dir + "/fit_points.csv", b);
+  WriteFileAtomic(dir + "/fit_traces.csv", c);
+}
+
+std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r) {
+  std::vector<CheckOutcome> out;
+  char b[256];
+  if (c.require_convergence) {
+    out.push_back({"converged", r.converged, r.termination + ": " + r.message});
+  }
+  for (const auto& bl : r.blocks) {
+    const std::string id = bl.point + "/" + bl.instrument;
+    if (!bl.ok) {
+      out.push_back({"simulation[" + id + "]", false, bl.error});
+      continue;
+    }
+    if (!bl.holdout && c.max_chi2_per_dof > 0) {
+      const double v = bl.chi2 / std::max(1, bl.samples);
+      std::snprintf(b, sizeof b, "chi2/n %.4g (threshold %.4g)", v, c.max_chi2_per_dof);
+      out.push_back({"chi2_per_sample[" + id + "]", v <= c.max_chi2_per_dof, b});
+    }
+    const double lim = bl.holdout ? c.max_holdout_rms_rpm : c.max_rms_rpm;
+    if (lim > 0) {
+      std::snprintf(b, sizeof b, "rms %.4g rpm (threshold %.4g rpm)", bl.rms_rpm, lim);
+      out.push_back({std::string(bl.holdout ? "holdout_rms[" : "rms[") + id + "]", bl.rms_rpm <= lim, b});
+    }
+  }
+  for (const auto& cp : c.parameters) {
+    const EstimateRow* e = nullptr;
+    for (const auto& x : r.estimates)
+      if (x.name == cp.name && x.point.empty()) e = &x;
+    if (!e) {
+      out.push_back({"parameter[" + cp.name + "]", false, "not estimated"});
+      continue;
+    }
+    if (cp.max_rel_error > 0) {
+      const FreeParameter& f = c.fit.params[e->param];
+      const double den = cp.truth != 0.0 ? std::abs(cp.truth) : f.scale;
+      const double v = std::abs(e->value - cp.truth) / den;
+      std::snprintf(b, sizeof b, "estimate %.8g, truth %.8g: relative error %.3g (threshold %.3g)", e->value, cp.truth, v,
+                    cp.max_rel_error);
+      out.push_back({"recovery[" + cp.name + "]", v <= cp.max_rel_error, b});
+    }
+    if (cp.max_sigmas > 0) {
+      const FreeParameter& f = c.fit.params[e->param];
+      const double z = e->sd_x > 0 ? std::abs(e->x - f.ToX(cp.truth)) / e->sd_x : INFINITY;
+      std::snprintf(b, sizeof b, "estimate %.8g, truth %.8g: %.3g sd away (threshold %.3g)", e->value, cp.truth, z,
+                    cp.max_sigmas);
+      out.push_back({"within_sigmas[" + cp.name + "]", z <= cp.max_sigmas, b});
+    }
+  }
+  return out;
+}
+
+std::string JUnitXml(const CheckSpec& c, const FitResult& r, const std::vector<CheckOutcome>& o) {
+  int fails = 0;
+  for (const auto& x : o) fails += !x.passed;
+  std::ostringstream s;
+  s << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n";
+  s << "<testsuites name=\"flywheel check\" tests=\"" << o.size() << "\" failures=\"" << fails << "\">\n";
+  s << " <testsuite name=\"" << XmlEscape(c.name) << "\" tests=\"" << o.size() << "\" failures=\"" << fails
+    << "\" time=\"" << Num(r.wall_seconds) << "\">\n";
+  for (const auto& x : o) {
+    s << "  <testcase classname=\"" << XmlEscape(c.name) << "\" name=\"" << XmlEscape(x.name) << "\"";
+    if (x.passed) {
+      s << "/>\n";
+    } else {
+      s << ">\n   <failure message=\"" << XmlEscape(x.detail) << "\"/>\n  </testcase>\n";
+    }
+  }
+  s << " </testsuite>\n</testsuites>\n";
+  return s.str();
+}
+
+}  // namespace flywheel
