@@ -93,3 +93,6 @@ gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)
 target_link_libraries(flywheel_bench PRIVATE flywheel_estimator benchmark::benchmark)
 target_compile_definitions(flywheel_bench PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+add_executable(flywheel_bench_fit benchmarks/bench_fit.cc)
+target_link_libraries(flywheel_bench_fit PRIVATE flywheel_estimator)
+target_compile_definitions(flywheel_bench_fit PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -1,5 +1,6 @@
 # The two README commands. Both install what is missing (as root), configure and build.
-#   make demo   simulate the bundled D12 default and print its flywheel speed and modes
+#   make demo   simulate the bundled D12 default (trace and modes), calibrate the simple model
+#               on the bundled test-bed campaign, and write a sensitivity report (build/demo/)
 #   make test   build and run the whole test suite through ctest
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
@@ -22,8 +23,13 @@ build: configure
 	cmake --build $(BUILD) -j $(JOBS)
 
 demo: build
-	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 10
+	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 30
 	./$(BUILD)/flywheel modal configs/d12_simple.json
+	./$(BUILD)/flywheel fit configs/fits/d12_testbed_simple.json --out $(BUILD)/demo/fit
+	./$(BUILD)/flywheel sensitivity configs/d12_simple.json --campaign datasets/d12_testbed/campaign.json \
+	  --perturbation-study --top 10 --out $(BUILD)/demo/sensitivity
+	@echo "demo outputs: $(BUILD)/demo/fit (fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv)," \
+	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)"
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS)
@@ -33,6 +39,7 @@ datasets: build
 	./$(BUILD)/flywheel synth configs/synth/d12_testbed_table32.json --out datasets/d12_testbed --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_truck_mike_table33.json --out datasets/d12_truck_mike --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_truck_moa_table33.json --out datasets/d12_truck_moa --quiet
+	./$(BUILD)/flywheel synth configs/synth/d12_simple_truth.json --out datasets/d12_simple_truth --quiet
 	./$(BUILD)/flywheel import --trace configs/operating_points/mwm6_1500rpm_full_load.json \
 	  --engine configs/mwm6_mendes.json --out datasets/mendes2008/mwm6_1500rpm_full_load.json
 

@@ -223,7 +223,8 @@ void PrintStudy(const PerturbationStudy& S) {
 int NumericalFailure(const std::string& what, const SimStatus& s) {
   std::cerr << "flywheel sensitivity: numerical failure at " << what << ": " << s.message;
   if (s.cvode_flag) std::cerr << " (CVODES flag " << s.cvode_flag << ")";
-  std::cerr << " at encoder angle " << s.theta * 180.0 / M_PI << " deg; nothing written\n";
+  if (s.message.find("angle") == std::string::npos) std::cerr << " at encoder angle " << s.theta * 180.0 / M_PI << " deg";
+  std::cerr << "; nothing written\n";
   return kNumerical;
 }
 

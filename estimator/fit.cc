@@ -135,9 +135,30 @@ Eigen::VectorXd SpeedBlock::RawResidual() const {
 
 bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs,
                           Eigen::VectorXd* residual, Eigen::MatrixXd* jacobian, std::string* error) {
-  const bool reuse = have_last_ && p == last_p_ && last_.status.ok;
-  PeriodicSensitivity ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(),
-                                                    sens_.get(), reuse ? &last_.pss : nullptr);
+  ++evaluations_;
+  auto same_dirs = [&] {
+    if (!dirs || dirs->size() != last_dirs_.size()) return false;
+    for (size_t k = 0; k < dirs->size(); ++k)
+      if ((*dirs)[k].dp != last_dirs_[k]) return false;
+    return true;
+  };
+  if (have_last_ && p == last_p_ && last_.status.ok && (!dirs || (jacobian && same_dirs())) &&
+      !(spec_.inject_failure && spec_.inject_failure(point_, evaluations_, dirs != nullptr))) {
+    *residual = last_residual_;
+    if (dirs && jacobian) *jacobian = last_jac_;
+    cycle_eq_ = 0.0;
+    return true;
+  }
+  PeriodicSensitivity ps;
+  if (spec_.inject_failure && spec_.inject_failure(point_, evaluations_, dirs != nullptr)) {
+    SolverOptions bad = spec_.solver;
+    bad.max_steps = 1;
+    ps = SolvePeriodicSensitivity(model_, p, op_, bad, angles_, dirs);
+  } else {
+    const bool reuse = have_last_ && p == last_p_ && last_.status.ok;
+    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(),
+                                  reuse ? &last_.pss : nullptr);
+  }
   cycle_eq_ = ps.cycle_equivalents;
   if (!ps.status.ok) {
     if (error) *error = ps.status.message;
@@ -172,7 +193,13 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     }
     jacobian->resize(n, nx);
     for (int c = 0; c < nx; ++c) jacobian->col(c) = Whiten(J.col(c));
+    last_jac_ = *jacobian;
+    last_dirs_.clear();
+    for (const auto& d : *dirs) last_dirs_.push_back(d.dp);
+  } else if (!(have_last_ && p == last_p_)) {
+    last_dirs_.clear();
   }
+  last_residual_ = *residual;
   last_ = std::move(ps);
   last_.dstates.clear();
   last_p_ = p;

@@ -76,7 +76,11 @@ struct FitSpec {
   int max_iterations = 50;
   double function_tolerance = 1e-8, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
   bool progress = true;                   // one line per iteration on stderr
-  std::string domain = "angle";           // residuals in the angle domain
+  // Fault injection for tests: when it returns true for (point index, the block's
+  // evaluation count, whether a Jacobian is asked for), that evaluation runs CVODES
+  // with max_steps = 1 per output interval, so the integrator genuinely fails (CV_TOO_MUCH_WORK) as a
+  // hard case would.
+  std::function<bool(int point, long evaluation, bool jacobian)> inject_failure;
 };
 
 // Coordinates of the fit: shared parameters first, then per-point parameters for each
@@ -127,8 +131,14 @@ class SpeedBlock {
   PeriodicSensitivity last_;
   std::vector<double> last_p_;
   bool have_last_ = false;
+  // The last Jacobian and its directions (Ceres, the final evaluation and the
+  // covariance ask for the same one at the solution).
+  Eigen::MatrixXd last_jac_;
+  std::vector<std::vector<std::pair<int, double>>> last_dirs_;
+  Eigen::VectorXd last_residual_;
   Eigen::VectorXd sim_;
   double cycle_eq_ = 0.0;
+  long evaluations_ = 0;
 };
 
 struct EstimateRow {

@@ -1,0 +1,102 @@
+// flywheel fit and flywheel check from the command line: outputs, progress, the CI
+// gate's exit codes (0 pass, 1 a threshold failed, 2 bad input, 3 the fit could not
+// run) and its JUnit XML, on small configs in tests/data.
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "tests/cli_util.h"
+
+namespace {
+
+using namespace flywheel_test;
+namespace fs = std::filesystem;
+
+fs::path TempDir(const std::string& name) {
+  const fs::path d = fs::temp_directory_path() / ("flywheel_fit_cli_" + std::to_string(::getpid()) + "_" + name);
+  fs::remove_all(d);
+  return d;
+}
+
+TEST(FitCli, WritesEstimatesQualityAndTracesWithProgress) {
+  const fs::path out = TempDir("fit");
+  const CliResult r = RunFlywheel("fit tests/data/fit_small_truth.json --out " + Q(out.string()));
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.err.find("fit: iter   1"), std::string::npos) << "one progress line per iteration on stderr";
+  EXPECT_NE(r.out.find("mass.flywheel.inertia"), std::string::npos);
+  for (const char* f : {"fit.json", "fit_parameters.csv", "fit_points.csv", "fit_traces.csv"})
+    EXPECT_TRUE(fs::exists(out / f)) << f;
+  const auto j = nlohmann::json::parse(ReadText((out / "fit.json").string()));
+  ASSERT_EQ(j["estimates"].size(), 3u);
+  EXPECT_TRUE(j["converged"].get<bool>());
+  // The truth is d12_simple's nominal flywheel inertia; the pressure chain's errors keep
+  // the estimate within about 1 %.
+  EXPECT_NEAR(j["estimates"][0]["value"].get<double>(), 2.8, 0.03);
+  ASSERT_EQ(j["blocks"].size(), 2u);
+  EXPECT_FALSE(j["blocks"][0]["holdout"].get<bool>());
+  EXPECT_TRUE(j["blocks"][1]["holdout"].get<bool>());
+  EXPECT_EQ(j["blocks"][0]["residual_orders"].size(), 24u);
+  const std::string traces = ReadText((out / "fit_traces.csv").string());
+  EXPECT_EQ(std::count(traces.begin(), traces.end(), '\n'), 1 + 120 + 120);
+  fs::remove_all(out);
+}
+
+TEST(CheckCli, PassesAGoodFitAndFailsAWrongModel) {
+  const fs::path d = TempDir("check");
+  fs::create_directories(d);
+  const CliResult good = RunFlywheel("check tests/data/check_small_truth.json --quiet --junit " + Q((d / "good.xml").string()));
+  EXPECT_EQ(good.code, 0) << good.out << good.err;
+  const std::string gx = ReadText((d / "good.xml").string());
+  EXPECT_NE(gx.find("failures=\"0\""), std::string::npos) << gx;
+  const CliResult bad = RunFlywheel("check tests/data/check_small_wrong.json --quiet --junit " + Q((d / "bad.xml").string()));
+  EXPECT_EQ(bad.code, 1) << bad.out << bad.err;
+  const std::string bx = ReadText((d / "bad.xml").string());
+  EXPECT_NE(bx.find("<failure message=\"chi2/n"), std::string::npos) << bx;
+  EXPECT_NE(bad.out.find("FAIL chi2_per_sample[1500rpm_100pct/s6]"), std::string::npos) << bad.out;
+  // The fit cannot start (half the pressure cannot carry the load): exit 3, and the
+  // JUnit file says so.
+  const CliResult imp = RunFlywheel("check tests/data/check_small_impossible.json --quiet --junit " + Q((d / "imp.xml").string()));
+  EXPECT_EQ(imp.code, 3) << imp.out << imp.err;
+  EXPECT_NE(imp.err.find("energy balance"), std::string::npos) << imp.err;
+  EXPECT_NE(ReadText((d / "imp.xml").string()).find("fit_ran"), std::string::npos);
+  fs::remove_all(d);
+}
+
+TEST(FitCli, BadInputNamesFileAndFieldAndWritesNothing) {
+  const fs::path d = TempDir("bad");
+  fs::create_directories(d);
+  auto write = [&](const std::string& name, const std::string& text) {
+    std::ofstream f(d / name);
+    f << text;
+    return (d / name).string();
+  };
+  const std::string root = FLYWHEEL_SOURCE_DIR;
+  const std::string head = "{\"format\": \"flywheel-fit/1\", \"name\": \"x\", \"engine\": \"" + root +
+                           "/configs/d12_simple.json\", \"data\": {\"campaign\": \"" + root +
+                           "/datasets/d12_testbed/campaign.json\", \"points\": [\"1500rpm_100pct\"]}, ";
+  struct Case {
+    std::string body, expect;
+  } cases[] = {
+      {"\"parameters\": [{\"name\": \"mass.flywheel.inertia_typo\"}]}", "parameters[0].name"},
+      {"\"parameters\": [{\"name\": \"mass.flywheel.inertia\", \"initial\": -1}]}", "parameters[0].initial"},
+      {"\"parameters\": [{\"name\": \"mass.throw1.absolute_damping\"}]}", "energy_balance"},
+      {"\"instruments\": [\"rotec\"], \"parameters\": [{\"name\": \"mass.flywheel.inertia\"}]}", "rotec_disc"},
+      {"\"parameters\": [{\"name\": \"mass.flywheel.inertia\"}], \"optionz\": {}}", "optionz"},
+  };
+  int k = 0;
+  for (const auto& c : cases) {
+    const std::string f = write("case" + std::to_string(k++) + ".json", head + c.body);
+    const fs::path out = d / ("out" + std::to_string(k));
+    const CliResult r = RunFlywheel("fit " + Q(f) + " --quiet --out " + Q(out.string()));
+    EXPECT_EQ(r.code, 2) << c.body << "\n" << r.err;
+    EXPECT_NE(r.err.find(c.expect), std::string::npos) << c.body << "\n" << r.err;
+    EXPECT_FALSE(fs::exists(out)) << "nothing written on bad input";
+  }
+  fs::remove_all(d);
+}
+
+}  // namespace
