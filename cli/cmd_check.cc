@@ -1,6 +1,8 @@
 // flywheel check: the CI gate on fit quality and parameter recovery.
 #include <iostream>
 
+#include <glog/logging.h>
+
 #include "cli/common.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
@@ -33,12 +35,14 @@ int RunCheck(int argc, char** argv) {
     std::cout << kHelp;
     return kOk;
   }
+  // Ceres logs a failed start through glog as well; the command reports it itself.
+  FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one check configuration");
   CheckSpec c = LoadCheckSpec(a.positional[0]);
   if (a.Has("quiet")) c.fit.progress = false;
   const FitResult r = RunFit(c.fit);
   if (!r.ran) {
-    std::cerr << "flywheel check: the fit could not run: " << r.message << "\n";
+    std::cerr << "flywheel check: " << r.message << "\n";
     if (a.Has("junit")) {
       std::vector<CheckOutcome> o = {{"fit_ran", false, r.message}};
       WriteFileAtomic(a.Get("junit"), JUnitXml(c, r, o));

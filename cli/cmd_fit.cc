@@ -1,6 +1,8 @@
 // flywheel fit: calibrate model parameters to measured flywheel speed.
 #include <iostream>
 
+#include <glog/logging.h>
+
 #include "cli/common.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
@@ -41,6 +43,8 @@ int RunFit(int argc, char** argv) {
     std::cout << kHelp;
     return kOk;
   }
+  // Ceres logs a failed start through glog as well; the command reports it itself.
+  FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one fit configuration");
   FitSpec spec = LoadFitSpec(a.positional[0]);
   if (a.Has("threads")) spec.threads = static_cast<int>(a.GetDouble("threads", 2));

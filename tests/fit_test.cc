@@ -7,7 +7,9 @@
 #include <cmath>
 #include <cstdio>
 #include <memory>
+#include <atomic>
 #include <random>
+#include <thread>
 #include <string>
 #include <vector>
 
@@ -210,17 +212,31 @@ TEST(FitRecovery, NoisyIntervalsCoverTheTruth) {
   const std::vector<double> truth = clean.engine.params;
   std::string err;
   ASSERT_TRUE(SimulateMeasurements(&clean, truth, &err)) << err;
+  // Noise drawn in seed order (deterministic); two fits at a time, one thread each
+  // (a fit's serial parts leave the second core idle otherwise).
   std::mt19937_64 rng(20041216);
+  const int kSeeds = 50;
+  std::vector<FitSpec> specs(kSeeds, clean);
+  for (auto& S : specs) {
+    AddNoise(&S, clean, &rng);
+    S.threads = 1;
+  }
+  std::vector<FitResult> results(kSeeds);
+  std::atomic<int> next{0};
+  auto worker = [&] {
+    for (int k = next++; k < kSeeds; k = next++) results[k] = RunFit(specs[k]);
+  };
+  std::thread t1(worker), t2(worker);
+  t1.join();
+  t2.join();
   int trials = 0, covered = 0, seeds = 0;
   double z2 = 0.0;
-  for (int seed = 0; seed < 50; ++seed) {
-    FitSpec S = clean;
-    AddNoise(&S, clean, &rng);
-    const FitResult r = RunFit(S);
+  for (int seed = 0; seed < kSeeds; ++seed) {
+    const FitResult& r = results[seed];
     ASSERT_TRUE(r.ran) << r.message;
     ++seeds;
     for (const auto& e : r.estimates) {
-      const FreeParameter& f = S.params[e.param];
+      const FreeParameter& f = clean.params[e.param];
       const double xt = f.ToX(truth[f.index]);
       ASSERT_GT(e.sd_x, 0.0) << e.name;
       const double z = (e.x - xt) / e.sd_x;
