@@ -1,15 +1,18 @@
 // Calibration benchmarks (estimator/fit.h); benchmarks/run_fit_benchmarks.sh runs them.
 //
-//   flywheel_bench_fit [--sections jacobian,evaluation,fit,peer] [--reps N]
-//                      [--point NAME] [--points 2,5,10,20] [--threads 1,2]
+//   flywheel_bench_fit [--sections capacity,jacobian,evaluation,fit,peer] [--reps N]
+//                      [--eval-reps N] [--config FIT.json] [--point NAME]
+//                      [--points 2,5,10,20] [--threads 1,2]
 //                      [--fit-points 2,5,10,20] [--fit-threads 1,2] [--peer-values a,b,c]
 //
 // Sections (each prints a table; times are wall [steady clock] and process CPU):
 //   jacobian    one SpeedBlock (d12_simple, one test-bed point, S6) with n = 3 and n = 10
 //               free coordinates: Evaluate with directions (forward sensitivities) warm
-//               (periodic solution cached: p unchanged since the last call, as Ceres asks
-//               for the Jacobian of an accepted step) and cold (p moved by 1e-9 relative
-//               between repetitions: periodic solve + sensitivity cycle), a residual-only
+//               (right after a residual-only Evaluate at the same p: the periodic solution
+//               is reused, as when Ceres asks for an accepted step's Jacobian; a repeated
+//               call with the same p and directions would be a pure cache hit) and cold
+//               (p moved by 1e-9 relative between repetitions: periodic solve +
+//               sensitivity cycle), a residual-only
 //               Evaluate (cold), central differences (2n residual-only Evaluates at x ± h)
 //               and the max relative difference between the two Jacobians for several h;
 //               plus the spread of the block's cost over p moved by 1e-9 relative (the
@@ -19,11 +22,12 @@
 //   fit         RunFit against the number of points and threads: wall, CPU, iterations,
 //               accepted/rejected steps (from the progress lines, captured), time in the
 //               solver and after it (final Jacobian, covariance, reports).
+//   capacity    only the 2-thread capacity check (other jobs share the machine)
 //   peer        the reduced fit of configs/fits/peer_reduced.json in process with one
 //               thread: periodic-solve cycles and sensitivity cycles counted; with
 //               --peer-values, the C++ cost at the SciPy peer's estimates too.
-// The fit configuration is configs/fits/bench_10x20.json (its first points are used in
-// --points subsets: every (20/k)-th of its 20 points).
+// The fit configuration is configs/fits/bench_10x20.json (--config another; --points
+// subsets take every (20/k)-th of its points).
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -49,7 +53,7 @@ namespace {
 using namespace flywheel;
 
 const std::string kRoot = FLYWHEEL_SOURCE_DIR;
-const std::string kFit10x20 = kRoot + "/configs/fits/bench_10x20.json";
+std::string kFit10x20 = kRoot + "/configs/fits/bench_10x20.json";   // --config
 const std::string kFitPeer = kRoot + "/configs/fits/peer_reduced.json";
 
 // ---- timing ------------------------------------------------------------------------
@@ -212,9 +216,10 @@ void SectionJacobian(const std::string& point, int reps) {
                                           "pressure.shift"};
   const int fw = spec.engine.model.registry.Find("mass.flywheel.inertia");
   std::printf("model %s, point %s, instrument %s, solver rtol %g, pss_tol_speed %g rad/s, pss_tol_angle %g rad, "
-              "sens_rtol %g; p at the fit's start (configs/fits/bench_10x20.json)\n",
+              "sens_rtol %g; p at the fit's start (%s)\n",
               spec.engine.model.name.c_str(), point.c_str(), spec.points[pi].signals[0].instrument.c_str(),
-              spec.solver.rtol, spec.solver.pss_tol_speed, spec.solver.pss_tol_angle, spec.solver.sens_rtol);
+              spec.solver.rtol, spec.solver.pss_tol_speed, spec.solver.pss_tol_angle, spec.solver.sens_rtol,
+              kFit10x20.c_str());
   Table T;
   T.head = {"n", "what", "wall med [ms]", "wall best [ms]", "CPU med [ms]", "CPU best [ms]", "cycle-eq", "reps"};
   Table D;
@@ -261,26 +266,28 @@ void SectionJacobian(const std::string& point, int reps) {
       cold.Add(sw.Stop());
       ce_cold = blk.cycle_equivalents();
     }
-    // Warm: the periodic solution of p0 cached.
-    if (!blk.Evaluate(p0, nullptr, &r, nullptr, &err)) Die("residual at p0", err);
-    Eigen::MatrixXd Jsens;
-    for (int k = 0; k < reps; ++k) {
-      Stopwatch sw;
-      if (!blk.Evaluate(p0, &dirs, &r, &Jsens, &err)) Die("warm sensitivities", err);
-      warm.Add(sw.Stop());
-      ce_warm = blk.cycle_equivalents();
-    }
-    // Residual only, cold; the costs give the noise of the periodic solve.
+    // Residual only, cold, then the Jacobian at the same p: warm (the block reuses the
+    // periodic solution; as Ceres asks for an accepted step's Jacobian). The costs give
+    // the noise of the periodic solve.
     std::vector<double> costs;
     for (int k = 0; k < std::max(reps, 8); ++k) {
       const std::vector<double> p = next_p();
       Stopwatch sw;
       if (!blk.Evaluate(p, nullptr, &r, nullptr, &err)) Die("residual", err);
       const Span s = sw.Stop();
-      if (k < reps) res.Add(s);
       ce_res = blk.cycle_equivalents();
       costs.push_back(0.5 * r.squaredNorm());
+      if (k >= reps) continue;
+      res.Add(s);
+      Stopwatch sw2;
+      if (!blk.Evaluate(p, &dirs, &r, &J, &err)) Die("warm sensitivities", err);
+      warm.Add(sw2.Stop());
+      ce_warm = blk.cycle_equivalents();
     }
+    // The reference Jacobian at p0 (residual first, then the warm Jacobian).
+    Eigen::MatrixXd Jsens;
+    if (!blk.Evaluate(p0, nullptr, &r, nullptr, &err)) Die("residual at p0", err);
+    if (!blk.Evaluate(p0, &dirs, &r, &Jsens, &err)) Die("sensitivities at p0", err);
     if (!noise_done) {
       double mean = 0, sd = 0;
       for (double c : costs) mean += c / costs.size();
@@ -329,7 +336,7 @@ void SectionJacobian(const std::string& point, int reps) {
                         Fmt("%.2e", Median(cols))});
     };
     diff(1e-2, Jfd);
-    for (double h : {1e-3, 1e-4, 1e-5}) {
+    for (double h : {3e-2, 1e-3, 1e-4, 1e-5}) {
       Eigen::MatrixXd Jh;
       central(h, &Jh);
       diff(h, Jh);
@@ -363,7 +370,7 @@ void SectionJacobian(const std::string& point, int reps) {
                         Fmt("%.1f", s.mc() * scale * 1e3), Fmt("%.1f", s.bc() * scale * 1e3),
                         ce >= 0 ? Fmt("%.0f", ce) : "", std::to_string(nrep)});
     };
-    row("sensitivities, warm (periodic solution cached)", warm, ce_warm, warm.wall.size(), 1.0);
+    row("sensitivities, warm (after a residual at the same p)", warm, ce_warm, warm.wall.size(), 1.0);
     row("sensitivities, cold (periodic solve + sens cycle)", cold, ce_cold, cold.wall.size(), 1.0);
     row("residual only, cold (periodic solve)", res, ce_res, res.wall.size(), 1.0);
     row("central differences, 2n residuals (h = 1e-2)", cd, 2 * n * ce_res, cd.wall.size(), 1.0);
@@ -535,7 +542,7 @@ RunSummary Summarise(const FitRun& f) {
 }
 
 void SectionFit(const std::vector<int>& points, const std::vector<int>& threads) {
-  std::printf("\n== 3b. Fit time against points and threads (configs/fits/bench_10x20.json, 10 coordinates) ==\n");
+  std::printf("\n== 3b. Fit time against points and threads (%s, 10 coordinates) ==\n", kFit10x20.c_str());
   std::printf("load average at start: %s; %s\n", LoadAvg().c_str(), Capacity().c_str());
   FitSpec full = LoadFitSpec(kFit10x20);
   Table T;
@@ -560,8 +567,9 @@ void SectionFit(const std::vector<int>& points, const std::vector<int>& threads)
     }
   T.Print();
   std::printf("(load@start: 1-min load average; per acc./rej.: mean wall of an accepted / rejected iteration from the\n"
-              " progress lines; after solver: RunFit's wall minus the solver's, i.e. the Jacobian at the solution,\n"
-              " the covariance and the block reports)\n");
+              " progress lines; after solver: RunFit's wall minus the solver's: the Jacobian at the solution (a\n"
+              " periodic solve + sensitivity cycle per block unless the last trial was accepted), the\n"
+              " covariance and the block reports)\n");
 }
 
 // ---- section 4: the reduced fit's cycle counts ----------------------------------------
@@ -606,11 +614,13 @@ void SectionPeer(const std::vector<double>& peer_values) {
   rhs_per_cycle /= nb;
   cycles_per_solve /= nb;
   // Ceres: iteration 0 = residual + Jacobian; each later iteration a residual at the trial
-  // point and, if accepted, the Jacobian there (periodic solution cached). After the solver:
-  // the Jacobian at the solution (problem.Evaluate) and again for the covariance, and
-  // residual-only block reports.
+  // point and, if accepted, the Jacobian there (periodic solution reused). After the
+  // solver: the Jacobian at the solution (problem.Evaluate; the block's cache has it when
+  // the last trial was accepted, else a periodic solve + sensitivity cycle), the
+  // covariance's (cached) and the block reports (cached).
   const int res_evals = 1 + s.accepted + s.rejected;
-  const int jac_evals = 1 + s.accepted;
+  const bool last_rejected = !f.lines.empty() && !f.lines.back().accepted && f.lines.back().iter > 0;
+  const int jac_evals = 1 + s.accepted + (last_rejected ? 1 : 0);
   const double plain_cycles = double(f.rhs) / rhs_per_cycle;
   Table T;
   T.head = {"quantity", "value"};
@@ -624,15 +634,15 @@ void SectionPeer(const std::vector<double>& peer_values) {
       {"termination", f.r.termination + ": " + f.r.message},
       {"blocks", std::to_string(nb)},
       {"residual evaluations per block in the solver (1 + iterations)", std::to_string(res_evals)},
-      {"Jacobian (sensitivity) evaluations per block in the solver (1 + accepted)", std::to_string(jac_evals)},
-      {"  + after the solver, per block", "2 Jacobians (final, covariance) + 1 residual (report)"},
+      {"sensitivity cycles per block (1 + accepted, + 1 after the solver if the last trial was rejected)",
+       std::to_string(jac_evals)},
       {"RHS evaluations (double) in the whole run", Fmt("%.0f", double(f.rhs))},
       {"RHS per plain cycle (periodic solve at the estimate)", Fmt("%.0f", rhs_per_cycle)},
       {"plain cycles integrated (RHS / RHS per cycle), all blocks", Fmt("%.0f", plain_cycles)},
       {"cycles per periodic solve from the harmonic start (at the estimate)", Fmt("%.1f", cycles_per_solve)},
-      {"sensitivity cycles, all blocks (solver + after)", std::to_string(nb * (jac_evals + 2))},
+      {"sensitivity cycles, all blocks", std::to_string(nb * jac_evals)},
       {"cycle-equivalents per warm Jacobian (1 + N_s)", Fmt("%.0f", ce_jac)},
-      {"cycle-equivalents in all (plain + sensitivity)", Fmt("%.0f", plain_cycles + nb * (jac_evals + 2) * ce_jac)},
+      {"cycle-equivalents in all (plain + sensitivity)", Fmt("%.0f", plain_cycles + nb * jac_evals * ce_jac)},
   };
   T.rows.push_back({"C++ cost at the C++ estimate, re-evaluated (cold)", Fmt("%.8g", cost_own)});
   if (peer_values.size() == spec.params.size())
@@ -664,6 +674,7 @@ int main(int argc, char** argv) {
     else if (a == "--reps") reps = std::max(1, std::atoi(val().c_str()));
     else if (a == "--eval-reps") eval_reps = std::max(1, std::atoi(val().c_str()));
     else if (a == "--point") point = val();
+    else if (a == "--config") kFit10x20 = val();
     else if (a == "--points") points = ParseList(val());
     else if (a == "--threads") threads = ParseList(val());
     else if (a == "--fit-points") fit_points = ParseList(val());
@@ -675,7 +686,8 @@ int main(int argc, char** argv) {
     }
     else if (a == "--help" || a == "-h") {
       std::printf(
-          "usage: flywheel_bench_fit [--sections jacobian,evaluation,fit,peer] [--reps N] [--eval-reps N]\n"
+          "usage: flywheel_bench_fit [--sections capacity,jacobian,evaluation,fit,peer] [--reps N] [--eval-reps N]\n"
+          "                          [--config FIT.json]  (default configs/fits/bench_10x20.json)\n"
           "                          [--point NAME] [--points 2,5,10,20] [--threads 1,2]\n"
           "                          [--fit-points 2,5,10,20] [--fit-threads 1,2]\n"
           "                          [--peer-values v1,v2,v3]  (the peer's estimates, in the order of\n"
@@ -690,6 +702,7 @@ int main(int argc, char** argv) {
   std::printf("flywheel_bench_fit: load average %s, %u hardware threads\n", LoadAvg().c_str(),
               std::thread::hardware_concurrency());
   try {
+    if (has("capacity")) std::printf("%s\n", Capacity().c_str());
     if (has("jacobian")) SectionJacobian(point, reps);
     if (has("evaluation")) SectionEvaluation(points, threads, eval_reps);
     if (has("fit")) SectionFit(fit_points, fit_threads);

@@ -136,33 +136,42 @@ Eigen::VectorXd SpeedBlock::RawResidual() const {
 bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs,
                           Eigen::VectorXd* residual, Eigen::MatrixXd* jacobian, std::string* error) {
   ++evaluations_;
-  auto same_dirs = [&] {
-    if (!dirs || dirs->size() != last_dirs_.size()) return false;
+  const bool inject = spec_.inject_failure && spec_.inject_failure(point_, evaluations_, dirs != nullptr);
+  auto same_dirs = [&](const Cached& c) {
+    if (!dirs || dirs->size() != c.dirs.size()) return false;
     for (size_t k = 0; k < dirs->size(); ++k)
-      if ((*dirs)[k].dp != last_dirs_[k]) return false;
+      if ((*dirs)[k].dp != c.dirs[k]) return false;
     return true;
   };
-  if (have_last_ && p == last_p_ && last_.status.ok && (!dirs || (jacobian && same_dirs())) &&
-      !(spec_.inject_failure && spec_.inject_failure(point_, evaluations_, dirs != nullptr))) {
-    *residual = last_residual_;
-    if (dirs && jacobian) *jacobian = last_jac_;
+  auto serve = [&](const Cached& c) {
+    *residual = c.residual;
+    if (dirs && jacobian) *jacobian = c.jac;
+    sim_ = c.sim;
+    current_ = &c;
     cycle_eq_ = 0.0;
     return true;
+  };
+  if (!inject) {
+    if (with_jac_.valid && p == with_jac_.p && (!dirs || (jacobian && same_dirs(with_jac_)))) return serve(with_jac_);
+    if (!dirs && without_jac_.valid && p == without_jac_.p) return serve(without_jac_);
+  }
+  // A periodic solution already found at p (the trial point that was just accepted).
+  const PeriodicResult* known = nullptr;
+  if (!inject) {
+    if (without_jac_.valid && p == without_jac_.p) known = &without_jac_.pss;
+    else if (with_jac_.valid && p == with_jac_.p) known = &with_jac_.pss;
   }
   PeriodicSensitivity ps;
-  if (spec_.inject_failure && spec_.inject_failure(point_, evaluations_, dirs != nullptr)) {
+  if (inject) {
     SolverOptions bad = spec_.solver;
     bad.max_steps = 1;
     ps = SolvePeriodicSensitivity(model_, p, op_, bad, angles_, dirs);
   } else {
-    const bool reuse = have_last_ && p == last_p_ && last_.status.ok;
-    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(),
-                                  reuse ? &last_.pss : nullptr);
+    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(), known);
   }
   cycle_eq_ = ps.cycle_equivalents;
   if (!ps.status.ok) {
     if (error) *error = ps.status.message;
-    have_last_ = false;
     return false;
   }
   const int it = model_.time_index();
@@ -181,6 +190,14 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     r[j] = (samples_.speed[j] - sim_[j]) / samples_.sigma[j];
   }
   *residual = Whiten(r);
+  Cached& slot = (dirs && jacobian) ? with_jac_ : without_jac_;
+  slot.valid = true;
+  slot.p = p;
+  slot.pss = std::move(ps.pss);
+  slot.residual = *residual;
+  slot.sim = sim_;
+  slot.jac.resize(0, 0);
+  slot.dirs.clear();
   if (dirs && jacobian) {
     const int nx = static_cast<int>(dirs->size());
     Eigen::MatrixXd J(n, nx);
@@ -193,17 +210,10 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     }
     jacobian->resize(n, nx);
     for (int c = 0; c < nx; ++c) jacobian->col(c) = Whiten(J.col(c));
-    last_jac_ = *jacobian;
-    last_dirs_.clear();
-    for (const auto& d : *dirs) last_dirs_.push_back(d.dp);
-  } else if (!(have_last_ && p == last_p_)) {
-    last_dirs_.clear();
+    slot.jac = *jacobian;
+    for (const auto& d : *dirs) slot.dirs.push_back(d.dp);
   }
-  last_residual_ = *residual;
-  last_ = std::move(ps);
-  last_.dstates.clear();
-  last_p_ = p;
-  have_last_ = true;
+  current_ = &slot;
   return true;
 }
 

@@ -74,7 +74,7 @@ struct FitSpec {
   bool whiten = true;
   int threads = 2;
   int max_iterations = 50;
-  double function_tolerance = 1e-8, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
+  double function_tolerance = 1e-5, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
   bool progress = true;                   // one line per iteration on stderr
   // Fault injection for tests: when it returns true for (point index, the block's
   // evaluation count, whether a Jacobian is asked for), that evaluation runs CVODES
@@ -113,7 +113,7 @@ class SpeedBlock {
   // residuals (measured − simulated) [rad/s], the periodic solution.
   const Eigen::VectorXd& simulated() const { return sim_; }
   Eigen::VectorXd RawResidual() const;
-  const PeriodicResult& last_periodic() const { return last_.pss; }
+  const PeriodicResult& last_periodic() const { return current_ ? current_->pss : none_; }
   double cycle_equivalents() const { return cycle_eq_; }
   // The whitening operator applied to a vector of σ-normalised residuals.
   Eigen::VectorXd Whiten(const Eigen::VectorXd& r) const;
@@ -128,14 +128,20 @@ class SpeedBlock {
   std::vector<int> ia_, ib_, ka_, kb_;        // per sample: angle index and wraps of each mark
   std::unique_ptr<CycleIntegrator> cycle_;
   std::unique_ptr<SensitivityIntegrator> sens_;
-  PeriodicSensitivity last_;
-  std::vector<double> last_p_;
-  bool have_last_ = false;
-  // The last Jacobian and its directions (Ceres, the final evaluation and the
-  // covariance ask for the same one at the solution).
-  Eigen::MatrixXd last_jac_;
-  std::vector<std::vector<std::pair<int, double>>> last_dirs_;
-  Eigen::VectorXd last_residual_;
+  // Two cached evaluations: the last one with a Jacobian and the last without (Ceres
+  // evaluates a trial point, then the Jacobian at an accepted one; the final report
+  // and the covariance ask again at the solution, which may not be the last trial).
+  struct Cached {
+    bool valid = false;
+    std::vector<double> p;
+    PeriodicResult pss;
+    Eigen::VectorXd residual, sim;
+    Eigen::MatrixXd jac;                                   // empty without a Jacobian
+    std::vector<std::vector<std::pair<int, double>>> dirs;
+  };
+  Cached with_jac_, without_jac_;
+  const Cached* current_ = nullptr;                        // the entry last returned
+  PeriodicResult none_;
   Eigen::VectorXd sim_;
   double cycle_eq_ = 0.0;
   long evaluations_ = 0;

@@ -126,6 +126,9 @@ struct SensitivityIntegrator::Impl {
       ns = nsens;
       SUNContext_Create(nullptr, &ctx);
       y = N_VNew_Serial(n, ctx);
+      // Fused vector operations: CVODES's per-direction updates and norms in one pass
+      // over all sensitivity vectors (clones inherit it).
+      N_VEnableFusedOps_Serial(y, SUNTRUE);
       atol = N_VNew_Serial(n, ctx);
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(CV_BDF, ctx);
