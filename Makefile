@@ -7,7 +7,7 @@ JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy
 
-.PHONY: all deps configure build demo test bench datasets clean
+.PHONY: all deps configure build demo test bench bench-fit datasets clean
 
 all: build
 
@@ -45,6 +45,10 @@ datasets: build
 
 bench: build
 	./benchmarks/run_benchmarks.sh
+
+# Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 30 minutes.
+bench-fit: build
+	./benchmarks/run_fit_benchmarks.sh
 
 clean:
 	rm -rf $(BUILD)
