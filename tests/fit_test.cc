@@ -185,6 +185,37 @@ TEST(FitRecovery, PerPointParametersNoiseFree) {
   EXPECT_NEAR(r.estimates[3].value, scale_truth[1], 1e-4);
 }
 
+TEST(FitRecovery, PriorsPullAndBoundsAreReported) {
+  FitSpec S = SyntheticSpec({"1500rpm_100pct"}, {"mass.flywheel.inertia", "element.damper.stiffness"}, false);
+  const std::vector<double> truth = S.engine.params;
+  std::string err;
+  ASSERT_TRUE(SimulateMeasurements(&S, truth, &err)) << err;
+  // The flywheel inertia's upper bound below the truth (2.8): the estimate sits on it.
+  S.params[0].upper = 2.7;
+  S.params[0].initial = 2.6;
+  // A tight prior (0.01 %) on the damper stiffness away from the truth (13000) holds it
+  // at the prior; the data alone would return 13000.
+  S.params[1].has_prior = true;
+  S.params[1].prior_value = 14000.0;
+  S.params[1].prior_sigma = 1e-4;
+  const FitResult r = RunFit(S);
+  ASSERT_TRUE(r.ran) << r.message;
+  EXPECT_NEAR(r.estimates[0].value, 2.7, 1e-9);
+  EXPECT_EQ(r.estimates[0].at_bound, "upper");
+  bool warned = false;
+  for (const auto& w : r.warnings) warned |= w.find("mass.flywheel.inertia is at its upper bound") != std::string::npos;
+  EXPECT_TRUE(warned);
+  EXPECT_NEAR(r.estimates[1].value / 14000.0, 1.0, 1e-3);
+  EXPECT_TRUE(r.estimates[1].has_prior);
+  // Without the prior the same data give the truth back.
+  S.params[1].has_prior = false;
+  S.params[0].upper = 28.0;
+  const FitResult f = RunFit(S);
+  ASSERT_TRUE(f.ran) << f.message;
+  EXPECT_NEAR(f.estimates[1].value / 13000.0, 1.0, 1e-4);
+  EXPECT_TRUE(f.estimates[0].at_bound.empty());
+}
+
 // AR(1) noise with each sample's σ and the signal's lag-1 correlation.
 void AddNoise(FitSpec* S, const FitSpec& clean, std::mt19937_64* rng) {
   std::normal_distribution<double> g(0.0, 1.0);
