@@ -99,17 +99,10 @@ std::vector<CampaignEntry> ReadCampaign(const std::string& path) {
 
 OperatingPoint PointFromCampaign(const CampaignEntry& e, int num_cylinders) {
   const PointDataset d = ReadPoint(e.file);
-  OperatingPoint op;
-  op.name = e.name;
   if (!(d.speed_rpm > 0))
     throw InputError(e.file, "speed_rpm", "a positive mean speed", std::to_string(d.speed_rpm));
-  op.mean_speed = d.speed_rpm * M_PI / 30.0;
-  op.load_torque = d.load_torque;
-  op.balance = Balance::kFriction;
-  if (num_cylinders > 0) {
-    op.pressure = PressureFromPoint(d, num_cylinders);
-    op.pressure.crankcase_pressure = 1e5;
-  }
+  OperatingPoint op = OperatingPointFromDataset(d, num_cylinders);
+  op.name = e.name;
   return op;
 }
 

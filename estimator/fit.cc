@@ -4,7 +4,6 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
-#include <complex>
 #include <cstdio>
 #include <map>
 #include <mutex>
@@ -12,6 +11,8 @@
 
 #include <ceres/ceres.h>
 #include <ceres/covariance.h>
+
+#include "model/orders.h"
 
 namespace flywheel {
 
@@ -25,6 +26,20 @@ int MassIndex(const EngineModel& m, const std::string& name) {
   return -1;
 }
 }  // namespace
+
+FreeParameter FreeParameterFor(const EngineConfig& engine, int index) {
+  const ParameterInfo& info = engine.model.registry.info(index);
+  FreeParameter f;
+  f.name = info.name;
+  f.index = index;
+  f.param = info.param;
+  f.scale = info.scale;
+  f.unit = info.unit;
+  f.lower = info.lower;
+  f.upper = info.upper;
+  f.initial = engine.params[index];
+  return f;
+}
 
 FitLayout MakeLayout(const FitSpec& spec) {
   FitLayout L;
@@ -202,7 +217,7 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     const int nx = static_cast<int>(dirs->size());
     Eigen::MatrixXd J(n, nx);
     for (int j = 0; j < n; ++j) {
-      const double dt = tm(ib_[j], kb_[j]) - tm(ia_[j], ka_[j]);
+      const double dt = samples_.interval / sim_[j];
       const Eigen::RowVectorXd ddt = ps.dstates[ib_[j]].row(it) + kb_[j] * ps.d_cycle_time -
                                      ps.dstates[ia_[j]].row(it) - ka_[j] * ps.d_cycle_time;
       // r = (meas − Δθ/Δt)/σ  →  ∂r/∂x = Δθ/(Δt² σ) ∂Δt/∂x
@@ -333,20 +348,6 @@ class Progress : public ceres::IterationCallback {
   bool on_;
 };
 
-void OrderAmplitudes(const std::vector<double>& th, const Eigen::VectorXd& e, double max_order,
-                     std::vector<double>* orders, std::vector<double>* amp) {
-  orders->clear();
-  amp->clear();
-  const int m = static_cast<int>(th.size());
-  if (m < 4) return;
-  for (double n = 0.5; n <= max_order + 1e-9; n += 0.5) {
-    std::complex<double> c = 0.0;
-    for (int k = 0; k < m; ++k) c += e[k] * std::exp(std::complex<double>(0, -n * th[k]));
-    orders->push_back(n);
-    amp->push_back(2.0 * std::abs(c) / m);
-  }
-}
-
 BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w, bool ok, const std::string& err) {
   BlockReport R;
   const FitPoint& fp = spec.points[b.point()];
@@ -366,7 +367,14 @@ BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w,
   R.rms_rpm = std::sqrt(e.squaredNorm() / std::max(1, R.samples));
   R.max_abs_rpm = e.cwiseAbs().maxCoeff();
   const auto& s = b.samples();
-  OrderAmplitudes(s.angle, e, 12.0, &R.orders, &R.order_residual_rpm);
+  // The samples are uniform over the cycle (interval means, one per interval): the
+  // order amplitudes do not depend on where the grid starts.
+  const OrderSpectrum spec_e = ComputeOrders(std::vector<double>(e.data(), e.data() + e.size()), 1,
+                                             std::min(12.0, 0.25 * R.samples));
+  for (const auto& c : spec_e.orders) {
+    R.orders.push_back(c.order);
+    R.order_residual_rpm.push_back(c.amplitude);
+  }
   for (int wdw = 0; wdw < 12; ++wdw) {
     const double lo = wdw * 60.0, hi = lo + 60.0;
     double acc = 0.0;

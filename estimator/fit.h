@@ -48,6 +48,10 @@ struct FreeParameter {
   double DValueDX(double v) const { return param == Parametrisation::kLog ? v : scale; }
 };
 
+// A free parameter with the registry's name, parametrisation, scale, unit and bounds,
+// starting at the engine config's value (no prior, shared by all points).
+FreeParameter FreeParameterFor(const EngineConfig& engine, int registry_index);
+
 // One instrument's angle-domain samples at one point (interval means at mid-angles).
 struct SpeedSamples {
   std::string instrument, body;

@@ -8,10 +8,6 @@
 
 namespace flywheel {
 
-namespace {
-constexpr double kRpmToRad = M_PI / 30.0;
-}
-
 std::vector<SpeedSamples> SamplesFromPoint(const PointDataset& d) {
   std::vector<SpeedSamples> out;
   for (const SpeedSignal& s : d.speed) {
@@ -126,14 +122,8 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     fp.name = d.name;
     fp.file = s.file;
     fp.holdout = s.holdout;
-    fp.op.name = d.name;
-    fp.op.mean_speed = d.speed_rpm * kRpmToRad;
-    fp.op.load_torque = d.load_torque;
+    fp.op = OperatingPointFromDataset(d, nc);
     fp.op.balance = S.balance;
-    if (nc > 0) {
-      fp.op.pressure = PressureFromPoint(d, nc);
-      fp.op.pressure.crankcase_pressure = 1e5;
-    }
     for (const SpeedSamples& x : SamplesFromPoint(d)) {
       if (!instruments.count(x.instrument)) continue;
       bool body = false;
@@ -160,21 +150,17 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   for (size_t i = 0; i < ps.ArraySize(); ++i) {
     JsonNode p = ps.At(i);
     p.ExpectObject({"name", "initial", "initial_factor", "lower", "upper", "per_point", "prior", "note"});
-    FreeParameter f;
-    f.name = p.String("name");
-    f.index = m.registry.Find(f.name);
-    if (f.index < 0)
-      p.Fail("name", "a parameter of engine '" + m.name + "' (flywheel print-config ENGINE lists them)", "\"" + f.name + "\"");
-    if (!seen.insert(f.name).second) p.Fail("name", "each parameter once", "\"" + f.name + "\" again");
-    const ParameterInfo& info = m.registry.info(f.index);
-    f.param = info.param;
-    f.scale = info.scale;
-    f.unit = info.unit;
+    const std::string name = p.String("name");
+    const int index = m.registry.Find(name);
+    if (index < 0)
+      p.Fail("name", "a parameter of engine '" + m.name + "' (flywheel print-config ENGINE lists them)", "\"" + name + "\"");
+    if (!seen.insert(name).second) p.Fail("name", "each parameter once", "\"" + name + "\" again");
+    const ParameterInfo& info = m.registry.info(index);
+    FreeParameter f = FreeParameterFor(S.engine, index);
     f.lower = p.Number("lower", info.lower);
     f.upper = p.Number("upper", info.upper);
     if (!(f.upper > f.lower)) p.Fail("upper", "a value above lower (" + std::to_string(f.lower) + ")", std::to_string(f.upper));
     if (f.param == Parametrisation::kLog && !(f.upper > 0)) p.Fail("upper", "a positive bound (log-parametrised)", std::to_string(f.upper));
-    f.initial = S.engine.params[f.index];
     if (p.Has("initial")) f.initial = p.Number("initial");
     if (p.Has("initial_factor")) {
       if (p.Has("initial")) p.Fail("initial_factor", "either initial or initial_factor", "both");

@@ -154,6 +154,16 @@ PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
   return ps;
 }
 
+OperatingPoint OperatingPointFromDataset(const PointDataset& d, int nc) {
+  OperatingPoint op;
+  op.name = d.name;
+  op.mean_speed = d.speed_rpm * M_PI / 30.0;
+  op.load_torque = d.load_torque;
+  op.balance = Balance::kFriction;
+  if (nc > 0) op.pressure = PressureFromPoint(d, nc);
+  return op;
+}
+
 // ---- raw records -------------------------------------------------------------------------
 namespace {
 // Keeps every d-th mark counted from the reference angle (the Rotec pulses that
@@ -464,12 +474,7 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   // The record's own pressure drives the model (the cylinders still compress).
   ImportOptions io;
   PointDataset d = ImportRecord(raw, m, io);
-  OperatingPoint op;
-  op.name = d.name;
-  op.mean_speed = d.speed_rpm / kRpm;
-  op.load_torque = d.load_torque;
-  op.balance = Balance::kFriction;
-  op.pressure = PressureFromPoint(d, static_cast<int>(m.cylinders.size()));
+  const OperatingPoint op = OperatingPointFromDataset(d, static_cast<int>(m.cylinders.size()));
   SolverOptions so = solver_in;
   so.output_step = 0.1 * kDeg;
   const PeriodicResult pss = SolvePeriodic(m, engine.params, op, so);

@@ -50,6 +50,10 @@ PointDataset ReadPoint(const std::string& path);
 // A PressureSet from a dataset's measured cylinder, replicated to all cylinders.
 PressureSet PressureFromPoint(const PointDataset& d, int num_cylinders, int cylinder = 0);
 
+// The operating point a dataset describes: its mean speed, load and measured pressure
+// (replicated to all cylinders), friction by energy balance.
+OperatingPoint OperatingPointFromDataset(const PointDataset& d, int num_cylinders);
+
 // ---- raw records -----------------------------------------------------------------------
 // A channel's values and whether they were stored as REAL32 (resolution matters).
 struct RawChannel {

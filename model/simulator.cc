@@ -14,6 +14,7 @@
 #include <unsupported/Eigen/MatrixFunctions>
 
 #include "ceres/jet.h"
+#include "model/cvodes_support.h"
 
 namespace flywheel {
 
@@ -55,38 +56,16 @@ struct CycleIntegrator::Impl {
 
   static int Rhs(realtype t, N_Vector yv, N_Vector ydot, void* ud) {
     auto* self = static_cast<Impl*>(ud);
-    const double* yd = N_VGetArrayPointer(yv);
-    double* dd = N_VGetArrayPointer(ydot);
     ++RhsEvaluationCounter();
-    const int n = self->model.num_states();
-    for (int i = 0; i < n; ++i)
-      if (!std::isfinite(yd[i])) return 1;  // recoverable: CVODES retries a smaller step
-    if (!AngleRhs(self->model, self->P, *self->in, t, yd, dd)) {
-      self->rhs_failed_speed = true;
-      return 1;
-    }
-    for (int i = 0; i < n; ++i)
-      if (!std::isfinite(dd[i])) return 1;
-    return 0;
+    return cvodes_support::Rhs(self->model, self->P, *self->in, t, N_VGetArrayPointer(yv), N_VGetArrayPointer(ydot),
+                               &self->rhs_failed_speed);
   }
 
   // Exact Jacobian ∂f/∂y by forward-mode differentiation (ceres::Jet) in chunks.
   static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector,
                  N_Vector) {
     auto* self = static_cast<Impl*>(ud);
-    const double* yd = N_VGetArrayPointer(yv);
-    const int n = self->model.num_states();
-    std::vector<Jet> yj(n), fj(n);
-    for (int c0 = 0; c0 < n; c0 += kChunk) {
-      for (int i = 0; i < n; ++i) {
-        yj[i] = Jet(yd[i]);
-        if (i >= c0 && i < c0 + kChunk) yj[i].v[i - c0] = 1.0;
-      }
-      if (!AngleRhs(self->model, self->PJ, *self->in, t, yj.data(), fj.data())) return 1;
-      for (int r = 0; r < n; ++r)
-        for (int c = c0; c < std::min(n, c0 + kChunk); ++c) SM_ELEMENT_D(J, r, c) = fj[r].v[c - c0];
-    }
-    return 0;
+    return cvodes_support::DenseJacobian(self->model, self->PJ, *self->in, t, N_VGetArrayPointer(yv), J);
   }
 
   static void ErrHandler(int, const char*, const char*, char*, void*) {}  // reported via flags
@@ -100,12 +79,7 @@ struct CycleIntegrator::Impl {
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(opt.adams ? CV_ADAMS : CV_BDF, ctx);
       CVodeInit(mem, Rhs, theta0, y);
-      double* a = N_VGetArrayPointer(atol);
-      for (int i = 0; i < model.num_masses(); ++i) {
-        if (model.q_index(i) >= 0) a[model.q_index(i)] = opt.atol_angle;
-        a[model.omega_index(i)] = opt.atol_speed;
-      }
-      a[model.time_index()] = opt.atol_time;
+      cvodes_support::FillAbsTol(model, opt, atol);
       CVodeSVtolerances(mem, opt.rtol, atol);
       if (opt.adams) {
         NLS = SUNNonlinSol_FixedPoint(y, 0, ctx);
@@ -172,15 +146,7 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
   double t = theta0;
   size_t k = 0;
   int flag = 0;
-  auto fail = [&](int f) {
-    st.ok = false;
-    st.cvode_flag = f;
-    st.theta = t;
-    const char* name = CVodeGetReturnFlagName(f);
-    st.message = std::string("CVODES failed with ") + (name ? name : "?") + " at encoder angle " +
-                 std::to_string(t * 180.0 / M_PI) + " deg";
-    if (I.rhs_failed_speed) st.message += " (encoder speed fell to zero or below)";
-  };
+  auto fail = [&](int f) { st = cvodes_support::Failure("CVODES", f, t, I.rhs_failed_speed); };
   // Grid points at theta0 are the initial state.
   if (grid && out) {
     while (k < grid->size() && (*grid)[k] <= theta0 + 1e-14) {
@@ -202,17 +168,7 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
     }
     if (!(grid && out && k < grid->size()) && t >= theta_end - 1e-12 * std::max(1.0, theta_end)) break;
   }
-  long v;
-  SolverStats s;
-  CVodeGetNumSteps(I.mem, &v); s.steps = v;
-  CVodeGetNumRhsEvals(I.mem, &v); s.rhs_evals = v;
-  if (!I.opt.adams) {
-    CVodeGetNumJacEvals(I.mem, &v);
-    s.jac_evals = v;
-  }
-  CVodeGetNumErrTestFails(I.mem, &v); s.error_test_fails = v;
-  CVodeGetNumNonlinSolvIters(I.mem, &v); s.nonlin_iters = v;
-  CVodeGetNumNonlinSolvConvFails(I.mem, &v); s.nonlin_conv_fails = v;
+  const SolverStats s = cvodes_support::ReadStats(I.mem, !I.opt.adams);
   stats_.Add(s);
   if (!st.ok) return st;
   const double* yd = N_VGetArrayPointer(I.y);

@@ -42,10 +42,7 @@ FitSpec SyntheticSpec(const std::vector<std::string>& points, const std::vector<
     FitPoint fp;
     fp.name = d.name;
     fp.file = file;
-    fp.op.mean_speed = d.speed_rpm * M_PI / 30.0;
-    fp.op.load_torque = d.load_torque;
-    fp.op.pressure = PressureFromPoint(d, 6);
-    fp.op.pressure.crankcase_pressure = 1e5;
+    fp.op = OperatingPointFromDataset(d, 6);
     for (SpeedSamples x : SamplesFromPoint(d)) {
       if (x.instrument == "rotec") {
         if (!rotec) continue;
@@ -55,19 +52,7 @@ FitSpec SyntheticSpec(const std::vector<std::string>& points, const std::vector<
     }
     S.points.push_back(fp);
   }
-  for (const auto& nm : params) {
-    FreeParameter f;
-    f.name = nm;
-    f.index = S.engine.model.registry.Index(nm);
-    const ParameterInfo& info = S.engine.model.registry.info(f.index);
-    f.param = info.param;
-    f.scale = info.scale;
-    f.lower = info.lower;
-    f.upper = info.upper;
-    f.unit = info.unit;
-    f.initial = S.engine.params[f.index];
-    S.params.push_back(f);
-  }
+  for (const auto& nm : params) S.params.push_back(FreeParameterFor(S.engine, S.engine.model.registry.Index(nm)));
   return S;
 }
 
