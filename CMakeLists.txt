@@ -22,6 +22,7 @@ add_library(flywheel_model
   model/engine.cc
   model/simulator.cc
   model/sensitivity.cc
+  model/dense_inverse_solver.cc
   model/modal.cc
   model/orders.cc
   model/combustion.cc

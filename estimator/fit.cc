@@ -182,9 +182,12 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     bad.max_steps = 1;
     ps = SolvePeriodicSensitivity(model_, p, op_, bad, angles_, dirs);
   } else {
-    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(), known);
+    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(), known,
+                                  spec_.warm_start && last_start_.valid() ? &last_start_ : nullptr);
   }
   cycle_eq_ = ps.cycle_equivalents;
+  total_cycle_eq_ += cycle_eq_;
+  ++(dirs && jacobian ? jacobian_solves_ : residual_solves_);
   if (!ps.status.ok) {
     if (error) *error = ps.status.message;
     return false;
@@ -205,6 +208,7 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     r[j] = (samples_.speed[j] - sim_[j]) / samples_.sigma[j];
   }
   *residual = Whiten(r);
+  if (!inject) last_start_ = ps.pss.as_start;
   Cached& slot = (dirs && jacobian) ? with_jac_ : without_jac_;
   slot.valid = true;
   slot.p = p;
@@ -525,6 +529,11 @@ FitResult RunFit(const FitSpec& spec) {
   ceres::Solve(so, &problem, &sum);
   R.ran = sum.termination_type != ceres::FAILURE || sum.iterations.size() > 1;
   R.failed_evaluations = sh.failed.load();
+  for (const auto& b : blocks) {
+    R.cycle_equivalents += b->total_cycle_equivalents();
+    R.residual_solves += b->residual_solves();
+    R.jacobian_solves += b->jacobian_solves();
+  }
   R.iterations = static_cast<int>(sum.iterations.size()) - 1;
   R.initial_cost = sum.initial_cost;
   R.final_cost = sum.final_cost;

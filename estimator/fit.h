@@ -80,6 +80,9 @@ struct FitSpec {
   int max_iterations = 50;
   double function_tolerance = 1e-5, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
   bool progress = true;                   // one line per iteration on stderr
+  // Each block starts its periodic solve from its previous solution instead of the
+  // harmonic start (options.warm_start; the result agrees within the periodic tolerances).
+  bool warm_start = true;
   // Fault injection for tests: when it returns true for (point index, the block's
   // evaluation count, whether a Jacobian is asked for), that evaluation runs CVODES
   // with max_steps = 1 per output interval, so the integrator genuinely fails (CV_TOO_MUCH_WORK) as a
@@ -119,6 +122,11 @@ class SpeedBlock {
   Eigen::VectorXd RawResidual() const;
   const PeriodicResult& last_periodic() const { return current_ ? current_->pss : none_; }
   double cycle_equivalents() const { return cycle_eq_; }
+  // Totals over the block's life: cycle-equivalents integrated, and evaluations that
+  // integrated anything (cache hits excluded), with and without a Jacobian.
+  double total_cycle_equivalents() const { return total_cycle_eq_; }
+  long residual_solves() const { return residual_solves_; }
+  long jacobian_solves() const { return jacobian_solves_; }
   // The whitening operator applied to a vector of σ-normalised residuals.
   Eigen::VectorXd Whiten(const Eigen::VectorXd& r) const;
 
@@ -132,6 +140,7 @@ class SpeedBlock {
   std::vector<int> ia_, ib_, ka_, kb_;        // per sample: angle index and wraps of each mark
   std::unique_ptr<CycleIntegrator> cycle_;
   std::unique_ptr<SensitivityIntegrator> sens_;
+  PeriodicStart last_start_;                  // the last periodic solution, to start the next from
   // Two cached evaluations: the last one with a Jacobian and the last without (Ceres
   // evaluates a trial point, then the Jacobian at an accepted one; the final report
   // and the covariance ask again at the solution, which may not be the last trial).
@@ -147,8 +156,8 @@ class SpeedBlock {
   const Cached* current_ = nullptr;                        // the entry last returned
   PeriodicResult none_;
   Eigen::VectorXd sim_;
-  double cycle_eq_ = 0.0;
-  long evaluations_ = 0;
+  double cycle_eq_ = 0.0, total_cycle_eq_ = 0.0;
+  long evaluations_ = 0, residual_solves_ = 0, jacobian_solves_ = 0;
 };
 
 struct EstimateRow {
@@ -185,6 +194,11 @@ struct FitResult {
   double initial_cost = 0.0, final_cost = 0.0;   // ½ Σ r² (Ceres convention)
   double wall_seconds = 0.0;
   long failed_evaluations = 0;           // simulations that failed inside the fit
+  // Work of the optimisation (fitted blocks, summed; the final report excluded):
+  // cycle-equivalents (a cycle with N_s sensitivity directions counts 1 + N_s) and the
+  // block evaluations that integrated, without and with a Jacobian.
+  double cycle_equivalents = 0.0;
+  long residual_solves = 0, jacobian_solves = 0;
   int num_residuals = 0, num_coordinates = 0, dof = 0;
   double sigma2_hat = 0.0;               // Σ r² / (m − n)
   std::vector<EstimateRow> estimates;

@@ -196,7 +196,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   if (root.Has("options")) {
     JsonNode o = root.Child("options");
     o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",
-                    "whiten", "progress", "note"});
+                    "whiten", "progress", "warm_start", "note"});
     S.max_iterations = o.Integer("max_iterations", S.max_iterations);
     if (S.max_iterations < 1) o.Fail("max_iterations", "at least 1", std::to_string(S.max_iterations));
     S.threads = o.Integer("threads", S.threads);
@@ -206,6 +206,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     S.parameter_tolerance = o.Number("parameter_tolerance", S.parameter_tolerance);
     S.whiten = o.Bool("whiten", S.whiten);
     S.progress = o.Bool("progress", S.progress);
+    S.warm_start = o.Bool("warm_start", S.warm_start);
   }
   return S;
 }

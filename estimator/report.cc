@@ -47,6 +47,11 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   j["final_cost"] = r.final_cost;
   j["wall_seconds"] = r.wall_seconds;
   j["failed_evaluations"] = r.failed_evaluations;
+  j["work"] = {{"cycle_equivalents", r.cycle_equivalents},
+               {"block_residual_solves", r.residual_solves},
+               {"block_jacobian_solves", r.jacobian_solves},
+               {"note", "summed over the fitted blocks during the optimisation; a cycle with N_s "
+                        "sensitivity directions counts 1 + N_s; cache hits integrate nothing"}};
   j["num_residuals"] = r.num_residuals;
   j["num_coordinates"] = r.num_coordinates;
   j["dof"] = r.dof;

@@ -594,7 +594,7 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   JsonNode root(j, file, "");
   root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
                      "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
-                     "pss_max_iterations", "method", "max_step_deg"});
+                     "pss_max_iterations", "method", "max_step_deg", "sens_rtol", "sens_atol_factor", "sens_method"});
   if (root.Has("rtol")) o.rtol = root.Positive("rtol");
   if (root.Has("atol_angle")) o.atol_angle = root.Positive("atol_angle");
   if (root.Has("atol_speed")) o.atol_speed = root.Positive("atol_speed");
@@ -626,6 +626,12 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
     if (o.pss_max_iterations < 1)
       root.Fail("pss_max_iterations", "a positive integer", std::to_string(o.pss_max_iterations));
   }
+  if (root.Has("sens_rtol")) o.sens_rtol = root.Positive("sens_rtol");
+  if (root.Has("sens_atol_factor")) o.sens_atol_factor = root.Positive("sens_atol_factor");
+  const std::string sm = root.String("sens_method", "augmented");
+  if (sm != "augmented" && sm != "staggered")
+    root.Fail("sens_method", "\"augmented\" or \"staggered\"", "\"" + sm + "\"");
+  o.sens_augmented = sm == "augmented";
   return o;
 }
 
@@ -693,7 +699,10 @@ nlohmann::json SolverTemplate() {
   "output_step_deg": 1.0,
   "pss_tol_rpm": 0.001,
   "pss_tol_angle": 1e-7,
-  "pss_max_iterations": 25
+  "pss_max_iterations": 25,
+  "sens_rtol": 1e-6,
+  "sens_atol_factor": 100,
+  "sens_method": "augmented"
 })J");
 }
 

@@ -37,9 +37,10 @@ inline int Rhs(const EngineModel& m, const Resolved<double>& P, const OperatingI
   return 0;
 }
 
-// Exact ∂f/∂y into a dense SUNMatrix, 8 columns per Jet pass (P has zero derivative parts).
-inline int DenseJacobian(const EngineModel& m, const Resolved<Jet8>& P, const OperatingInputs& in, double t,
-                         const double* y, SUNMatrix J) {
+// Exact ∂f/∂y into a column-major n × n array (leading dimension n), 8 columns per Jet
+// pass (P has zero derivative parts).
+inline int DenseJacobianInto(const EngineModel& m, const Resolved<Jet8>& P, const OperatingInputs& in, double t,
+                             const double* y, double* J) {
   const int n = m.num_states();
   std::vector<Jet8> yj(n), fj(n);
   for (int c0 = 0; c0 < n; c0 += 8) {
@@ -48,10 +49,16 @@ inline int DenseJacobian(const EngineModel& m, const Resolved<Jet8>& P, const Op
       if (i >= c0 && i < c0 + 8) yj[i].v[i - c0] = 1.0;
     }
     if (!AngleRhs(m, P, in, t, yj.data(), fj.data())) return 1;
-    for (int r = 0; r < n; ++r)
-      for (int c = c0; c < std::min(n, c0 + 8); ++c) SM_ELEMENT_D(J, r, c) = fj[r].v[c - c0];
+    for (int c = c0; c < std::min(n, c0 + 8); ++c)
+      for (int r = 0; r < n; ++r) J[static_cast<long>(c) * n + r] = fj[r].v[c - c0];
   }
   return 0;
+}
+
+// The same into a dense SUNMatrix (column-major, n rows).
+inline int DenseJacobian(const EngineModel& m, const Resolved<Jet8>& P, const OperatingInputs& in, double t,
+                         const double* y, SUNMatrix J) {
+  return DenseJacobianInto(m, P, in, t, y, SM_DATA_D(J));
 }
 
 // Absolute tolerances for the state layout (angles, speeds, time).

@@ -7,7 +7,7 @@
 #include <cvodes/cvodes.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
-#include <sunlinsol/sunlinsol_dense.h>
+#include "model/dense_inverse_solver.h"
 #include <sunmatrix/sunmatrix_dense.h>
 
 #include "ceres/jet.h"
@@ -41,10 +41,28 @@ struct SensitivityIntegrator::Impl {
   std::vector<Resolved<Jet>> PJ;     // per chunk: parameters seeded with the directions
   bool rhs_failed_speed = false;
   bool sens_initialised = false;
+  // Augmented mode (SolverOptions::sens_augmented): the state and its sensitivities as
+  // one CVODES vector [y; s_1; …; s_Ns] with a block-diagonal Newton matrix and the
+  // block-max error norm.
+  void* amem = nullptr;
+  N_Vector Y = nullptr;
+  SUNMatrix AB = nullptr;
+  SUNLinearSolver LSB = nullptr;
+  int ans = -1;
+  std::vector<double> atol_state;
 
   Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
   ~Impl() { Free(); }
+  void FreeAug() {
+    if (amem) CVodeFree(&amem);
+    if (LSB) SUNLinSolFree(LSB);
+    if (AB) SUNMatDestroy(AB);
+    if (Y) N_VDestroy(Y);
+    amem = nullptr; LSB = nullptr; AB = nullptr; Y = nullptr;
+    ans = -1;
+  }
   void Free() {
+    FreeAug();
     if (mem) CVodeFree(&mem);
     if (LS) SUNLinSolFree(LS);
     if (A) SUNMatDestroy(A);
@@ -71,21 +89,19 @@ struct SensitivityIntegrator::Impl {
   }
 
   // ṡ_k = ∂f/∂y s_k + ∂f/∂p d_k for every direction, 8 at a time in one Jet pass.
-  static int SensRhs(int Ns, realtype t, N_Vector yv, N_Vector, N_Vector* ySv, N_Vector* ySdot,
-                     void* ud, N_Vector, N_Vector) {
-    auto* self = static_cast<Impl*>(ud);
-    const double* yd = N_VGetArrayPointer(yv);
-    const int n = self->model.num_states();
-    std::vector<Jet> yj(n), fj(n);
+  int SensBlocks(double t, const double* yd, int Ns, const double* const* s, double* const* sdot) {
+    const int n = model.num_states();
+    yj.resize(n);
+    fj.resize(n);
     for (int c0 = 0, chunk = 0; c0 < Ns; c0 += kChunk, ++chunk) {
       const int cn = std::min(Ns, c0 + kChunk) - c0;
       for (int i = 0; i < n; ++i) {
         yj[i] = Jet(yd[i]);
-        for (int k = 0; k < cn; ++k) yj[i].v[k] = N_VGetArrayPointer(ySv[c0 + k])[i];
+        for (int k = 0; k < cn; ++k) yj[i].v[k] = s[c0 + k][i];
       }
-      if (!AngleRhs(self->model, self->PJ[chunk], *self->in, t, yj.data(), fj.data())) return 1;
+      if (!AngleRhs(model, PJ[chunk], *in, t, yj.data(), fj.data())) return 1;
       for (int k = 0; k < cn; ++k) {
-        double* sd = N_VGetArrayPointer(ySdot[c0 + k]);
+        double* sd = sdot[c0 + k];
         for (int r = 0; r < n; ++r) {
           sd[r] = fj[r].v[k];
           if (!std::isfinite(sd[r])) return 1;
@@ -93,6 +109,101 @@ struct SensitivityIntegrator::Impl {
       }
     }
     return 0;
+  }
+  std::vector<Jet> yj, fj;
+  std::vector<const double*> sp;
+  std::vector<double*> sdp;
+
+  static int SensRhs(int Ns, realtype t, N_Vector yv, N_Vector, N_Vector* ySv, N_Vector* ySdot,
+                     void* ud, N_Vector, N_Vector) {
+    auto* self = static_cast<Impl*>(ud);
+    self->sp.resize(Ns);
+    self->sdp.resize(Ns);
+    for (int k = 0; k < Ns; ++k) {
+      self->sp[k] = N_VGetArrayPointer(ySv[k]);
+      self->sdp[k] = N_VGetArrayPointer(ySdot[k]);
+    }
+    return self->SensBlocks(t, N_VGetArrayPointer(yv), Ns, self->sp.data(), self->sdp.data());
+  }
+
+  // Augmented right-hand side: the state's, then every direction's.
+  static int AugRhs(realtype t, N_Vector Yv, N_Vector Ydot, void* ud) {
+    auto* self = static_cast<Impl*>(ud);
+    const int n = self->model.num_states();
+    const int Ns = self->ans;
+    double* yd = N_VGetArrayPointer(Yv);
+    double* fd = N_VGetArrayPointer(Ydot);
+    const int r = cvodes_support::Rhs(self->model, self->P, *self->in, t, yd, fd, &self->rhs_failed_speed);
+    if (r) return r;
+    self->sp.resize(Ns);
+    self->sdp.resize(Ns);
+    for (int k = 0; k < Ns; ++k) {
+      self->sp[k] = yd + static_cast<long>(n) * (k + 1);
+      self->sdp[k] = fd + static_cast<long>(n) * (k + 1);
+    }
+    return self->SensBlocks(t, yd, Ns, self->sp.data(), self->sdp.data());
+  }
+  // ∂f/∂y of the state block: the one block of the block-diagonal Newton matrix.
+  static int AugJac(realtype t, N_Vector Yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector, N_Vector) {
+    auto* self = static_cast<Impl*>(ud);
+    return cvodes_support::DenseJacobianInto(self->model, self->PJ0, *self->in, t, N_VGetArrayPointer(Yv),
+                                             BlockDiagData(J));
+  }
+  // Error weights: the state's tolerances on the first block, the sensitivities' on the
+  // others (as CVodeSensSVtolerances sets them in the staggered mode).
+  static int AugEwt(N_Vector Yv, N_Vector ewt, void* ud) {
+    auto* self = static_cast<Impl*>(ud);
+    const int n = self->model.num_states();
+    const long len = N_VGetLength_Serial(Yv);
+    const double* yd = N_VGetArrayPointer(Yv);
+    double* w = N_VGetArrayPointer(ewt);
+    const double rs = std::max(self->opt.rtol, self->opt.sens_rtol);
+    const double* at = self->atol_state.data();
+    for (long b0 = 0; b0 < len; b0 += n) {
+      const double rt = b0 == 0 ? self->opt.rtol : rs;
+      const double af = b0 == 0 ? 1.0 : self->opt.sens_atol_factor;
+      for (int c = 0; c < n; ++c) {
+        const double tol = rt * std::abs(yd[b0 + c]) + af * at[c];
+        if (!(tol > 0.0)) return -1;
+        w[b0 + c] = 1.0 / tol;
+      }
+    }
+    return 0;
+  }
+
+  void SetupAug(const Eigen::VectorXd& Y0, double theta0, int nsens) {
+    const int n = model.num_states();
+    const long L = static_cast<long>(n) * (1 + nsens);
+    if (!ctx) SUNContext_Create(nullptr, &ctx);
+    if (!amem || nsens != ans) {
+      FreeAug();
+      ans = nsens;
+      {
+        N_Vector a = N_VNew_Serial(n, ctx);
+        cvodes_support::FillAbsTol(model, opt, a);
+        atol_state.assign(N_VGetArrayPointer(a), N_VGetArrayPointer(a) + n);
+        N_VDestroy(a);
+      }
+      Y = N_VNew_Serial(L, ctx);
+      UseFastSerialOps(Y);
+      UseBlockMaxNorm(Y);   // clones (CVODES's internal vectors) inherit it
+      std::memcpy(N_VGetArrayPointer(Y), Y0.data(), sizeof(double) * L);
+      amem = CVodeCreate(CV_BDF, ctx);
+      CVodeInit(amem, AugRhs, theta0, Y);
+      CVodeSetUserData(amem, this);
+      CVodeWFtolerances(amem, AugEwt);
+      AB = NewBlockDiagMatrix(n, 1 + nsens, ctx);
+      LSB = NewDenseInverseSolver(n, ctx);
+      CVodeSetLinearSolver(amem, LSB, AB);
+      CVodeSetJacFn(amem, AugJac);
+      CVodeSetMaxNumSteps(amem, opt.max_steps);
+      CVodeSetMaxErrTestFails(amem, opt.max_error_test_failures);
+      CVodeSetErrHandlerFn(amem, ErrHandler, nullptr);
+      if (opt.max_step > 0) CVodeSetMaxStep(amem, opt.max_step);
+    } else {
+      std::memcpy(N_VGetArrayPointer(Y), Y0.data(), sizeof(double) * L);
+      CVodeReInit(amem, theta0, Y);
+    }
   }
 
   static void ErrHandler(int, const char*, const char*, char*, void*) {}
@@ -107,7 +218,7 @@ struct SensitivityIntegrator::Impl {
       y = N_VNew_Serial(n, ctx);
       // Fused vector operations: CVODES's per-direction updates and norms in one pass
       // over all sensitivity vectors (clones inherit it).
-      N_VEnableFusedOps_Serial(y, SUNTRUE);
+      UseFastSerialOps(y);
       atol = N_VNew_Serial(n, ctx);
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(CV_BDF, ctx);
@@ -115,7 +226,7 @@ struct SensitivityIntegrator::Impl {
       cvodes_support::FillAbsTol(model, opt, atol);
       CVodeSVtolerances(mem, opt.rtol, atol);
       A = SUNDenseMatrix(n, n, ctx);
-      LS = SUNLinSol_Dense(y, A, ctx);
+      LS = NewDenseInverseSolver(n, ctx);
       CVodeSetLinearSolver(mem, LS, A);
       CVodeSetJacFn(mem, Jac);
       CVodeSetUserData(mem, this);
@@ -178,39 +289,57 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
     }
   }
   I.rhs_failed_speed = false;
-  I.Setup(y0, theta0, ns);
   for (int k = 0; k < ns; ++k) {
     if (dirs[k].dy0.size() != n) {
       st.ok = false;
       st.message = "sensitivity direction has wrong initial-state size";
       return st;
     }
-    std::memcpy(N_VGetArrayPointer(I.yS[k]), dirs[k].dy0.data(), sizeof(double) * n);
   }
-  // (Re)initialise the sensitivities. Error control on, with their own tolerances
-  // (SolverOptions::sens_rtol, sens_atol_factor × the states' atol): at the states'
-  // tolerances the sensitivities' small components force about 4× the steps.
-  static_assert(sizeof(realtype) == sizeof(double));
-  if (!I.sens_initialised) {
-    CVodeSensInit(I.mem, ns, CV_STAGGERED, Impl::SensRhs, I.yS);
-    I.sens_initialised = true;
+  const bool aug = I.opt.sens_augmented;
+  if (aug) {
+    // The state and the directions as one CVODES vector (see Impl::AugRhs): the same
+    // equations, error weights and error norm as the staggered module, without its
+    // per-direction bookkeeping.
+    const long L = static_cast<long>(n) * (1 + ns);
+    Eigen::VectorXd Y0(L);
+    Y0.head(n) = y0;
+    for (int k = 0; k < ns; ++k) Y0.segment(static_cast<long>(n) * (k + 1), n) = dirs[k].dy0;
+    I.SetupAug(Y0, theta0, ns);
+    SetNormBlockLength(n);
   } else {
-    CVodeSensReInit(I.mem, CV_STAGGERED, I.yS);
+    I.Setup(y0, theta0, ns);
+    for (int k = 0; k < ns; ++k) std::memcpy(N_VGetArrayPointer(I.yS[k]), dirs[k].dy0.data(), sizeof(double) * n);
+    // (Re)initialise the sensitivities. Error control on, with their own tolerances
+    // (SolverOptions::sens_rtol, sens_atol_factor × the states' atol): at the states'
+    // tolerances the sensitivities' small components force about 4× the steps.
+    static_assert(sizeof(realtype) == sizeof(double));
+    if (!I.sens_initialised) {
+      CVodeSensInit(I.mem, ns, CV_STAGGERED, Impl::SensRhs, I.yS);
+      I.sens_initialised = true;
+    } else {
+      CVodeSensReInit(I.mem, CV_STAGGERED, I.yS);
+    }
+    CVodeSensSVtolerances(I.mem, std::max(I.opt.rtol, I.opt.sens_rtol), I.atolS);
+    CVodeSetSensErrCon(I.mem, SUNTRUE);
   }
-  CVodeSensSVtolerances(I.mem, std::max(I.opt.rtol, I.opt.sens_rtol), I.atolS);
-  CVodeSetSensErrCon(I.mem, SUNTRUE);
-  CVodeSetStopTime(I.mem, theta_end);
+  void* mem = aug ? I.amem : I.mem;
+  N_Vector yv = aug ? I.Y : I.y;
+  CVodeSetStopTime(mem, theta_end);
+  // Current state and sensitivities (after CVode and, staggered, CVodeGetSens).
+  auto read = [&](Eigen::Ref<Eigen::RowVectorXd, 0, Eigen::InnerStride<>> state, Eigen::MatrixXd& S) {
+    const double* yd = N_VGetArrayPointer(yv);
+    state = Eigen::Map<const Eigen::RowVectorXd>(yd, n);
+    S.resize(n, ns);
+    if (aug) S = Eigen::Map<const Eigen::MatrixXd>(yd + n, n, ns);
+    else
+      for (int j = 0; j < ns; ++j) S.col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
+  };
   states->resize(grid.size(), n);
   sens->assign(grid.size(), Eigen::MatrixXd(n, ns));
   double t = theta0;
   size_t k = 0;
   auto fail = [&](int f) { st = cvodes_support::Failure("CVODES (sensitivities)", f, t, I.rhs_failed_speed); };
-  auto store = [&](size_t row) {
-    const double* yd = N_VGetArrayPointer(I.y);
-    states->row(row) = Eigen::Map<const Eigen::VectorXd>(yd, n).transpose();
-    for (int j = 0; j < ns; ++j)
-      (*sens)[row].col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
-  };
   while (k < grid.size() && grid[k] <= theta0 + 1e-14) {
     states->row(k) = y0.transpose();
     for (int j = 0; j < ns; ++j) (*sens)[k].col(j) = dirs[j].dy0;
@@ -218,29 +347,24 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
   }
   while (true) {
     const double target = k < grid.size() ? grid[k] : theta_end;
-    int flag = CVode(I.mem, target, I.y, &t, CV_NORMAL);
-    if (flag < 0) {
-      fail(flag);
-      break;
-    }
-    flag = CVodeGetSens(I.mem, &t, I.yS);
+    int flag = CVode(mem, target, yv, &t, CV_NORMAL);
+    if (flag >= 0 && !aug) flag = CVodeGetSens(mem, &t, I.yS);
     if (flag < 0) {
       fail(flag);
       break;
     }
     if (k < grid.size()) {
-      store(k);
+      read(states->row(k), (*sens)[k]);
       ++k;
     }
     if (k >= grid.size() && t >= theta_end - 1e-12 * std::max(1.0, theta_end)) break;
   }
-  const SolverStats s = cvodes_support::ReadStats(I.mem, true);
+  const SolverStats s = cvodes_support::ReadStats(mem, true);
   stats_.Add(s);
   if (!st.ok) return st;
-  const double* yd = N_VGetArrayPointer(I.y);
-  *y_end = Eigen::Map<const Eigen::VectorXd>(yd, n);
-  s_end->resize(n, ns);
-  for (int j = 0; j < ns; ++j) s_end->col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
+  Eigen::RowVectorXd ye(n);
+  read(ye, *s_end);   // (a contiguous row: inner stride 1)
+  *y_end = ye.transpose();
   if (!y_end->allFinite() || !s_end->allFinite()) {
     st.ok = false;
     st.message = "non-finite state or sensitivity at the end of the cycle";
@@ -254,14 +378,14 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
                                              const std::vector<double>& angles,
                                              const std::vector<ParameterDirection>* directions,
                                              CycleIntegrator* cycle, SensitivityIntegrator* sens,
-                                             const PeriodicResult* known) {
+                                             const PeriodicResult* known, const PeriodicStart* start) {
   PeriodicSensitivity R;
   R.angles = angles;
   if (known && known->status.ok && known->extra_states.rows() == static_cast<long>(angles.size())) {
     R.pss = *known;
     R.pss.cycle_equivalents = 0.0;   // nothing integrated for it here
   } else {
-    R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles);
+    R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles, start);
   }
   R.cycle_equivalents = R.pss.cycle_equivalents;
   if (!R.pss.status.ok) {

@@ -95,8 +95,11 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& model,
                                              const std::vector<ParameterDirection>* directions,
                                              CycleIntegrator* cycle = nullptr,
                                              SensitivityIntegrator* sens = nullptr,
-                                             const PeriodicResult* known = nullptr);
+                                             const PeriodicResult* known = nullptr,
+                                             const PeriodicStart* start = nullptr);
 // `known`: the periodic solution already found for these parameters, operating point,
 // options and angles (a cache); it is used as is instead of solving again.
+// `start`: where no solution is known, the periodic solve starts from this earlier
+// solution (SolvePeriodic).
 
 }  // namespace flywheel

@@ -8,7 +8,7 @@
 #include <cvodes/cvodes.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
-#include <sunlinsol/sunlinsol_dense.h>
+#include "model/dense_inverse_solver.h"
 #include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
 #include <sunmatrix/sunmatrix_dense.h>
 #include <unsupported/Eigen/MatrixFunctions>
@@ -75,6 +75,7 @@ struct CycleIntegrator::Impl {
     if (!initialised) {
       SUNContext_Create(nullptr, &ctx);
       y = N_VNew_Serial(n, ctx);
+      UseFastSerialOps(y);
       atol = N_VNew_Serial(n, ctx);
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(opt.adams ? CV_ADAMS : CV_BDF, ctx);
@@ -86,7 +87,7 @@ struct CycleIntegrator::Impl {
         CVodeSetNonlinearSolver(mem, NLS);
       } else {
         A = SUNDenseMatrix(n, n, ctx);
-        LS = SUNLinSol_Dense(y, A, ctx);
+        LS = NewDenseInverseSolver(n, ctx);
         CVodeSetLinearSolver(mem, LS, A);
         CVodeSetJacFn(mem, Jac);
       }
@@ -370,7 +371,8 @@ TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
 // ---------------------------------------------------------------------------
 PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
                              const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator, const std::vector<double>* extra_angles) {
+                             CycleIntegrator* integrator, const std::vector<double>* extra_angles,
+                             const PeriodicStart* start) {
   PeriodicResult R;
   std::unique_ptr<CycleIntegrator> own;
   if (!integrator) {
@@ -433,6 +435,18 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   }
   double u = 0.0;
   if (has_u) u = (op.balance == Balance::kFriction) ? in.friction_scale : in.load_torque;
+  const double u_rigid = u;
+  const OperatingInputs in_rigid = in;   // the harmonic start is always taken at the rigid estimate
+  const bool warm = start && start->valid() && start->z.size() == nz;
+  if (warm && has_u) {
+    if (op.balance == Balance::kFriction && start->u > 0.0 && start->u_rigid > 0.0) {
+      u = start->u * (u_rigid / start->u_rigid);
+      in.friction_scale = u;
+    } else if (op.balance == Balance::kLoad) {
+      u = start->u + (u_rigid - start->u_rigid);
+      in.load_torque = u;
+    }
+  }
   Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> chord;
   auto build_chord = [&](const std::vector<ElementTangent>* eff) {
     const LinearModel L = Linearise(m, p, in.friction_scale, eff);
@@ -480,7 +494,13 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   bool nonlinear = false;
   for (const Element& el : m.elements) nonlinear |= el.law != ElementLaw::kLinear;
 
-  Eigen::VectorXd z = HarmonicStart(m, p, in, w);
+  // From an earlier solution: its orbit plus the change of the linear model's harmonic
+  // response between its parameters and these (the harmonic response follows the
+  // parameters exactly to first order in the linear model; the nonlinear part of the
+  // orbit, start->z − start->harmonic, changes slowly).
+  const Eigen::VectorXd harmonic = HarmonicStart(m, p, in_rigid, w);
+  Eigen::VectorXd z = harmonic;
+  if (warm && start->harmonic.size() == nz) z = start->z + (harmonic - start->harmonic);
   // Internal grid no coarser than 0.25° (energy bookkeeping), subsampled for output.
   const int sub = std::max(1, static_cast<int>(std::ceil(opt.output_step / (0.25 * M_PI / 180.0) - 1e-9)));
   const std::vector<double> grid = CycleGrid(opt.output_step / sub);
@@ -565,6 +585,10 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       }
       R.friction_scale = in.friction_scale;
       R.load_torque = in.load_torque;
+      R.as_start.z = z;
+      R.as_start.u = u;
+      R.as_start.u_rigid = u_rigid;
+      R.as_start.harmonic = harmonic;
       if (!converged) {
         R.status = {false, 0, kCycle,
                     "periodic solve did not converge in " + std::to_string(R.iterations) +

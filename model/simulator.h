@@ -42,6 +42,12 @@ struct SolverOptions {
   // times a factor.
   double sens_rtol = 1e-6;
   double sens_atol_factor = 100.0;
+  // How CVODES integrates them: as one augmented system [y; s_1; …] with the
+  // block-diagonal Newton matrix and the largest of the per-block error norms
+  // (default), or through CVODES's staggered sensitivity module (CVodeSensInit,
+  // CV_STAGGERED, CVodeSetSensErrCon). The two agree within the tolerances; the
+  // augmented one does the per-direction vector work in long vector operations.
+  bool sens_augmented = true;
 };
 
 struct SimStatus {
@@ -111,6 +117,19 @@ struct CycleTrace {
   Eigen::VectorXd y_end;       // state at 4π
 };
 
+// A start for the chord iteration taken from an earlier periodic solution of the same
+// model and operating point (at nearby parameters): its section state and balance
+// unknown, and the rigid-rotation estimate of that unknown it was found with. The new
+// solve rescales the unknown by the ratio of the rigid estimates at the new and old
+// parameters, so that a change of the indicated work (pressure scale) carries over.
+struct PeriodicStart {
+  Eigen::VectorXd z;     // section state (2N − 1)
+  double u = 0.0;        // friction scale (kFriction) or load torque (kLoad) as solved
+  double u_rigid = 0.0;  // the rigid-rotation estimate of u at those parameters
+  Eigen::VectorXd harmonic;  // the harmonic start at those parameters (2N − 1)
+  bool valid() const { return z.size() > 0; }
+};
+
 struct PeriodicResult {
   SimStatus status;
   Eigen::VectorXd y0;          // periodic initial state at θ_e = 0 (t = 0)
@@ -134,6 +153,8 @@ struct PeriodicResult {
   // States at the caller's extra encoder angles (rows, in the order given), from the
   // same converged cycle as `trace` (output points do not change the integration).
   Eigen::MatrixXd extra_states;
+  // The converged solution as a start for a later solve at nearby parameters.
+  PeriodicStart as_start;
 };
 
 // Finds the periodic steady state by a chord iteration on the cycle map (Poincaré
@@ -143,11 +164,14 @@ struct PeriodicResult {
 // solved by complete orthogonal decomposition so that neutral directions (an
 // element with damping but no stiffness) keep their value instead of failing.
 // The start is the linear model's harmonic response to the torques along rigid
-// rotation.
+// rotation, or `start` where one is given (a fit's previous solution at nearby
+// parameters: typically two cycles instead of four and no harmonic solve). The
+// converged solution is the same within the periodic tolerances either way.
 PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params,
                              const OperatingPoint& op, const SolverOptions& opt,
                              CycleIntegrator* integrator = nullptr,
-                             const std::vector<double>* extra_angles = nullptr);
+                             const std::vector<double>* extra_angles = nullptr,
+                             const PeriodicStart* start = nullptr);
 
 // Initial state for rigid rotation at mean speed w (angles zero, ω_i = ρ_i w).
 Eigen::VectorXd RigidState(const EngineModel& model, double w);

@@ -632,6 +632,18 @@ TEST(ConfigErrorsSolver, UnknownKey) {
   EXPECT_INPUT_ERROR(ParseSolver(j), kSol, "rtoll", "a known key");
 }
 
+TEST(ConfigErrorsSolver, SensitivitySettings) {
+  json j = Golden("solver.json");
+  j["sens_method"] = "simultaneous";
+  EXPECT_INPUT_ERROR(ParseSolver(j), kSol, "sens_method", "\"augmented\" or \"staggered\"");
+  j = Golden("solver.json");
+  j["sens_rtol"] = 0;
+  EXPECT_INPUT_ERROR(ParseSolver(j), kSol, "sens_rtol", "positive");
+  j = Golden("solver.json");
+  j["sens_atol_factor"] = "big";
+  EXPECT_INPUT_ERROR(ParseSolver(j), kSol, "sens_atol_factor", "number");
+}
+
 TEST(ConfigErrorsSolver, ZeroOutputStep) {
   json j = Golden("solver.json");
   j["output_step_deg"] = 0;

@@ -280,6 +280,9 @@ TEST(ConfigGolden, SolverValues) {
   EXPECT_NEAR(o.pss_tol_speed, 0.002 * M_PI / 30.0, 1e-15);
   EXPECT_DOUBLE_EQ(o.pss_tol_angle, 1e-6);
   EXPECT_EQ(o.pss_max_iterations, 30);
+  EXPECT_DOUBLE_EQ(o.sens_rtol, 1e-5);
+  EXPECT_DOUBLE_EQ(o.sens_atol_factor, 10.0);
+  EXPECT_FALSE(o.sens_augmented);
 }
 
 TEST(ConfigGolden, EmptySolverConfigGivesDefaults) {
@@ -424,6 +427,9 @@ TEST(ConfigGolden, SolverTemplateEqualsBuiltInDefaults) {
       << d.pss_tol_speed << " rad/s";
   EXPECT_DOUBLE_EQ(t.pss_tol_angle, d.pss_tol_angle);
   EXPECT_EQ(t.pss_max_iterations, d.pss_max_iterations);
+  EXPECT_DOUBLE_EQ(t.sens_rtol, d.sens_rtol);
+  EXPECT_DOUBLE_EQ(t.sens_atol_factor, d.sens_atol_factor);
+  EXPECT_EQ(t.sens_augmented, d.sens_augmented);
 }
 
 }  // namespace

@@ -75,6 +75,10 @@ TEST(FitBlock, JacobianMatchesCentralDifferencesAndResidualIsUnchanged) {
   S.solver.atol_time = 1e-14;
   S.solver.pss_tol_speed = 1e-6;
   S.solver.pss_tol_angle = 1e-9;
+  // Every periodic solve from the harmonic start: a warm start from the previous
+  // evaluation leaves each difference quotient with its own convergence error
+  // (≤ 10 pss_tol per solve, 1/(2h) = 50 times amplified), not the common one.
+  S.warm_start = false;
   for (int sig = 0; sig < 2; ++sig) {
     SpeedBlock b(S, 0, sig);
     const std::vector<double> p = S.engine.params;

@@ -14,6 +14,7 @@
 //    per-cycle bias (≈ 7e-5 rpm), amplified the same way, is ≤ 0.002 rpm; at the
 //    default rtol 1e-8 it is ≈ 0.01 rpm (see convergence_test).
 #include <cmath>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -250,6 +251,68 @@ TEST(Periodic, LoadBalanceSolvesTheLoad) {
   EXPECT_NEAR(R.load_torque, R.gas_work / kCycle - c_abs * R.mean_speed,
               2 * R.dissipated_relative / kCycle + 0.01 * R.load_torque);
 }
+
+// A fit restarts every periodic solve from its block's previous solution
+// (PeriodicStart). From there the chord iteration must reach the same orbit as from
+// the harmonic start, within the periodic tolerances, for either balance, in no more
+// cycles; the balance unknown carries over rescaled by the rigid-rotation estimate
+// (the pressure scale below changes the indicated work by 2 %).
+void CheckWarmStart(Balance balance) {
+  const D12 d;
+  const EngineModel& m = d.cfg.model;
+  OperatingPoint op = d.op;
+  op.balance = balance;
+  if (balance == Balance::kLoad) op.friction_scale = 1.0;
+  // The fit's periodic tolerances, at an rtol whose cycle-to-cycle integration noise
+  // (≈ 1e-5 rad/s at rtol 1e-8) stays below them, so that the cycle counts compare
+  // convergence rather than noise.
+  SolverOptions opt = Tight();
+  opt.pss_tol_speed = 1e-5;
+  opt.pss_tol_angle = 1e-8;
+  const PeriodicResult first = SolvePeriodic(m, d.cfg.params, op, opt);
+  ASSERT_TRUE(first.status.ok) << first.status.message;
+  ASSERT_TRUE(first.as_start.valid());
+  std::vector<double> p = d.cfg.params;
+  p[m.registry.Find("mass.flywheel.inertia")] *= 1.03;
+  p[m.registry.Find("element.shaft_6_fw.stiffness")] *= 0.97;
+  p[m.registry.Find("pressure.scale")] *= 1.02;
+  const PeriodicResult cold = SolvePeriodic(m, p, op, opt);
+  const PeriodicResult warm = SolvePeriodic(m, p, op, opt, nullptr, nullptr, &first.as_start);
+  ASSERT_TRUE(cold.status.ok) << cold.status.message;
+  ASSERT_TRUE(warm.status.ok) << warm.status.message;
+  std::printf("cycles: cold %d, warm %d\n", cold.iterations, warm.iterations);
+  for (double r : cold.residual_history) std::printf(" %.2e", r);
+  std::printf("\n");
+  for (double r : warm.residual_history) std::printf(" %.2e", r);
+  std::printf("\n");
+  EXPECT_LE(warm.iterations, cold.iterations);
+  double dw = 0.0, dq = 0.0;
+  for (int i = 0; i < m.num_masses(); ++i) {
+    dw = std::max(dw, std::abs(warm.y0[m.omega_index(i)] - cold.y0[m.omega_index(i)]));
+    if (m.q_index(i) >= 0) dq = std::max(dq, std::abs(warm.y0[m.q_index(i)] - cold.y0[m.q_index(i)]));
+  }
+  // Each solve stops within 10 tol of the fixed point (its chord step).
+  EXPECT_LT(dw, 20 * opt.pss_tol_speed);
+  EXPECT_LT(dq, 20 * opt.pss_tol_angle);
+  EXPECT_NEAR(warm.mean_speed, cold.mean_speed, 2 * opt.pss_tol_speed);
+  if (balance == Balance::kFriction)
+    EXPECT_NEAR(warm.friction_scale, cold.friction_scale, 1e-5 * cold.friction_scale);
+  else
+    EXPECT_NEAR(warm.load_torque, cold.load_torque, 1e-5 * cold.load_torque);
+  // The flywheel trace over the cycle.
+  const int ie = m.omega_index(m.encoder_mass);
+  EXPECT_LT((warm.trace.y.col(ie) - cold.trace.y.col(ie)).cwiseAbs().maxCoeff() * kRpm, 1e-3);
+  // A start of the wrong size is ignored (harmonic start instead).
+  PeriodicStart bad = first.as_start;
+  bad.z.conservativeResize(bad.z.size() - 1);
+  const PeriodicResult ignored = SolvePeriodic(m, p, op, opt, nullptr, nullptr, &bad);
+  ASSERT_TRUE(ignored.status.ok);
+  EXPECT_EQ(ignored.iterations, cold.iterations);
+  EXPECT_EQ((ignored.y0 - cold.y0).cwiseAbs().maxCoeff(), 0.0);
+}
+
+TEST(Periodic, WarmStartReachesTheSameOrbitFrictionBalance) { CheckWarmStart(Balance::kFriction); }
+TEST(Periodic, WarmStartReachesTheSameOrbitLoadBalance) { CheckWarmStart(Balance::kLoad); }
 
 TEST(Periodic, LoadAboveIndicatedTorqueFailsClearly) {
   const D12 d;

@@ -108,6 +108,78 @@ TEST(PeriodicSensitivity, D12SimpleMatchesCentralDifferences) {
                  1e-2, 1e-3, 2e-4, 1e-8, 3e-6);
 }
 
+// The two ways CVODES integrates the sensitivities (SolverOptions::sens_augmented):
+// the augmented system [y; s_1; …] with the block-max error norm, and the staggered
+// sensitivity module. At the fit's tolerances both must land on the same periodic
+// derivatives as a tight reference, to about the sensitivity tolerance, and the
+// augmented one must not take fewer steps (its error test is the same max over the
+// state and every direction, not an average that would loosen it).
+TEST(PeriodicSensitivity, AugmentedAndStaggeredAgree) {
+  const std::string root = FLYWHEEL_SOURCE_DIR;
+  const EngineConfig cfg = LoadEngineConfig(root + "/configs/d12_simple.json");
+  const OperatingPoint op = LoadOperatingPoint(root + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
+  const EngineModel& m = cfg.model;
+  std::vector<ParameterDirection> dirs;
+  for (const char* nm : {"mass.flywheel.inertia", "element.damper.stiffness", "element.damper.damping",
+                         "element.shaft_3_4.stiffness", "pressure.shift", "pressure.scale"}) {
+    const int i = m.registry.Find(nm);
+    ASSERT_GE(i, 0) << nm;
+    const bool lg = m.registry.info(i).param == Parametrisation::kLog;
+    dirs.push_back({{{i, lg ? cfg.params[i] : m.registry.info(i).scale}}});
+  }
+  const std::vector<double> angles = MarkAngles(3.0);
+  SolverOptions fit;                 // the fit's defaults
+  fit.pss_tol_speed = 1e-5;
+  fit.pss_tol_angle = 1e-8;
+  SolverOptions ref = Tight();
+  ref.sens_rtol = 1e-9;
+  const PeriodicSensitivity R = SolvePeriodicSensitivity(m, cfg.params, op, ref, angles, &dirs);
+  ASSERT_TRUE(R.status.ok) << R.status.message;
+  SolverOptions stg = fit;
+  stg.sens_augmented = false;
+  const PeriodicSensitivity A = SolvePeriodicSensitivity(m, cfg.params, op, fit, angles, &dirs);
+  const PeriodicSensitivity S = SolvePeriodicSensitivity(m, cfg.params, op, stg, angles, &dirs);
+  ASSERT_TRUE(A.status.ok) << A.status.message;
+  ASSERT_TRUE(S.status.ok) << S.status.message;
+  const int it = m.time_index(), iw = m.omega_index(m.encoder_mass);
+  for (size_t j = 0; j < dirs.size(); ++j) {
+    double scale_t = 0, scale_w = 0, ea_t = 0, ea_w = 0, es_t = 0, es_w = 0, d_t = 0;
+    for (size_t k = 0; k < angles.size(); ++k) {
+      scale_t = std::max(scale_t, std::abs(R.dstates[k](it, j)));
+      scale_w = std::max(scale_w, std::abs(R.dstates[k](iw, j)));
+      ea_t = std::max(ea_t, std::abs(A.dstates[k](it, j) - R.dstates[k](it, j)));
+      ea_w = std::max(ea_w, std::abs(A.dstates[k](iw, j) - R.dstates[k](iw, j)));
+      es_t = std::max(es_t, std::abs(S.dstates[k](it, j) - R.dstates[k](it, j)));
+      es_w = std::max(es_w, std::abs(S.dstates[k](iw, j) - R.dstates[k](iw, j)));
+      d_t = std::max(d_t, std::abs(A.dstates[k](it, j) - S.dstates[k](it, j)));
+    }
+    std::printf("direction %zu: |A-ref| t %.1e w %.1e, |S-ref| t %.1e w %.1e (of %.2e, %.2e)\n", j, ea_t / scale_t,
+                ea_w / scale_w, es_t / scale_t, es_w / scale_w, scale_t, scale_w);
+    // Relative 1e-4 of the column, plus an absolute floor a few times the
+    // sensitivities' absolute tolerances (100 × atol: 1e-9 s, 1e-5 rad/s) accumulated
+    // over the cycle.
+    const double abs_t = 5e-9, abs_w = 1e-4;
+    EXPECT_LT(ea_t, 1e-4 * scale_t + abs_t) << "augmented, time, direction " << j;
+    EXPECT_LT(ea_w, 1e-4 * scale_w + abs_w) << "augmented, speed, direction " << j;
+    EXPECT_LT(es_t, 1e-4 * scale_t + abs_t) << "staggered, time, direction " << j;
+    EXPECT_LT(es_w, 1e-4 * scale_w + abs_w) << "staggered, speed, direction " << j;
+    EXPECT_LT(d_t, 1e-4 * scale_t + abs_t) << "augmented vs staggered, direction " << j;
+    // No looser than the staggered module's error control.
+    EXPECT_LT(ea_t, 2 * es_t + 1e-5 * scale_t + 0.1 * abs_t) << "augmented looser, time, direction " << j;
+    EXPECT_LT(ea_w, 2 * es_w + 1e-5 * scale_w + 0.1 * abs_w) << "augmented looser, speed, direction " << j;
+    // The friction scale is fixed by the mean-speed tolerance (fit: 1e-5 rad/s), which
+    // bounds how well its derivative agrees between tolerance settings.
+    std::printf("  d friction scale: ref %.6e, augmented %.6e, staggered %.6e\n", R.d_balance[j], A.d_balance[j],
+                S.d_balance[j]);
+    EXPECT_NEAR(A.d_balance[j], R.d_balance[j], 3e-3 * std::abs(R.d_balance[j]) + 3e-7);
+    EXPECT_NEAR(S.d_balance[j], R.d_balance[j], 3e-3 * std::abs(R.d_balance[j]) + 3e-7);
+  }
+  EXPECT_GE(A.sens_stats.steps, 0.9 * S.sens_stats.steps);
+  std::printf("steps: augmented %ld, staggered %ld\n", A.sens_stats.steps, S.sens_stats.steps);
+  // The states are the periodic solve's in both (the same cycle integrator).
+  EXPECT_EQ((A.states - S.states).cwiseAbs().maxCoeff(), 0.0);
+}
+
 TEST(PeriodicSensitivity, TestBedEncoderOnDiscLoadBalance) {
   const std::string root = FLYWHEEL_SOURCE_DIR;
   const EngineConfig cfg = LoadEngineConfig(root + "/configs/d12_testbed.json");
