@@ -16,7 +16,11 @@
 //               Evaluate (cold), central differences (2n residual-only Evaluates at x ± h)
 //               and the max relative difference between the two Jacobians for several h;
 //               plus the spread of the block's cost over p moved by 1e-9 relative (the
-//               periodic solve's convergence noise).
+//               periodic solve's convergence noise). Here and in `evaluation` the blocks
+//               do not warm-start their periodic solves (FitSpec::warm_start off): with it,
+//               a solve at p moved by 1e-9 would converge in one cycle, which says
+//               nothing about a fit's steps. The fits (`fit`, and the 10 × 20 run of
+//               run_fit_benchmarks.sh) run with the default warm starts.
 //   evaluation  the whole problem's residual (cold) and Jacobian (warm) evaluation, blocks
 //               spread over T threads as Ceres does, against the number of points.
 //   fit         RunFit against the number of points and threads: wall, CPU, iterations,
@@ -210,6 +214,7 @@ void SectionJacobian(const std::string& point, int reps) {
   std::printf("load average at start: %s\n", LoadAvg().c_str());
   FitSpec spec = LoadFitSpec(kFit10x20);
   spec.progress = false;
+  spec.warm_start = false;   // cold means the harmonic start (see the header)
   const int pi = PointIndex(spec, point);
   const std::vector<double> p0 = StartValues(spec);
   const std::vector<std::string> three = {"mass.flywheel.inertia", "element.shaft_6_fw.stiffness",
@@ -408,6 +413,7 @@ void SectionEvaluation(const std::vector<int>& points, const std::vector<int>& t
   std::printf("load average at start: %s; %s\n", LoadAvg().c_str(), Capacity().c_str());
   FitSpec full = LoadFitSpec(kFit10x20);
   full.progress = false;
+  full.warm_start = false;   // every residual a full periodic solve from the harmonic start
   const std::vector<double> p0 = StartValues(full);
   const int fw = full.engine.model.registry.Find("mass.flywheel.inertia");
   std::vector<int> all(full.params.size());
