@@ -46,7 +46,7 @@ datasets: build
 bench: build
 	./benchmarks/run_benchmarks.sh
 
-# Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 30 minutes.
+# Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 5 minutes on 2 cores.
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
 
