@@ -16,7 +16,7 @@
 #   EVAL_REPS    repetitions of the whole-problem evaluations (default: 2)
 #   POINTS       point counts of the scaling benchmarks (default: 2,5,10,20)
 #   THREADS      thread counts of the scaling benchmarks (default: 1,2)
-#   SCALING_FITS 0 skips the scaling fits (the longest part, about 1.5 min on 2 cores) (default: 1)
+#   SCALING_FITS 0 skips the scaling fits (the longest part, about 2 min on 2 cores) (default: 1)
 #   PEER_MATCHED 1 also runs the peer at the C++ fit's periodic tolerances (default: 1)
 #   PYTHON       interpreter with SciPy (default: /usr/bin/python3)
 set -euo pipefail
