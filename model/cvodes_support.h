@@ -61,14 +61,24 @@ inline int DenseJacobian(const EngineModel& m, const Resolved<Jet8>& P, const Op
   return DenseJacobianInto(m, P, in, t, y, SM_DATA_D(J));
 }
 
-// Absolute tolerances for the state layout (angles, speeds, time).
-inline void FillAbsTol(const EngineModel& m, const SolverOptions& opt, N_Vector atol) {
-  double* a = N_VGetArrayPointer(atol);
+// Absolute tolerances for the state layout (angles, speeds, time) into a[num_states].
+inline void FillAbsTol(const EngineModel& m, const SolverOptions& opt, double* a) {
   for (int i = 0; i < m.num_masses(); ++i) {
     if (m.q_index(i) >= 0) a[m.q_index(i)] = opt.atol_angle;
     a[m.omega_index(i)] = opt.atol_speed;
   }
   a[m.time_index()] = opt.atol_time;
+}
+
+// The limits every workspace sets: steps per call, error-test failures, the largest
+// step (no step jumps over a pressure feature: at most 1° of crank angle by default),
+// and a silent error handler (failures are reported through the return flags).
+inline void ErrHandlerSilent(int, const char*, const char*, char*, void*) {}
+inline void SetLimits(void* mem, const SolverOptions& opt) {
+  CVodeSetMaxNumSteps(mem, opt.max_steps);
+  CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
+  CVodeSetErrHandlerFn(mem, ErrHandlerSilent, nullptr);
+  if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
 }
 
 inline SolverStats ReadStats(void* mem, bool with_jacobian) {

@@ -173,10 +173,9 @@ int FastScaleAddMulti(int nvec, realtype* a, N_Vector x, N_Vector* Y, N_Vector* 
 }
 int FastLinearCombination(int nvec, realtype* c, N_Vector* X, N_Vector z) {
   Vec zv = V(z);
-  int i0 = 1;
   if (X[0] == z) zv *= c[0];                // z may be X[0]
   else zv = c[0] * CV(X[0]);
-  for (int i = i0; i < nvec; ++i) {
+  for (int i = 1; i < nvec; ++i) {
     if (X[i] == z) return -1;               // not allowed by the interface
     zv += c[i] * CV(X[i]);
   }

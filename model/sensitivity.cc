@@ -34,8 +34,6 @@ struct SensitivityIntegrator::Impl {
   SUNLinearSolver LS = nullptr;
   // Per call.
   const OperatingInputs* in = nullptr;
-  std::vector<double> params;
-  const std::vector<Direction>* dirs = nullptr;
   Resolved<double> P;
   Resolved<Jet> PJ0;                 // Jet parameters with zero derivative parts
   std::vector<Resolved<Jet>> PJ;     // per chunk: parameters seeded with the directions
@@ -178,12 +176,8 @@ struct SensitivityIntegrator::Impl {
     if (!amem || nsens != ans) {
       FreeAug();
       ans = nsens;
-      {
-        N_Vector a = N_VNew_Serial(n, ctx);
-        cvodes_support::FillAbsTol(model, opt, a);
-        atol_state.assign(N_VGetArrayPointer(a), N_VGetArrayPointer(a) + n);
-        N_VDestroy(a);
-      }
+      atol_state.resize(n);
+      cvodes_support::FillAbsTol(model, opt, atol_state.data());
       Y = N_VNew_Serial(L, ctx);
       UseFastSerialOps(Y);
       UseBlockMaxNorm(Y);   // clones (CVODES's internal vectors) inherit it
@@ -196,17 +190,12 @@ struct SensitivityIntegrator::Impl {
       LSB = NewDenseInverseSolver(n, ctx);
       CVodeSetLinearSolver(amem, LSB, AB);
       CVodeSetJacFn(amem, AugJac);
-      CVodeSetMaxNumSteps(amem, opt.max_steps);
-      CVodeSetMaxErrTestFails(amem, opt.max_error_test_failures);
-      CVodeSetErrHandlerFn(amem, ErrHandler, nullptr);
-      if (opt.max_step > 0) CVodeSetMaxStep(amem, opt.max_step);
+      cvodes_support::SetLimits(amem, opt);
     } else {
       std::memcpy(N_VGetArrayPointer(Y), Y0.data(), sizeof(double) * L);
       CVodeReInit(amem, theta0, Y);
     }
   }
-
-  static void ErrHandler(int, const char*, const char*, char*, void*) {}
 
   void Setup(const Eigen::VectorXd& y0, double theta0, int nsens) {
     const int n = model.num_states();
@@ -216,24 +205,20 @@ struct SensitivityIntegrator::Impl {
       ns = nsens;
       SUNContext_Create(nullptr, &ctx);
       y = N_VNew_Serial(n, ctx);
-      // Fused vector operations: CVODES's per-direction updates and norms in one pass
-      // over all sensitivity vectors (clones inherit it).
+      // Fused and vectorised vector operations (the sensitivity vectors are clones).
       UseFastSerialOps(y);
       atol = N_VNew_Serial(n, ctx);
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(CV_BDF, ctx);
       CVodeInit(mem, Rhs, theta0, y);
-      cvodes_support::FillAbsTol(model, opt, atol);
+      cvodes_support::FillAbsTol(model, opt, N_VGetArrayPointer(atol));
       CVodeSVtolerances(mem, opt.rtol, atol);
       A = SUNDenseMatrix(n, n, ctx);
       LS = NewDenseInverseSolver(n, ctx);
       CVodeSetLinearSolver(mem, LS, A);
       CVodeSetJacFn(mem, Jac);
       CVodeSetUserData(mem, this);
-      CVodeSetMaxNumSteps(mem, opt.max_steps);
-      CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
-      CVodeSetErrHandlerFn(mem, ErrHandler, nullptr);
-      if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
+      cvodes_support::SetLimits(mem, opt);
       yS = N_VCloneVectorArray(ns, y);
       atolS = N_VCloneVectorArray(ns, y);
       for (int k = 0; k < ns; ++k) N_VScale(opt.sens_atol_factor, atol, atolS[k]);
@@ -266,8 +251,6 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
     return st;
   }
   I.in = &in;
-  I.params = params;
-  I.dirs = &dirs;
   I.P = Resolve(m, params.data(), in);
   {
     std::vector<Jet> pj(params.begin(), params.end());
@@ -359,8 +342,8 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
     }
     if (k >= grid.size() && t >= theta_end - 1e-12 * std::max(1.0, theta_end)) break;
   }
-  const SolverStats s = cvodes_support::ReadStats(mem, true);
-  stats_.Add(s);
+  last_stats_ = cvodes_support::ReadStats(mem, true);
+  stats_.Add(last_stats_);
   if (!st.ok) return st;
   Eigen::RowVectorXd ye(n);
   read(ye, *s_end);   // (a contiguous row: inner stride 1)
@@ -438,16 +421,8 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
   std::sort(order.begin(), order.end(), [&](int a, int b) { return grid[a] < grid[b]; });
   std::vector<double> sorted(grid.size());
   for (size_t k = 0; k < order.size(); ++k) sorted[k] = grid[order[k]];
-  const SolverStats before = sens->stats();
   SimStatus st = sens->Integrate(p, in, R.pss.y0, dirs, 0.0, kCycle, sorted, &st_unused, &S, &y_end, &S_end);
-  R.sens_stats = sens->stats();
-  {
-    SolverStats d = R.sens_stats;
-    d.steps -= before.steps; d.rhs_evals -= before.rhs_evals; d.jac_evals -= before.jac_evals;
-    d.error_test_fails -= before.error_test_fails; d.nonlin_iters -= before.nonlin_iters;
-    d.nonlin_conv_fails -= before.nonlin_conv_fails;
-    R.sens_stats = d;
-  }
+  R.sens_stats = sens->last_stats();
   R.cycle_equivalents += 1 + nu + nx;
   if (!st.ok) {
     R.status = st;

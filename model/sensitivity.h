@@ -76,13 +76,14 @@ class SensitivityIntegrator {
                       double theta0, double theta_end, const std::vector<double>& grid,
                       Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
                       Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end);
-  const SolverStats& stats() const { return stats_; }
+  const SolverStats& stats() const { return stats_; }            // over the integrator's life
+  const SolverStats& last_stats() const { return last_stats_; }  // of the last Integrate
 
   struct Impl;
 
  private:
   std::unique_ptr<Impl> impl_;
-  SolverStats stats_;
+  SolverStats stats_, last_stats_;
 };
 
 // The periodic steady state with its states at `angles` and, if `directions` is not

@@ -68,7 +68,6 @@ struct CycleIntegrator::Impl {
     return cvodes_support::DenseJacobian(self->model, self->PJ, *self->in, t, N_VGetArrayPointer(yv), J);
   }
 
-  static void ErrHandler(int, const char*, const char*, char*, void*) {}  // reported via flags
 
   void Setup(const Eigen::VectorXd& y0, double theta0) {
     const int n = model.num_states();
@@ -80,7 +79,7 @@ struct CycleIntegrator::Impl {
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);
       mem = CVodeCreate(opt.adams ? CV_ADAMS : CV_BDF, ctx);
       CVodeInit(mem, Rhs, theta0, y);
-      cvodes_support::FillAbsTol(model, opt, atol);
+      cvodes_support::FillAbsTol(model, opt, N_VGetArrayPointer(atol));
       CVodeSVtolerances(mem, opt.rtol, atol);
       if (opt.adams) {
         NLS = SUNNonlinSol_FixedPoint(y, 0, ctx);
@@ -92,11 +91,7 @@ struct CycleIntegrator::Impl {
         CVodeSetJacFn(mem, Jac);
       }
       CVodeSetUserData(mem, this);
-      CVodeSetMaxNumSteps(mem, opt.max_steps);
-      CVodeSetMaxErrTestFails(mem, opt.max_error_test_failures);
-      CVodeSetErrHandlerFn(mem, ErrHandler, nullptr);
-      // No step may jump over a pressure feature: at most 1° of crank angle.
-      if (opt.max_step > 0) CVodeSetMaxStep(mem, opt.max_step);
+      cvodes_support::SetLimits(mem, opt);
       initialised = true;
     } else {
       std::memcpy(N_VGetArrayPointer(y), y0.data(), sizeof(double) * n);

@@ -119,9 +119,10 @@ struct CycleTrace {
 
 // A start for the chord iteration taken from an earlier periodic solution of the same
 // model and operating point (at nearby parameters): its section state and balance
-// unknown, and the rigid-rotation estimate of that unknown it was found with. The new
-// solve rescales the unknown by the ratio of the rigid estimates at the new and old
-// parameters, so that a change of the indicated work (pressure scale) carries over.
+// unknown, the rigid-rotation estimate of that unknown and the harmonic start it was
+// found with. The new solve rescales the unknown by the ratio of the rigid estimates at
+// the new and old parameters (so that a change of the indicated work carries over) and
+// adds the change of the harmonic start to the orbit.
 struct PeriodicStart {
   Eigen::VectorXd z;     // section state (2N − 1)
   double u = 0.0;        // friction scale (kFriction) or load torque (kLoad) as solved
@@ -164,9 +165,9 @@ struct PeriodicResult {
 // solved by complete orthogonal decomposition so that neutral directions (an
 // element with damping but no stiffness) keep their value instead of failing.
 // The start is the linear model's harmonic response to the torques along rigid
-// rotation, or `start` where one is given (a fit's previous solution at nearby
-// parameters: typically two cycles instead of four and no harmonic solve). The
-// converged solution is the same within the periodic tolerances either way.
+// rotation; where `start` is given (a fit's previous solution at nearby parameters),
+// it is that orbit plus the change of the harmonic response since (about one cycle
+// fewer). The converged solution is the same within the periodic tolerances either way.
 PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params,
                              const OperatingPoint& op, const SolverOptions& opt,
                              CycleIntegrator* integrator = nullptr,
