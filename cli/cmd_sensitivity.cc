@@ -72,35 +72,8 @@ std::vector<std::string> SplitList(const std::string& s) {
   return out;
 }
 
-struct CampaignEntry {
-  std::string name, file;
-  double speed_rpm = 0.0, load_fraction = -1.0;
-  bool motored = false;
-};
-
-std::vector<CampaignEntry> ReadCampaign(const std::string& path) {
-  const nlohmann::json j = ReadJsonFile(path);
-  JsonNode root(j, path, "");
-  const JsonNode pts = root.Child("points");
-  std::vector<CampaignEntry> out;
-  for (size_t i = 0; i < pts.ArraySize(); ++i) {
-    const JsonNode p = pts.At(i);
-    CampaignEntry e;
-    e.name = p.String("name");
-    e.file = ResolvePath(path, p.String("file"));
-    e.speed_rpm = p.Number("speed_rpm", 0.0);
-    e.load_fraction = p.Number("load_fraction", -1.0);
-    e.motored = p.Bool("motored", false);
-    out.push_back(e);
-  }
-  if (out.empty()) root.Fail("points", "at least one point", "an empty array");
-  return out;
-}
-
 OperatingPoint PointFromCampaign(const CampaignEntry& e, int num_cylinders) {
-  const PointDataset d = ReadPoint(e.file);
-  if (!(d.speed_rpm > 0))
-    throw InputError(e.file, "speed_rpm", "a positive mean speed", std::to_string(d.speed_rpm));
+  const PointDataset d = ReadPoint(e.file);   // (its speed_rpm is checked positive there)
   OperatingPoint op = OperatingPointFromDataset(d, num_cylinders);
   op.name = e.name;
   return op;
@@ -280,7 +253,8 @@ int RunSensitivity(int argc, char** argv) {
   if (a.Has("points") && !a.Has("campaign")) throw UsageError("--points selects campaign points: give --campaign");
   if (a.Has("campaign")) {
     const std::string cf = a.Get("campaign");
-    campaign = ReadCampaign(cf);
+    campaign = ReadCampaignIndex(cf);
+    if (campaign.empty()) throw InputError(cf, "points", "at least one point", "an empty array");
     std::vector<const CampaignEntry*> sel;
     if (a.Has("points") && a.Get("points") != "all") {
       for (const auto& n : SplitList(a.Get("points"))) {
@@ -321,17 +295,13 @@ int RunSensitivity(int argc, char** argv) {
   const bool study = a.Has("perturbation-study") || a.Has("study-point");
   OperatingPoint study_op;
   if (study) {
-    if (a.Has("study-point")) {
-      const std::string n = a.Get("study-point");
-      bool found = false;
-      for (const auto& op : ops)
-        if (op.name == n) study_op = op, found = true;
-      if (!found)
-        for (const auto& e : campaign)
-          if (e.name == n) study_op = PointFromCampaign(e, nc), found = true;
-      if (!found) throw UsageError("--study-point: no operating point or campaign point named '" + n + "'");
+    // The named point, else the thesis's 1900 rpm, failing that the fastest fired
+    // campaign point (full load first), else the first operating point.
+    std::string name;
+    bool named = a.Has("study-point");
+    if (named) {
+      name = a.Get("study-point");
     } else if (!campaign.empty()) {
-      // The thesis's 1900 rpm; failing that the fastest fired point; full load first.
       const CampaignEntry* pick = nullptr;
       auto better = [](const CampaignEntry& e, const CampaignEntry* p) {
         if (!p) return true;
@@ -342,8 +312,18 @@ int RunSensitivity(int argc, char** argv) {
       };
       for (const auto& e : campaign)
         if (!e.motored && better(e, pick)) pick = &e;
-      if (!pick) pick = &campaign.front();
-      study_op = PointFromCampaign(*pick, nc);
+      name = (pick ? *pick : campaign.front()).name;
+      named = true;
+    }
+    if (named) {
+      // Already loaded, or read from the campaign.
+      bool found = false;
+      for (const auto& op : ops)
+        if (op.name == name) study_op = op, found = true;
+      if (!found)
+        for (const auto& e : campaign)
+          if (e.name == name) study_op = PointFromCampaign(e, nc), found = true;
+      if (!found) throw UsageError("--study-point: no operating point or campaign point named '" + name + "'");
     } else {
       study_op = ops.front();
     }

@@ -19,12 +19,6 @@ namespace flywheel {
 namespace {
 constexpr double kCycle = 4.0 * M_PI;
 constexpr double kRpm = 30.0 / M_PI;
-
-int MassIndex(const EngineModel& m, const std::string& name) {
-  for (int i = 0; i < m.num_masses(); ++i)
-    if (m.masses[i].name == name) return i;
-  return -1;
-}
 }  // namespace
 
 FreeParameter FreeParameterFor(const EngineConfig& engine, int index) {
@@ -77,7 +71,7 @@ SpeedBlock::SpeedBlock(const FitSpec& spec, int point, int signal)
     : spec_(spec), point_(point), model_(spec.engine.model) {
   const FitPoint& fp = spec.points[point];
   samples_ = fp.signals[signal];
-  const int body = MassIndex(model_, samples_.body);
+  const int body = model_.mass_index(samples_.body);
   if (body < 0)
     throw InputError(fp.file, "speed[" + std::to_string(signal) + "].body",
                      "a mass of engine '" + model_.name + "'", "\"" + samples_.body + "\"");
@@ -166,16 +160,12 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     cycle_eq_ = 0.0;
     return true;
   };
-  if (!inject) {
-    if (with_jac_.valid && p == with_jac_.p && (!dirs || (jacobian && same_dirs(with_jac_)))) return serve(with_jac_);
-    if (!dirs && without_jac_.valid && p == without_jac_.p) return serve(without_jac_);
-  }
+  const bool at_w = !inject && with_jac_.valid && p == with_jac_.p;
+  const bool at_wo = !inject && without_jac_.valid && p == without_jac_.p;
+  if (at_w && (!dirs || (jacobian && same_dirs(with_jac_)))) return serve(with_jac_);
+  if (at_wo && !dirs) return serve(without_jac_);
   // A periodic solution already found at p (the trial point that was just accepted).
-  const PeriodicResult* known = nullptr;
-  if (!inject) {
-    if (without_jac_.valid && p == without_jac_.p) known = &without_jac_.pss;
-    else if (with_jac_.valid && p == with_jac_.p) known = &with_jac_.pss;
-  }
+  const PeriodicResult* known = at_wo ? &without_jac_.pss : at_w ? &with_jac_.pss : nullptr;
   PeriodicSensitivity ps;
   if (inject) {
     SolverOptions bad = spec_.solver;
@@ -527,7 +517,7 @@ FitResult RunFit(const FitSpec& spec) {
   so.callbacks.push_back(&progress);
   ceres::Solver::Summary sum;
   ceres::Solve(so, &problem, &sum);
-  R.ran = sum.termination_type != ceres::FAILURE || sum.iterations.size() > 1;
+  R.ran = sum.termination_type != ceres::FAILURE;
   R.failed_evaluations = sh.failed.load();
   for (const auto& b : blocks) {
     R.cycle_equivalents += b->total_cycle_equivalents();
@@ -540,8 +530,7 @@ FitResult RunFit(const FitSpec& spec) {
   R.termination = ceres::TerminationTypeToString(sum.termination_type);
   R.message = sum.message;
   R.converged = sum.termination_type == ceres::CONVERGENCE;
-  if (sum.termination_type == ceres::FAILURE) {
-    R.ran = false;
+  if (!R.ran) {
     R.message = "the fit could not run: " + sum.message + (sh.last_failure.empty() ? "" : " (" + sh.last_failure + ")");
     R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     return R;
@@ -629,7 +618,7 @@ FitResult RunFit(const FitSpec& spec) {
     if (e.x - lx <= tol) e.at_bound = "lower";
     if (ux - e.x <= tol) e.at_bound = "upper";
     if (!e.at_bound.empty())
-      R.warnings.push_back(f.name + (point.empty() ? "" : "@" + point) + " is at its " + e.at_bound +
+      R.warnings.push_back(e.label() + " is at its " + e.at_bound +
                            " bound: its interval is not meaningful");
     R.estimates.push_back(e);
   };
@@ -639,8 +628,7 @@ FitResult RunFit(const FitSpec& spec) {
   for (int i = 0; i < n; ++i)
     for (int j = i + 1; j < n; ++j)
       if (std::abs(R.correlation(i, j)) > 0.95)
-        R.warnings.push_back("estimates " + R.estimates[i].name + (R.estimates[i].point.empty() ? "" : "@" + R.estimates[i].point) +
-                             " and " + R.estimates[j].name + (R.estimates[j].point.empty() ? "" : "@" + R.estimates[j].point) +
+        R.warnings.push_back("estimates " + R.estimates[i].label() + " and " + R.estimates[j].label() +
                              " are correlated " + std::to_string(R.correlation(i, j)));
   // Block reports at the solution: fitted, then held out (per-point parameters of a
   // held-out point at their initial values).

@@ -169,6 +169,7 @@ struct EstimateRow {
   double sd_value = 0.0;                 // linearised [SI]
   std::string at_bound;                  // "lower", "upper" or empty
   bool has_prior = false;
+  std::string label() const { return point.empty() ? name : name + "@" + point; }   // name@point
 };
 
 struct BlockReport {

@@ -73,16 +73,9 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   std::vector<Src> srcs;
   if (data.Has("campaign")) {
     const std::string cf = ResolvePath(file, data.String("campaign"));
-    const nlohmann::json cj = ReadJsonFile(cf);
-    JsonNode croot(cj, cf, "");
-    JsonNode pts = croot.Child("points");
     std::vector<Src> all;
-    for (size_t i = 0; i < pts.ArraySize(); ++i) {
-      JsonNode p = pts.At(i);
-      Src s{ResolvePath(cf, p.String("file")), p.String("name"), false};
-      if (p.Bool("motored", false)) continue;
-      all.push_back(s);
-    }
+    for (const CampaignEntry& e : ReadCampaignIndex(cf))
+      if (!e.motored) all.push_back({e.file, e.name, false});
     auto names = [&](const char* key) {
       std::vector<std::string> v;
       if (!data.Has(key)) return v;
@@ -126,9 +119,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     fp.op.balance = S.balance;
     for (const SpeedSamples& x : SamplesFromPoint(d)) {
       if (!instruments.count(x.instrument)) continue;
-      bool body = false;
-      for (const Mass& ms : m.masses) body |= ms.name == x.body;
-      if (!body)
+      if (m.mass_index(x.body) < 0)
         throw InputError(s.file, "speed (instrument " + x.instrument + ").body",
                          "a mass of engine '" + m.name + "' (the instrument's marks must be on a modelled body)",
                          "\"" + x.body + "\"");
@@ -188,11 +179,12 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   }
   if (S.balance == Balance::kFriction)
     for (const FreeParameter& f : S.params)
-      if (f.name.size() > 17 && f.name.compare(f.name.size() - 17, 17, ".absolute_damping") == 0)
-        throw InputError(file, "parameters (" + f.name + ")",
-                         "no absolute damping under friction: energy_balance (the balance sets its scale); "
-                         "use \"friction\": \"fitted\" to fit it",
-                         "a free absolute damping");
+      for (const Mass& ms : m.masses)
+        if (f.index == ms.absolute_damping)
+          throw InputError(file, "parameters (" + f.name + ")",
+                           "no absolute damping under friction: energy_balance (the balance sets its scale); "
+                           "use \"friction\": \"fitted\" to fit it",
+                           "a free absolute damping");
   if (root.Has("options")) {
     JsonNode o = root.Child("options");
     o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",

@@ -28,7 +28,6 @@ std::string XmlEscape(const std::string& s) {
   }
   return o;
 }
-std::string Label(const EstimateRow& e) { return e.point.empty() ? e.name : e.name + "@" + e.point; }
 }  // namespace
 
 nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
@@ -154,7 +153,7 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
   for (const auto& e : r.estimates) {
     char ci[64];
     std::snprintf(ci, sizeof ci, "[%.5g, %.5g]", e.ci_low, e.ci_high);
-    std::snprintf(b, sizeof b, "%-44s %14.6g %14.6g %12.3g  %-29s %s%s\n", Label(e).c_str(), e.initial, e.value,
+    std::snprintf(b, sizeof b, "%-44s %14.6g %14.6g %12.3g  %-29s %s%s\n", e.label().c_str(), e.initial, e.value,
                   e.sd_value, ci, e.unit.c_str(), e.at_bound.empty() ? "" : ("  AT " + e.at_bound + " BOUND").c_str());
     o << b;
   }

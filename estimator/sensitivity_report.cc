@@ -42,6 +42,27 @@ bool GlobMatch(const std::string& pat, const std::string& s) {
 
 double PeakToPeak(const Eigen::VectorXd& v) { return v.size() ? v.maxCoeff() - v.minCoeff() : 0.0; }
 
+// The encoder body's speed [rpm] on the grid and its derivatives with respect to the
+// directions (columns), with their order coefficients (a: cosine, b: sine parts).
+struct EncoderOrders {
+  Eigen::VectorXd w, a, b;
+  Eigen::MatrixXd dw, da, db;
+};
+EncoderOrders EncoderSpeedOrders(const EngineModel& m, const PeriodicSensitivity& R, const std::vector<double>& orders) {
+  const int iw = m.omega_index(m.encoder_mass);
+  const int M = static_cast<int>(R.dstates.size()), nx = static_cast<int>(R.d_cycle_time.size());
+  EncoderOrders E;
+  E.w = R.states.col(iw) * kRpm;
+  E.dw.resize(M, nx);
+  for (int k = 0; k < M; ++k) E.dw.row(k) = R.dstates[k].row(iw) * kRpm;
+  Eigen::MatrixXd a, b;
+  OrderCoefficients(E.w, orders, &a, &b);
+  E.a = a.col(0);
+  E.b = b.col(0);
+  OrderCoefficients(E.dw, orders, &E.da, &E.db);
+  return E;
+}
+
 std::vector<std::complex<double>> Complex(const Eigen::VectorXd& a, const Eigen::VectorXd& b) {
   std::vector<std::complex<double>> c(a.size());
   for (int k = 0; k < a.size(); ++k) c[k] = {a[k], -b[k]};
@@ -173,16 +194,14 @@ PointSensitivity ComputePointSensitivity(const EngineConfig& engine, const Opera
   P.load_torque = R.pss.load_torque;
   P.friction_scale = R.pss.friction_scale;
   P.map_conditioning = R.map_conditioning;
-  const int iw = m.omega_index(m.encoder_mass);
-  const int M = static_cast<int>(grid.size()), nx = static_cast<int>(coords.size());
-  P.speed_rpm = R.states.col(iw) * kRpm;
-  P.d_speed_rpm.resize(M, nx);
-  for (int k = 0; k < M; ++k) P.d_speed_rpm.row(k) = R.dstates[k].row(iw) * kRpm;
-  Eigen::MatrixXd a, b;
-  OrderCoefficients(P.speed_rpm, P.orders, &a, &b);
-  P.cos_rpm = a.col(0);
-  P.sin_rpm = b.col(0);
-  OrderCoefficients(P.d_speed_rpm, P.orders, &P.d_cos_rpm, &P.d_sin_rpm);
+  const int nx = static_cast<int>(coords.size());
+  EncoderOrders E = EncoderSpeedOrders(m, R, P.orders);
+  P.speed_rpm = std::move(E.w);
+  P.d_speed_rpm = std::move(E.dw);
+  P.cos_rpm = std::move(E.a);
+  P.sin_rpm = std::move(E.b);
+  P.d_cos_rpm = std::move(E.da);
+  P.d_sin_rpm = std::move(E.db);
   P.d_balance = R.d_balance.transpose();
   if (P.d_balance.size() != nx) P.d_balance = Eigen::VectorXd::Zero(nx);
   const double T = R.pss.cycle_time;
@@ -383,19 +402,15 @@ PerturbationStudy RunPerturbationStudy(const EngineConfig& engine, const Operati
   St.status = R.status.ok ? R.pss.status : R.status;
   if (!St.status.ok) return St;
   const int iw = m.omega_index(m.encoder_mass);
-  const int M = static_cast<int>(grid.size()), nc = static_cast<int>(cases.size());
+  const int nc = static_cast<int>(cases.size());
   auto balance_of = [&](const PeriodicResult& r) {
     return op.balance == Balance::kLoad ? r.load_torque : r.friction_scale;
   };
-  const Eigen::VectorXd w0 = R.states.col(iw) * kRpm;
-  Eigen::MatrixXd dw(M, nc);
-  for (int k = 0; k < M; ++k) dw.row(k) = R.dstates[k].row(iw) * kRpm;
-  Eigen::MatrixXd a0, b0, da, db;
-  OrderCoefficients(w0, St.orders, &a0, &b0);
-  OrderCoefficients(dw, St.orders, &da, &db);
+  const EncoderOrders E = EncoderSpeedOrders(m, R, St.orders);
+  const Eigen::VectorXd& w0 = E.w;
   St.nominal.balance_value = balance_of(R.pss);
   St.nominal.peak_to_peak_rpm = PeakToPeak(w0);
-  St.nominal.c = Complex(a0.col(0), b0.col(0));
+  St.nominal.c = Complex(E.a, E.b);
   CycleIntegrator integ(m, solver);
   for (int c = 0; c < nc; ++c) {
     PerturbationOutcome& O = St.outcomes[c];
@@ -403,8 +418,8 @@ PerturbationStudy RunPerturbationStudy(const EngineConfig& engine, const Operati
     O.status = r.status;
     // Linear prediction.
     O.linear.balance_value = St.nominal.balance_value + (R.d_balance.size() > c ? R.d_balance[c] : 0.0);
-    O.linear.peak_to_peak_rpm = PeakToPeak(w0 + dw.col(c));
-    O.linear.c = Complex(a0.col(0) + da.col(c), b0.col(0) + db.col(c));
+    O.linear.peak_to_peak_rpm = PeakToPeak(w0 + E.dw.col(c));
+    O.linear.c = Complex(E.a + E.da.col(c), E.b + E.db.col(c));
     if (!r.status.ok) continue;
     const Eigen::VectorXd w1 = r.extra_states.col(iw) * kRpm;
     Eigen::MatrixXd a1, b1;

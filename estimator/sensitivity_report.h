@@ -93,7 +93,7 @@ PointSensitivity ComputePointSensitivity(const EngineConfig& engine, const Opera
 // (ties and zero norms keep the coordinates' order; zero norms come last).
 void RankSensitivities(PointSensitivity* p);
 
-// Every point, on up to `threads` threads (one integrator pair each; 0 = the hardware's
+// Every point, on up to `threads` threads (each point with its own integrators; 0 = the hardware's
 // concurrency); results in the order of `ops`. on_done (optional) is called once per
 // point as it finishes, serialised, with its index and wall time [s].
 std::vector<PointSensitivity> ComputePointSensitivities(

@@ -164,6 +164,24 @@ OperatingPoint OperatingPointFromDataset(const PointDataset& d, int nc) {
   return op;
 }
 
+std::vector<CampaignEntry> ReadCampaignIndex(const std::string& path) {
+  const nlohmann::json j = ReadJsonFile(path);
+  const JsonNode root(j, path, "");
+  const JsonNode pts = root.Child("points");
+  std::vector<CampaignEntry> out;
+  for (size_t i = 0; i < pts.ArraySize(); ++i) {
+    const JsonNode p = pts.At(i);
+    CampaignEntry e;
+    e.name = p.String("name");
+    e.file = ResolvePath(path, p.String("file"));
+    e.speed_rpm = p.Number("speed_rpm", 0.0);
+    e.load_fraction = p.Number("load_fraction", -1.0);
+    e.motored = p.Bool("motored", false);
+    out.push_back(e);
+  }
+  return out;
+}
+
 // ---- raw records -------------------------------------------------------------------------
 namespace {
 // Keeps every d-th mark counted from the reference angle (the Rotec pulses that

@@ -54,6 +54,17 @@ PressureSet PressureFromPoint(const PointDataset& d, int num_cylinders, int cyli
 // (replicated to all cylinders), friction by energy balance.
 OperatingPoint OperatingPointFromDataset(const PointDataset& d, int num_cylinders);
 
+// One point of a campaign index (campaign.json, written by WriteCampaign): its name,
+// dataset file (resolved against the index's folder), speed, load fraction and whether
+// it is motored.
+struct CampaignEntry {
+  std::string name, file;
+  double speed_rpm = 0.0, load_fraction = -1.0;
+  bool motored = false;
+};
+// The points of a campaign index, in its order (possibly none).
+std::vector<CampaignEntry> ReadCampaignIndex(const std::string& path);
+
 // ---- raw records -----------------------------------------------------------------------
 // A channel's values and whether they were stored as REAL32 (resolution matters).
 struct RawChannel {

@@ -176,6 +176,12 @@ class EngineModel {
   void Finalize();
 
   int num_masses() const { return static_cast<int>(masses.size()); }
+  // Index of the mass called `name`, or −1.
+  int mass_index(const std::string& name) const {
+    for (int i = 0; i < num_masses(); ++i)
+      if (masses[i].name == name) return i;
+    return -1;
+  }
   int num_states() const { return 2 * num_masses(); }
   // Speed of mass i relative to the encoder body in rigid rotation (ρ_e = 1).
   double rho(int i) const { return rho_[i]; }
