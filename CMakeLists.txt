@@ -52,6 +52,7 @@ target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
 # ---- estimator/: calibration, uncertainty, sensitivity (Ceres) ---------------
 add_library(flywheel_estimator
   estimator/fit.cc
+  estimator/fit_problem.cc
   estimator/fit_config.cc
   estimator/report.cc
   estimator/sensitivity_report.cc

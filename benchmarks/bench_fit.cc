@@ -50,6 +50,7 @@
 #include <vector>
 
 #include "estimator/fit.h"
+#include "estimator/fit_problem.h"
 #include "estimator/fit_config.h"
 #include "model/engine.h"
 
@@ -425,10 +426,10 @@ void SectionEvaluation(const std::vector<int>& points, const std::vector<int>& t
   double bump = 1.0;
   for (int np : points) {
     FitSpec spec = Subset(full, np);
-    std::vector<std::unique_ptr<SpeedBlock>> blocks;
-    for (size_t k = 0; k < spec.points.size(); ++k)
-      for (size_t s = 0; s < spec.points[k].signals.size(); ++s)
-        blocks.push_back(std::make_unique<SpeedBlock>(spec, static_cast<int>(k), static_cast<int>(s)));
+    const FitProblem problem(spec);   // every block of every point (fitted, then held out)
+    std::vector<SpeedBlock*> blocks;
+    for (const auto* list : {&problem.blocks(), &problem.held()})
+      for (const auto& b : *list) blocks.push_back(b.get());
     const int nb = static_cast<int>(blocks.size());
     double base_wall = 0.0;
     for (int th : threads) {

@@ -1,4 +1,5 @@
 #include "estimator/fit.h"
+#include "estimator/fit_problem.h"
 
 #include <algorithm>
 #include <atomic>
@@ -68,7 +69,7 @@ std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& L, const std:
 // SpeedBlock
 // ---------------------------------------------------------------------------
 SpeedBlock::SpeedBlock(const FitSpec& spec, int point, int signal)
-    : spec_(spec), point_(point), model_(spec.engine.model) {
+    : spec_(spec), point_(point), signal_(signal), model_(spec.engine.model) {
   const FitPoint& fp = spec.points[point];
   samples_ = fp.signals[signal];
   const int body = model_.mass_index(samples_.body);
@@ -239,11 +240,11 @@ struct Shared {
 
 class BlockCost : public ceres::CostFunction {
  public:
-  BlockCost(const FitSpec& spec, const FitLayout& L, SpeedBlock* block, int slot, Shared* sh)
-      : spec_(spec), L_(L), block_(block), slot_(slot), sh_(sh) {
+  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh)
+      : fp_(fp), L_(fp.layout()), block_(block), slot_(slot), sh_(sh) {
     set_num_residuals(block->num_residuals());
-    if (!L.shared.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L.shared.size()));
-    if (!L.per_point.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L.per_point.size()));
+    if (!L_.shared.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L_.shared.size()));
+    if (!L_.per_point.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L_.per_point.size()));
   }
   bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
     std::vector<double> x(L_.num_coordinates(), 0.0);
@@ -255,30 +256,21 @@ class BlockCost : public ceres::CostFunction {
     }
     if (npp)
       for (int i = 0; i < npp; ++i) x[ns + slot_ * npp + i] = params[b][i];
-    const std::vector<double> p = ValuesAt(spec_, L_, x, block_->point());
+    const std::vector<double> p = fp_.Values(x, block_->point());
     for (int i = 0; i < ns + npp; ++i) {
       const double v = i < ns ? x[i] : x[ns + slot_ * npp + (i - ns)];
       if (!std::isfinite(v)) return false;
     }
     std::vector<ParameterDirection> dirs;
     const bool want = jacobians && ((ns && jacobians[0]) || (npp && jacobians[ns ? 1 : 0]));
-    if (want) {
-      for (int i = 0; i < ns; ++i) {
-        const FreeParameter& f = spec_.params[L_.shared[i]];
-        dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
-      }
-      for (int i = 0; i < npp; ++i) {
-        const FreeParameter& f = spec_.params[L_.per_point[i]];
-        dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
-      }
-    }
+    if (want) dirs = fp_.Directions(block_->point(), p);
     Eigen::VectorXd r;
     Eigen::MatrixXd J;
     std::string err;
     if (!block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err)) {
       ++sh_->failed;
       std::lock_guard<std::mutex> lk(sh_->mu);
-      sh_->last_failure = spec_.points[block_->point()].name + "/" + block_->samples().instrument + ": " + err;
+      sh_->last_failure = fp_.spec().points[block_->point()].name + "/" + block_->samples().instrument + ": " + err;
       return false;   // Ceres rejects the step and shrinks the trust region
     }
     const int m = block_->num_residuals();
@@ -299,7 +291,7 @@ class BlockCost : public ceres::CostFunction {
   }
 
  private:
-  const FitSpec& spec_;
+  const FitProblem& fp_;
   const FitLayout& L_;
   SpeedBlock* block_;
   int slot_;
@@ -446,31 +438,27 @@ FitResult RunFit(const FitSpec& spec) {
     R.message = "no free parameters";
     return R;
   }
-  // Blocks.
-  std::vector<std::unique_ptr<SpeedBlock>> blocks, held;
-  for (int k : L.fit_points)
-    for (size_t s = 0; s < spec.points[k].signals.size(); ++s)
-      blocks.push_back(std::make_unique<SpeedBlock>(spec, k, static_cast<int>(s)));
-  for (size_t k = 0; k < spec.points.size(); ++k)
-    if (spec.points[k].holdout)
-      for (size_t s = 0; s < spec.points[k].signals.size(); ++s)
-        held.push_back(std::make_unique<SpeedBlock>(spec, static_cast<int>(k), static_cast<int>(s)));
-  // Coordinates.
+  // Blocks and coordinates.
+  const FitProblem fp(spec);
+  const auto& blocks = fp.blocks();
+  const auto& held = fp.held();
   std::vector<double> xs(ns), xpp(npp * L.fit_points.size());
-  for (int i = 0; i < ns; ++i) xs[i] = spec.params[L.shared[i]].ToX(spec.params[L.shared[i]].initial);
-  for (size_t k = 0; k < L.fit_points.size(); ++k)
-    for (int j = 0; j < npp; ++j) xpp[k * npp + j] = spec.params[L.per_point[j]].ToX(spec.params[L.per_point[j]].initial);
+  {
+    const std::vector<double> x0 = fp.InitialX();
+    std::copy(x0.begin(), x0.begin() + ns, xs.begin());
+    std::copy(x0.begin() + ns, x0.end(), xpp.begin());
+  }
   ceres::Problem::Options po;
   ceres::Problem problem(po);
   Shared sh;
   std::vector<double*> pblocks;
   if (ns) pblocks.push_back(xs.data());
-  for (auto& b : blocks) {
-    const int slot = static_cast<int>(std::find(L.fit_points.begin(), L.fit_points.end(), b->point()) - L.fit_points.begin());
+  for (const auto& b : blocks) {
+    const int slot = fp.Slot(b->point());
     std::vector<double*> pb;
     if (ns) pb.push_back(xs.data());
     if (npp) pb.push_back(xpp.data() + slot * npp);
-    problem.AddResidualBlock(new BlockCost(spec, L, b.get(), slot, &sh), nullptr, pb);
+    problem.AddResidualBlock(new BlockCost(fp, b.get(), slot, &sh), nullptr, pb);
   }
   if (npp)
     for (size_t k = 0; k < L.fit_points.size(); ++k) pblocks.push_back(xpp.data() + k * npp);
@@ -481,11 +469,13 @@ FitResult RunFit(const FitSpec& spec) {
     problem.SetParameterUpperBound(blk, i, f.ToX(f.upper));
   };
   int n_priors = 0;
+  std::vector<ResidualRow> prior_rows;
   for (int i = 0; i < ns; ++i) {
     const FreeParameter& f = spec.params[L.shared[i]];
     bound(xs.data(), i, f);
     if (f.has_prior) {
       problem.AddResidualBlock(new PriorCost(ns, i, f.ToX(f.prior_value), f.prior_sigma), nullptr, xs.data());
+      prior_rows.push_back({-1, -1, -1, L.shared[i]});
       ++n_priors;
     }
   }
@@ -496,6 +486,7 @@ FitResult RunFit(const FitSpec& spec) {
       if (f.has_prior) {
         problem.AddResidualBlock(new PriorCost(npp, j, f.ToX(f.prior_value), f.prior_sigma), nullptr,
                                  xpp.data() + k * npp);
+        prior_rows.push_back({L.fit_points[k], -1, -1, L.per_point[j]});
         ++n_priors;
       }
     }
@@ -557,8 +548,15 @@ FitResult RunFit(const FitSpec& spec) {
     for (int r = 0; r < crs.num_rows; ++r)
       for (int k = crs.rows[r]; k < crs.rows[r + 1]; ++k) J(r, crs.cols[k]) = crs.values[k];
     R.sigma2_hat = R.dof > 0 ? 2.0 * cost / R.dof : 0.0;
-    Eigen::JacobiSVD<Eigen::MatrixXd> svd(J, Eigen::ComputeThinV);
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(J, Eigen::ComputeThinU | Eigen::ComputeThinV);
     R.singular_values = svd.singularValues();
+    R.svd_u = svd.matrixU();
+    R.svd_v = svd.matrixV();
+    R.residual = Eigen::Map<const Eigen::VectorXd>(res.data(), static_cast<int>(res.size()));
+    R.jacobian = J;
+    for (const auto& b : blocks)
+      for (int k = 0; k < b->num_residuals(); ++k) R.rows.push_back({b->point(), b->signal(), k, -1});
+    R.rows.insert(R.rows.end(), prior_rows.begin(), prior_rows.end());
     const double smax = R.singular_values.size() ? R.singular_values[0] : 0.0;
     for (int i = 0; i < R.singular_values.size(); ++i)
       if (R.singular_values[i] <= 1e-6 * smax)
@@ -632,8 +630,8 @@ FitResult RunFit(const FitSpec& spec) {
                              " are correlated " + std::to_string(R.correlation(i, j)));
   // Block reports at the solution: fitted, then held out (per-point parameters of a
   // held-out point at their initial values).
-  for (auto* list : {&blocks, &held})
-    for (auto& b : *list) {
+  for (const auto* list : {&blocks, &held})
+    for (const auto& b : *list) {
       const std::vector<double> p = ValuesAt(spec, L, R.x, b->point());
       Eigen::VectorXd w;
       std::string err;

@@ -110,6 +110,7 @@ class SpeedBlock {
   const SpeedSamples& samples() const { return samples_; }
   const EngineModel& model() const { return model_; }
   int point() const { return point_; }
+  int signal() const { return signal_; }   // index into the point's signals
   double mean_speed() const { return op_.mean_speed; }
 
   // Residuals (whitened) at registry values p; with directions, the Jacobian
@@ -132,7 +133,7 @@ class SpeedBlock {
 
  private:
   const FitSpec& spec_;
-  int point_ = -1;
+  int point_ = -1, signal_ = -1;
   EngineModel model_;
   OperatingPoint op_;
   SpeedSamples samples_;
@@ -187,6 +188,15 @@ struct BlockReport {
   std::vector<double> theta_deg, measured_rpm, simulated_rpm, sigma_rpm, residual_rpm;
 };
 
+// Where a row of the fit's residual vector comes from.
+struct ResidualRow {
+  int point = -1;    // index into spec.points (for a per-point prior: its point; else −1)
+  int signal = -1;   // index into the point's signals (−1 for a prior)
+  int sample = -1;   // sample within the signal (−1 for a prior)
+  int prior = -1;    // index into spec.params for a prior row, else −1
+  bool is_prior() const { return prior >= 0; }
+};
+
 struct FitResult {
   bool ran = false;                      // the solver ran (false: could not start)
   bool converged = false;
@@ -210,6 +220,14 @@ struct FitResult {
   std::vector<std::string> warnings;
   std::vector<BlockReport> blocks;       // fitted blocks, then held-out ones
   std::vector<double> x;                 // final coordinates
+  // At the solution, for diagnostics (empty if the Jacobian could not be evaluated): the
+  // whitened residual vector of the fitted blocks followed by the priors' rows, the
+  // Jacobian in x, the row map, and the hat-matrix ingredients (thin SVD J = U S Vᵀ:
+  // singular_values above, svd_u, svd_v; H = U Uᵀ over the non-zero singular values).
+  Eigen::VectorXd residual;
+  Eigen::MatrixXd jacobian;
+  std::vector<ResidualRow> rows;
+  Eigen::MatrixXd svd_u, svd_v;
 };
 
 // Runs the fit. Never throws for numerical problems: they are in the result.
