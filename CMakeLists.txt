@@ -53,6 +53,8 @@ target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
 add_library(flywheel_estimator
   estimator/fit.cc
   estimator/fit_problem.cc
+  estimator/stats.cc
+  estimator/diagnose.cc
   estimator/fit_config.cc
   estimator/report.cc
   estimator/sensitivity_report.cc
@@ -74,6 +76,7 @@ add_executable(flywheel
   cli/cmd_fit.cc
   cli/cmd_check.cc
   cli/cmd_sensitivity.cc
+  cli/cmd_diagnose.cc
 )
 target_link_libraries(flywheel PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

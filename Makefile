@@ -1,6 +1,7 @@
 # The two README commands. Both install what is missing (as root), configure and build.
 #   make demo   simulate the bundled D12 default (trace and modes), calibrate the simple model
-#               on the bundled test-bed campaign, and write a sensitivity report (build/demo/)
+#               on the bundled test-bed campaign, write a sensitivity report and diagnose the
+#               simple model's gap on that campaign (build/demo/)
 #   make test   build and run the whole test suite through ctest
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
@@ -28,8 +29,10 @@ demo: build
 	./$(BUILD)/flywheel fit configs/fits/d12_testbed_simple.json --out $(BUILD)/demo/fit
 	./$(BUILD)/flywheel sensitivity configs/d12_simple.json --campaign datasets/d12_testbed/campaign.json \
 	  --perturbation-study --top 10 --out $(BUILD)/demo/sensitivity
+	./$(BUILD)/flywheel diagnose configs/diagnose/d12_testbed.json --out $(BUILD)/demo/diagnose
 	@echo "demo outputs: $(BUILD)/demo/fit (fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv)," \
-	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)"
+	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)," \
+	  "$(BUILD)/demo/diagnose (diagnosis.json, diagnosis_gap.csv, diagnosis_candidates.csv, diagnosis_steps.csv)"
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j $(JOBS)

@@ -52,5 +52,6 @@ int RunSpacing(int argc, char** argv);
 int RunFit(int argc, char** argv);
 int RunCheck(int argc, char** argv);
 int RunSensitivity(int argc, char** argv);
+int RunDiagnose(int argc, char** argv);
 
 }  // namespace flywheel::cli

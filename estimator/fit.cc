@@ -444,7 +444,8 @@ FitResult RunFit(const FitSpec& spec) {
   const auto& held = fp.held();
   std::vector<double> xs(ns), xpp(npp * L.fit_points.size());
   {
-    const std::vector<double> x0 = fp.InitialX();
+    const std::vector<double> x0 =
+        static_cast<int>(spec.start_x.size()) == R.num_coordinates ? spec.start_x : fp.InitialX();
     std::copy(x0.begin(), x0.begin() + ns, xs.begin());
     std::copy(x0.begin() + ns, x0.end(), xpp.begin());
   }

@@ -18,6 +18,7 @@
 #pragma once
 
 #include <functional>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -75,6 +76,9 @@ struct FitSpec {
   std::vector<FreeParameter> params;
   std::vector<FitPoint> points;
   Balance balance = Balance::kFriction;   // friction by energy balance, or none (fitted)
+  // Instruments whose data body the engine lacks, taken as rigidly on its encoder mass
+  // ("unmodelled_bodies": "rigid"): instrument → the data's body name.
+  std::map<std::string, std::string> unmodelled_bodies;
   bool whiten = true;
   int threads = 2;
   int max_iterations = 50;
@@ -83,6 +87,9 @@ struct FitSpec {
   // Each block starts its periodic solve from its previous solution instead of the
   // harmonic start (options.warm_start; the result agrees within the periodic tolerances).
   bool warm_start = true;
+  // Start coordinates in layout order (empty: every parameter's initial value), e.g. a
+  // refit started from an earlier solution with its per-point values.
+  std::vector<double> start_x;
   // Fault injection for tests: when it returns true for (point index, the block's
   // evaluation count, whether a Jacobian is asked for), that evaluation runs CVODES
   // with max_steps = 1 per output interval, so the integrator genuinely fails (CV_TOO_MUCH_WORK) as a

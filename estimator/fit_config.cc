@@ -29,7 +29,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   S.file = file;
   JsonNode root(j, file, "");
   root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments",
-                     "friction", "parameters", "options"});
+                     "friction", "parameters", "options", "unmodelled_bodies"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-fit/1") root.Fail("format", "\"flywheel-fit/1\"", "\"" + fmt + "\"");
   S.name = root.String("name");
@@ -66,6 +66,10 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     }
     if (instruments.empty()) root.Fail("instruments", "at least one instrument", "an empty list");
   }
+  // Instrument bodies the engine does not model: an input error, or taken as rigidly on the
+  // engine's encoder mass (the diagnosis then offers the compliant mount as a candidate).
+  const std::string ub = root.String("unmodelled_bodies", "error");
+  if (ub != "error" && ub != "rigid") root.Fail("unmodelled_bodies", "\"error\" or \"rigid\"", "\"" + ub + "\"");
   // Data.
   JsonNode data = root.Child("data");
   data.ExpectObject({"campaign", "points", "holdout", "files", "holdout_files", "note"});
@@ -117,8 +121,12 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     fp.holdout = s.holdout;
     fp.op = OperatingPointFromDataset(d, nc);
     fp.op.balance = S.balance;
-    for (const SpeedSamples& x : SamplesFromPoint(d)) {
+    for (SpeedSamples x : SamplesFromPoint(d)) {
       if (!instruments.count(x.instrument)) continue;
+      if (m.mass_index(x.body) < 0 && ub == "rigid") {
+        S.unmodelled_bodies[x.instrument] = x.body;
+        x.body = m.masses[m.encoder_mass].name;
+      }
       if (m.mass_index(x.body) < 0)
         throw InputError(s.file, "speed (instrument " + x.instrument + ").body",
                          "a mass of engine '" + m.name + "' (the instrument's marks must be on a modelled body)",

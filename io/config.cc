@@ -415,6 +415,11 @@ EngineConfig LoadEngineConfig(const std::string& path) {
   return ParseEngineConfig(MergeBase(ReadJsonFile(path), path, 0), path);
 }
 
+EngineConfig LoadEngineConfigWith(const std::string& path, nlohmann::json overlay) {
+  overlay["base"] = fs::absolute(path).lexically_normal().string();
+  return ParseEngineConfig(MergeBase(overlay, path, 0), path);
+}
+
 PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
   const std::string where = o.key_path + ".file";
   std::ifstream f(o.file);

@@ -24,6 +24,10 @@ struct EngineConfig {
 
 EngineConfig LoadEngineConfig(const std::string& path);
 EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file);
+// The engine config at `path` extended by `overlay` exactly as a config whose "base" is
+// `path` would be (arrays appended, entries with a matching name updated, other keys
+// replaced): how code adds masses, elements, laws and extensions to a loaded engine.
+EngineConfig LoadEngineConfigWith(const std::string& path, nlohmann::json overlay);
 
 // num_cylinders: the engine's, to check per-cylinder entries.
 OperatingPoint LoadOperatingPoint(const std::string& path, int num_cylinders);

@@ -1,0 +1,86 @@
+#include "estimator/stats.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+namespace flywheel {
+
+double GammaQ(double a, double x) {
+  if (!(x > 0.0)) return 1.0;
+  const double lg = std::lgamma(a);
+  if (x < a + 1.0) {
+    // Series for P(a, x) = e^{-x} x^a / Γ(a) Σ x^n / (a (a+1) ... (a+n)).
+    double term = 1.0 / a, sum = term, ap = a;
+    for (int n = 0; n < 100000; ++n) {
+      ap += 1.0;
+      term *= x / ap;
+      sum += term;
+      if (std::abs(term) < std::abs(sum) * 1e-16) break;
+    }
+    const double p = sum * std::exp(-x + a * std::log(x) - lg);
+    return std::max(0.0, 1.0 - p);
+  }
+  // Continued fraction for Q(a, x) (modified Lentz).
+  const double tiny = 1e-300;
+  double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 100000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < tiny) d = tiny;
+    c = b + an / c;
+    if (std::abs(c) < tiny) c = tiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < 1e-16) break;
+  }
+  return std::exp(-x + a * std::log(x) - lg) * h;
+}
+
+double ChiSquareSf(double x, double k) { return x <= 0.0 ? 1.0 : GammaQ(0.5 * k, 0.5 * x); }
+
+double ChiSquareQuantile(double q, double k) {
+  double lo = 0.0, hi = std::max(1.0, k);
+  while (1.0 - ChiSquareSf(hi, k) < q) hi *= 2.0;
+  for (int i = 0; i < 200; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (1.0 - ChiSquareSf(mid, k) < q ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
+}
+
+std::vector<double> HolmAdjust(const std::vector<double>& p) {
+  const size_t m = p.size();
+  std::vector<size_t> order(m);
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return p[a] < p[b]; });
+  std::vector<double> adj(m);
+  double run = 0.0;
+  for (size_t i = 0; i < m; ++i) {
+    run = std::max(run, std::min(1.0, static_cast<double>(m - i) * p[order[i]]));
+    adj[order[i]] = run;
+  }
+  return adj;
+}
+
+double KsUniformStatistic(std::vector<double> u) {
+  std::sort(u.begin(), u.end());
+  const double n = static_cast<double>(u.size());
+  double d = 0.0;
+  for (size_t i = 0; i < u.size(); ++i)
+    d = std::max({d, (i + 1) / n - u[i], u[i] - i / n});
+  return d;
+}
+
+double KsPValue(double d, int n) {
+  const double sn = std::sqrt(static_cast<double>(n));
+  const double t = (sn + 0.12 + 0.11 / sn) * d;
+  if (t < 0.2) return 1.0;   // Q_KS(0.2) = 1 − 1e-22: the series does not converge numerically below
+  double sum = 0.0;
+  for (int j = 1; j <= 100; ++j) sum += 2.0 * ((j % 2) ? 1.0 : -1.0) * std::exp(-2.0 * j * j * t * t);
+  return std::clamp(sum, 0.0, 1.0);
+}
+
+}  // namespace flywheel
