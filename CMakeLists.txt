@@ -8,12 +8,28 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
 
+# make sanitize: AddressSanitizer + UndefinedBehaviorSanitizer on everything built here.
+option(FLYWHEEL_SANITIZE "build with -fsanitize=address,undefined" OFF)
+# make fuzz: libFuzzer harnesses (clang); the libraries carry the fuzzer's coverage.
+option(FLYWHEEL_FUZZ "build the libFuzzer harnesses in fuzz/ (clang)" OFF)
+if(FLYWHEEL_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(FLYWHEEL_FUZZ)
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(Ceres REQUIRED)
 find_package(SUNDIALS REQUIRED COMPONENTS cvodes nvecserial sunmatrixdense sunlinsoldense)
 find_package(nlohmann_json 3 REQUIRED)
-find_package(GTest REQUIRED)
-find_package(benchmark REQUIRED)
+if(NOT FLYWHEEL_FUZZ)
+  find_package(GTest REQUIRED)
+  find_package(benchmark REQUIRED)
+endif()
 
 # ---- model/: physics only (no Ceres, no JSON) --------------------------------
 add_library(flywheel_model
@@ -42,6 +58,7 @@ add_library(flywheel_io
   io/json_reader.cc
   io/config.cc
   io/output.cc
+  io/paths.cc
   io/diadem.cc
   io/dataset.cc
   io/synth.cc
@@ -81,6 +98,19 @@ add_executable(flywheel
 target_link_libraries(flywheel PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
+# ---- fuzzing (make fuzz) -------------------------------------------------------
+if(FLYWHEEL_FUZZ)
+  add_custom_target(fuzz_targets)
+  foreach(t json_configs dat raw_record point_campaign pressure_csv)
+    add_executable(fuzz_${t} fuzz/fuzz_${t}.cc)
+    target_link_libraries(fuzz_${t} PRIVATE flywheel_estimator)
+    target_link_options(fuzz_${t} PRIVATE -fsanitize=fuzzer)
+    target_compile_definitions(fuzz_${t} PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+    add_dependencies(fuzz_targets fuzz_${t})
+  endforeach()
+  return()
+endif()
+
 # ---- tests ------------------------------------------------------------------
 enable_testing()
 file(GLOB FLYWHEEL_TEST_SOURCES ${CMAKE_SOURCE_DIR}/tests/*_test.cc)
@@ -93,6 +123,10 @@ add_dependencies(flywheel_tests flywheel)
 include(GoogleTest)
 gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
   DISCOVERY_TIMEOUT 60)
+# Every find_package / find_program above has its Debian package in the Makefile's DEBS
+# (or FUZZ_DEBS): a machine that already has a package cannot hide a missing entry.
+add_test(NAME BuildDependencies.InstallListCoversCMake
+  COMMAND ${CMAKE_SOURCE_DIR}/tests/check_deps.sh ${CMAKE_SOURCE_DIR})
 
 # ---- benchmarks -------------------------------------------------------------
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)

@@ -3,17 +3,30 @@
 #               on the bundled test-bed campaign, write a sensitivity report and diagnose the
 #               simple model's gap on that campaign (build/demo/)
 #   make test   build and run the whole test suite through ctest
+# and, for hardening (README "Limits and safety"):
+#   make sanitize      the suite built with AddressSanitizer + UndefinedBehaviorSanitizer (build-sanitize/)
+#   make fuzz          libFuzzer harnesses (clang), FUZZ_SECONDS per target (build-fuzz/)
+#   make bench-starts  fits from random starts on the bundled truth campaign
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy
+# Only for `make fuzz`: clang's libFuzzer.
+FUZZ_DEBS := clang libfuzzer-14-dev
+SAN_BUILD ?= build-sanitize
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 60
+STARTS ?= 500
 
-.PHONY: all deps configure build demo test bench bench-fit datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts datasets clean
 
 all: build
 
 deps:
 	@./.ci/install-deps $(DEBS)
+
+fuzz-deps: deps
+	@./.ci/install-deps $(FUZZ_DEBS)
 
 $(BUILD)/CMakeCache.txt: | deps
 	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release
@@ -34,8 +47,23 @@ demo: build
 	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)," \
 	  "$(BUILD)/demo/diagnose (diagnosis.json, diagnosis_gap.csv, diagnosis_candidates.csv, diagnosis_steps.csv)"
 
+# --no-tests=error: a suite that discovers no test fails instead of passing on nothing.
 test: build
-	cd $(BUILD) && ctest --output-on-failure -j $(JOBS)
+	cd $(BUILD) && ctest --output-on-failure --no-tests=error -j $(JOBS)
+
+# ASan + UBSan (gcc), own build folder; any report aborts the test that triggered it.
+sanitize: deps
+	cmake -S . -B $(SAN_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_SANITIZE=ON
+	cmake --build $(SAN_BUILD) -j $(JOBS) --target flywheel flywheel_tests
+	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500
+
+# libFuzzer harnesses (fuzz/), each run for FUZZ_SECONDS from its committed seed corpus
+# (fuzz/corpus/<target>); new inputs go to $(FUZZ_BUILD)/corpus, crashes to $(FUZZ_BUILD)/crashes.
+fuzz: fuzz-deps
+	CC=clang CXX=clang++ cmake -S . -B $(FUZZ_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_FUZZ=ON
+	cmake --build $(FUZZ_BUILD) -j $(JOBS) --target fuzz_targets
+	./fuzz/run_fuzz.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)
 
 # Regenerates every bundled data set (deterministic from the configs' seeds).
 datasets: build
@@ -44,7 +72,7 @@ datasets: build
 	./$(BUILD)/flywheel synth configs/synth/d12_truck_moa_table33.json --out datasets/d12_truck_moa --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_simple_truth.json --out datasets/d12_simple_truth --quiet
 	./$(BUILD)/flywheel import --trace configs/operating_points/mwm6_1500rpm_full_load.json \
-	  --engine configs/mwm6_mendes.json --out datasets/mendes2008/mwm6_1500rpm_full_load.json
+	  --engine configs/mwm6_mendes.json --out datasets/mendes2008/mwm6_1500rpm_full_load.json --force
 
 bench: build
 	./benchmarks/run_benchmarks.sh
@@ -53,5 +81,9 @@ bench: build
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
 
+# STARTS fits from log-uniform random starts within the registry bounds (benchmarks/RESULTS.md).
+bench-starts: build
+	./benchmarks/run_random_starts.sh $(BUILD) $(STARTS)
+
 clean:
-	rm -rf $(BUILD)
+	rm -rf $(BUILD) $(SAN_BUILD) $(FUZZ_BUILD)

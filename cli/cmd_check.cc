@@ -22,6 +22,7 @@ options:
   --junit FILE   write JUnit-style XML (one testcase per threshold)
   --out DIR      also write the fit outputs (as flywheel fit --out)
   --quiet        no fit progress lines
+  --force        replace an existing JUnit file / a DIR that flywheel fit did not write
   --help         this text
 
 exit codes: 0 every threshold met, 1 a threshold failed, 2 bad input,
@@ -30,7 +31,7 @@ exit codes: 0 every threshold met, 1 a threshold failed, 2 bad input,
 }  // namespace
 
 int RunCheck(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"junit", "out"}, {"quiet", "help"});
+  Args a = ParseArgs(argc, argv, {"junit", "out"}, {"quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -40,7 +41,12 @@ int RunCheck(int argc, char** argv) {
   if (a.positional.size() != 1) throw UsageError("expected one check configuration");
   CheckSpec c = LoadCheckSpec(a.positional[0]);
   if (a.Has("quiet")) c.fit.progress = false;
-  const FitResult r = RunFit(c.fit);
+  OutputPlan plan = Outputs(a);
+  if (a.Has("junit")) plan.AddFile("--junit", a.Get("junit"));
+  if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
+  plan.Check();
+  FitResult r = RunFit(c.fit);
+  r.warnings.insert(r.warnings.begin(), c.fit.load_warnings.begin(), c.fit.load_warnings.end());
   if (!r.ran) {
     std::cerr << "flywheel check: " << r.message << "\n";
     if (a.Has("junit")) {
@@ -49,15 +55,18 @@ int RunCheck(int argc, char** argv) {
     }
     return kNumerical;
   }
-  if (a.Has("out")) WriteFitOutputs(a.Get("out"), c.fit, r);
   const std::vector<CheckOutcome> o = EvaluateChecks(c, r);
-  if (a.Has("junit")) WriteFileAtomic(a.Get("junit"), JUnitXml(c, r, o));
   int fails = 0;
   for (const auto& x : o) {
     std::cout << (x.passed ? "PASS " : "FAIL ") << x.name << ": " << x.detail << "\n";
     fails += !x.passed;
   }
+  for (const auto& w : r.warnings) std::cout << "warning: " << w << "\n";
   std::cout << "check " << c.name << ": " << (o.size() - fails) << "/" << o.size() << " passed\n";
+  std::cout.flush();
+  // The verdict is printed before anything is written; the JUnit file then the fit outputs.
+  if (a.Has("junit")) WriteFileAtomic(a.Get("junit"), JUnitXml(c, r, o));
+  if (a.Has("out")) WriteFitOutputs(a.Get("out"), c.fit, r);
   return fails ? kGateFailed : kOk;
 }
 

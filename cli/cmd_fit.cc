@@ -31,14 +31,18 @@ options:
   --max-iterations N
   --quiet        no progress lines
   --json         print fit.json on stdout instead of the table
+  --force        replace an existing folder DIR that flywheel fit did not write
   --help         this text
+
+DIR must be new, empty, or a folder flywheel fit wrote; it is replaced as a whole
+(all four files or none). The results are printed even if writing fails (exit 2).
 
 exit codes: 0 the fit ran (see its termination), 2 bad input, 3 the fit could not run
 )";
 }  // namespace
 
 int RunFit(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations"}, {"json", "quiet", "help"});
+  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations"}, {"json", "quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -47,18 +51,23 @@ int RunFit(int argc, char** argv) {
   FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one fit configuration");
   FitSpec spec = LoadFitSpec(a.positional[0]);
-  if (a.Has("threads")) spec.threads = static_cast<int>(a.GetDouble("threads", 2));
-  if (a.Has("max-iterations")) spec.max_iterations = static_cast<int>(a.GetDouble("max-iterations", 50));
-  if (spec.threads < 1 || spec.max_iterations < 1) throw UsageError("--threads and --max-iterations must be >= 1");
+  spec.threads = static_cast<int>(a.GetInt("threads", spec.threads, 1, 256));
+  spec.max_iterations = static_cast<int>(a.GetInt("max-iterations", spec.max_iterations, 1, 10000));
   if (a.Has("quiet")) spec.progress = false;
-  const FitResult r = RunFit(spec);
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
+  plan.Check();
+  FitResult r = RunFit(spec);
+  r.warnings.insert(r.warnings.begin(), spec.load_warnings.begin(), spec.load_warnings.end());
   if (!r.ran) {
     std::cerr << "flywheel fit: " << r.message << "\n";
     return kNumerical;
   }
-  if (a.Has("out")) WriteFitOutputs(a.Get("out"), spec, r);
+  // The results first: a failed write must not lose them.
   if (a.Has("json")) std::cout << FitResultJson(spec, r).dump(1) << "\n";
   else std::cout << FitSummaryText(spec, r);
+  std::cout.flush();
+  if (a.Has("out")) WriteFitOutputs(a.Get("out"), spec, r);
   return kOk;
 }
 

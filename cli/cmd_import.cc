@@ -1,9 +1,11 @@
 // flywheel import: raw instrument records to angle-domain operating-point data.
+#include <cmath>
 #include <iostream>
 
 #include "cli/common.h"
 #include "io/dataset.h"
 #include "io/json_reader.h"
+#include "io/limits.h"
 #include "io/output.h"
 
 namespace flywheel::cli {
@@ -24,25 +26,40 @@ pressure) on a uniform grid. The engine config gives the cylinders' phases.
 
 options:
   --spacing FILE     spacing corrections per instrument (from `flywheel spacing`)
-  --step-deg X       pressure grid step (default 0.5)
+  --step-deg X       pressure grid step (default 0.5; in [0.01, 10], dividing 720)
   --json             print the dataset on stdout as well
+  --force            replace an existing POINT.json (never an input)
+
+Each instrument's mean speed must agree with the record's mean_values.speed_rpm, and the
+instruments with each other, within 1 % (a wrong bore or pulse count shows there).
 )";
 }  // namespace
 
 int RunImport(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"engine", "out", "spacing", "step-deg", "trace"}, {"help", "json"});
+  Args a = ParseArgs(argc, argv, {"engine", "out", "spacing", "step-deg", "trace"}, {"help", "json", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
+  }
+  const double step_deg = a.GetDouble("step-deg", 0.5);
+  {
+    const double n = 720.0 / step_deg;
+    if (!(step_deg >= kMinStepDeg && step_deg <= kMaxPressureStepDeg) || std::abs(n - std::round(n)) > 1e-6 * n)
+      throw UsageError("--step-deg must be in [" + std::to_string(kMinStepDeg) + ", " +
+                       std::to_string(kMaxPressureStepDeg) + "] deg and divide 720 into whole samples");
   }
   if (a.Has("trace")) {
     if (!a.positional.empty()) throw UsageError("--trace takes no raw record");
     if (!a.Has("engine") || !a.Has("out")) throw UsageError("--engine and --out are required");
     const EngineConfig eng = LoadEngineConfig(a.Get("engine"));
     const int nc = static_cast<int>(eng.model.cylinders.size());
+    if (nc == 0) throw InputError(a.Get("engine"), "cylinders", "an engine with cylinders (their pressure is imported)", "none");
     const std::string opf = a.Get("trace");
     const OperatingPoint op = LoadOperatingPoint(opf, nc);
     const nlohmann::json oj = ReadJsonFile(opf);
+    OutputPlan plan = Outputs(a);
+    plan.AddFile("--out", a.Get("out"));
+    plan.Check();
     PointDataset d;
     d.name = op.name;
     d.engine = eng.model.name;
@@ -52,8 +69,13 @@ int RunImport(int argc, char** argv) {
     d.provenance = {{"source", op.pressure.source}, {"from_operating_point", opf},
                     {"note", "digitised trace, closed and scaled as the operating point states; no speed signal"}};
     PressureSignal ps;
-    ps.cylinder = oj["pressure"].value("measured_cylinder", 1);
-    ps.step = a.GetDouble("step-deg", 0.5) * M_PI / 180.0;
+    const auto& pj = oj.at("pressure");
+    ps.cylinder = pj.contains("measured_cylinder") && pj["measured_cylinder"].is_number_integer()
+                      ? pj["measured_cylinder"].get<int>()
+                      : 1;
+    if (pj.contains("dataset"))
+      throw InputError(opf, "pressure.dataset", "a digitised trace (pressure.file) to import", "a dataset");
+    ps.step = step_deg * M_PI / 180.0;
     const int ng = static_cast<int>(std::llround(4 * M_PI / ps.step));
     for (int g = 0; g < ng; ++g) {
       ps.pressure.push_back(op.pressure.traces[0](g * ps.step));
@@ -69,12 +91,15 @@ int RunImport(int argc, char** argv) {
   if (!a.Has("out") && !a.Has("json")) throw UsageError("--out POINT.json or --json is required");
   const EngineConfig eng = LoadEngineConfig(a.Get("engine"));
   ImportOptions opt;
-  opt.pressure_step_deg = a.GetDouble("step-deg", 0.5);
+  opt.pressure_step_deg = step_deg;
   if (a.Has("spacing")) {
     const std::string f = a.Get("spacing");
+    opt.spacing_file = f;
     const nlohmann::json j = ReadJsonFile(f);
     JsonNode r(j, f, "");
     r.ExpectObject({"format", "note", "s6", "rotec"});
+    const std::string fmt = r.String("format");
+    if (fmt != "flywheel-spacing/1") r.Fail("format", "\"flywheel-spacing/1\" (a file from flywheel spacing)", "\"" + fmt + "\"");
     for (const char* inst : {"s6", "rotec"}) {
       if (!r.Has(inst)) continue;
       JsonNode c = r.Child(inst);
@@ -84,12 +109,27 @@ int RunImport(int argc, char** argv) {
       for (size_t i = 0; i < arr.ArraySize(); ++i) {
         if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
         v.push_back(arr.json()[i].get<double>());
+        if (!(std::abs(v.back()) < 0.1))
+          arr.Fail("[" + std::to_string(i) + "]", "a correction below 0.1 rad in magnitude", Describe(arr.json()[i]));
       }
+      if (v.empty()) arr.Fail("", "one correction per mark", "an empty array");
+      if (c.Integer("marks_per_rev", static_cast<int>(v.size())) != static_cast<int>(v.size()))
+        c.Fail("marks_per_rev", "the length of correction_rad (" + std::to_string(v.size()) + ")",
+               Describe(c.json()["marks_per_rev"]));
       opt.spacing[inst] = v;
     }
+    if (opt.spacing.empty()) r.Fail("", "corrections for s6 and/or rotec", "neither");
   }
   const RawRecord raw = ReadRawRecord(a.positional[0]);
-  const PointDataset d = ImportRecord(raw, eng.model, opt);
+  for (const auto& [inst, v] : opt.spacing)
+    if ((inst == "s6" && !raw.has_s6) || (inst == "rotec" && !raw.has_rotec))
+      throw InputError(opt.spacing_file, inst, "corrections only for instruments the record " + raw.file + " has",
+                       "corrections for " + inst + ", which it lacks");
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) plan.AddFile("--out", a.Get("out"));
+  plan.Check();
+  PointDataset d = ImportRecord(raw, eng.model, opt);
+  if (a.Has("spacing")) d.provenance["spacing_compensation"] = a.Get("spacing");
   const std::string text = PointToJson(d).dump(1) + "\n";
   if (a.Has("out")) WriteFileAtomic(a.Get("out"), text);
   if (a.Has("json")) std::cout << text;

@@ -18,12 +18,13 @@ options:
   --friction-scale X  multiply every absolute damping by X (default 1)
   --out FILE          write the result as JSON, atomically
   --json              print the result as JSON on stdout
+  --force             replace an existing output file (never an input)
   --help              this text
 )";
 }  // namespace
 
 int RunModal(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"friction-scale", "out"}, {"json", "help"});
+  Args a = ParseArgs(argc, argv, {"friction-scale", "out"}, {"json", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -32,6 +33,9 @@ int RunModal(int argc, char** argv) {
   const EngineConfig cfg = LoadEngineConfig(a.positional[0]);
   const double fs = a.GetDouble("friction-scale", 1.0);
   if (!(fs >= 0)) throw UsageError("--friction-scale must be >= 0");
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) plan.AddFile("--out", a.Get("out"));
+  plan.Check();
   const ModalResult r = ComputeModes(cfg.model, cfg.params, fs);
   const auto j = ModalJson(cfg, r);
   if (a.Has("out")) WriteFileAtomic(a.Get("out"), j.dump(1) + "\n");

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "cli/common.h"
+#include "io/limits.h"
 #include "io/output.h"
 
 namespace flywheel::cli {
@@ -35,9 +36,10 @@ int RunOrders(int argc, char** argv) {
   }
   if (a.positional.size() != 1) throw UsageError("expected one CSV file");
   const std::string file = a.positional[0];
+  const double maxo = a.GetDouble("max-order", 12.0);
+  if (!(maxo >= 0.5 && maxo <= 1000)) throw UsageError("--max-order must be in [0.5, 1000]");
   const std::string col = a.Get("column", "speed_rpm"), acol = a.Get("angle", "theta_deg");
-  std::ifstream f(file);
-  if (!f) throw InputError(file, "", "a readable CSV file", "no such file");
+  std::istringstream f(ReadInputFile(file, "a readable CSV file", kMaxTextFileBytes));
   std::string line;
   if (!std::getline(f, line)) throw InputError(file, "line 1", "a header line", "an empty file");
   std::vector<std::string> hdr;
@@ -93,7 +95,6 @@ int RunOrders(int argc, char** argv) {
   if (cycles < 1 || std::abs(cycles_d - cycles) > 1e-6)
     throw InputError(file, acol, "samples covering whole 720 deg cycles",
                      std::to_string(th.size() * step) + " deg");
-  const double maxo = a.GetDouble("max-order", 12.0);
   OrderSpectrum S;
   try {
     S = ComputeOrders(x, cycles, maxo);

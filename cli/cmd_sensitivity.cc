@@ -58,6 +58,7 @@ options:
                         DIR/sensitivity_orders.csv (point, parameter, order,
                         d_cos_rpm, d_sin_rpm), atomically
   --json                print the JSON on stdout instead of the tables
+  --force               replace an existing DIR that flywheel sensitivity did not write
   --help                this text
 
 exit codes: 0 success, 2 bad input, 3 numerical failure (nothing written)
@@ -213,7 +214,7 @@ int RunSensitivity(int argc, char** argv) {
   }
   Args a = ParseArgs(static_cast<int>(rest.size()), rest.data(),
                      {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads"},
-                     {"json", "help", "perturbation-study"});
+                     {"json", "help", "perturbation-study", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -329,6 +330,10 @@ int RunSensitivity(int argc, char** argv) {
     }
   }
 
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "sensitivity");
+  plan.Check();
+
   // Sensitivities per point, the points spread over the threads.
   const double threads_d = a.GetDouble("threads", 0.0);
   if (!(threads_d >= 0) || threads_d != std::floor(threads_d) || threads_d > 256)
@@ -365,24 +370,18 @@ int RunSensitivity(int argc, char** argv) {
   }
 
   const nlohmann::json j = SensitivityJson(eng, coords, points, &ident, study ? &st : nullptr);
-  if (a.Has("out")) {
-    const std::filesystem::path dir = a.Get("out");
-    std::error_code ec;
-    std::filesystem::create_directories(dir, ec);
-    if (ec) throw std::runtime_error("cannot create output folder " + dir.string() + ": " + ec.message());
-    const std::string pj = (dir / "sensitivity.json").string(), pc = (dir / "sensitivity_orders.csv").string();
-    const std::string csv = SensitivityOrdersCsv(coords, points);
-    WriteFileAtomic(pj, j.dump(1) + "\n");
-    try {
-      WriteFileAtomic(pc, csv);
-    } catch (...) {
-      std::remove(pj.c_str());  // both files or neither
-      throw;
-    }
-    std::fprintf(stderr, "sensitivity: wrote %s and %s\n", pj.c_str(), pc.c_str());
-  }
+  auto write = [&]() {
+    if (!a.Has("out")) return;
+    std::fflush(stdout);
+    std::cout.flush();
+    WriteDirectoryAtomic(a.Get("out"), "sensitivity",
+                         {{"sensitivity.json", j.dump(1) + "\n"},
+                          {"sensitivity_orders.csv", SensitivityOrdersCsv(coords, points)}});
+    std::fprintf(stderr, "sensitivity: wrote %s (sensitivity.json, sensitivity_orders.csv)\n", a.Get("out").c_str());
+  };
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
+    write();
     return kOk;
   }
   std::printf("sensitivity of the %s speed's orders 0.5..%s of %s to %zu parameter(s)\n",
@@ -393,6 +392,7 @@ int RunSensitivity(int argc, char** argv) {
   for (size_t k = 0; k < points.size(); ++k) PrintPoint(eng, coords, points[k], top, seconds[k]);
   PrintIdentifiability(coords, ident, static_cast<int>(points.size()), static_cast<int>(points[0].orders.size()));
   if (study) PrintStudy(st);
+  write();
   return kOk;
 }
 

@@ -20,21 +20,42 @@ options:
   --out PREFIX       write PREFIX.json (full result) and PREFIX.csv (trace), atomically
   --export-model F   write the resolved model for the SciPy peer (benchmarks/)
   --json             print the full result as JSON on stdout instead of the table
+  --force            replace existing output files (never an input)
   --help             this text
+
+min, max and peak-to-peak speed are taken on the solution (a 0.05 deg grid), not on
+the output grid.
 
 exit codes: 0 success, 2 bad input, 3 numerical failure (nothing written)
 )";
 }  // namespace
 
 int RunSimulate(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model"}, {"json", "help"});
+  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model"}, {"json", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
   }
   Loaded L = LoadCase(a, true);
   const EngineModel& m = L.engine.model;
-  const PeriodicResult r = SolvePeriodic(m, L.engine.params, L.op, L.solver);
+  // Every output is checked before the work.
+  std::string pj, pc;
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) {
+    pj = PrefixFile(a.Get("out"), ".json");
+    pc = PrefixFile(a.Get("out"), ".csv");
+    if (pj.empty()) throw UsageError("--out expects a file prefix (PREFIX.json and PREFIX.csv), got '" + a.Get("out") + "'");
+    plan.AddFile("--out", pj);
+    plan.AddFile("--out", pc);
+  }
+  if (a.Has("export-model")) plan.AddFile("--export-model", a.Get("export-model"));
+  plan.Check();
+  // The speed's extremes on the solution: a fine grid of extra output angles from the
+  // same converged cycle (dense output: the integration does not change).
+  constexpr double kFineDeg = 0.05;
+  std::vector<double> fine;
+  for (int k = 0; k < static_cast<int>(std::lround(720.0 / kFineDeg)); ++k) fine.push_back(k * kFineDeg * M_PI / 180.0);
+  const PeriodicResult r = SolvePeriodic(m, L.engine.params, L.op, L.solver, nullptr, &fine);
   if (!r.status.ok) {
     std::cerr << "flywheel simulate: numerical failure: " << r.status.message;
     if (r.status.cvode_flag) std::cerr << " (CVODES flag " << r.status.cvode_flag << ")";
@@ -43,27 +64,33 @@ int RunSimulate(int argc, char** argv) {
   }
   OperatingInputs in{&L.op.pressure, r.load_torque, r.friction_scale};
   const TraceSignals s = ComputeSignals(m, L.engine.params, in, r.trace);
-  const auto j = SimulationJson(L.engine, L.op, r, s);
+  auto j = SimulationJson(L.engine, L.op, r, s);
+  constexpr double kRpm = 30.0 / M_PI;
+  const int e = m.encoder_mass;
+  double mn = 1e300, mx = -1e300;
+  {
+    CycleTrace ft;
+    ft.theta = fine;
+    ft.y = r.extra_states;
+    ft.y_end = r.trace.y_end;
+    const TraceSignals fs = ComputeSignals(m, L.engine.params, in, ft);
+    for (int k = 0; k < fs.omega.rows(); ++k) {
+      mn = std::min(mn, fs.omega(k, e) * kRpm);
+      mx = std::max(mx, fs.omega(k, e) * kRpm);
+    }
+  }
+  j["speed_peak_to_peak_rpm"] = mx - mn;
+  j["speed_min_rpm"] = mn;
+  j["speed_max_rpm"] = mx;
   // Everything that can be refused is built before anything is written.
   const std::string exported =
       a.Has("export-model") ? ExportModel(L.engine, L.op, r, L.solver).dump() + "\n" : std::string();
-  if (a.Has("out")) {
-    const std::string pj = a.Get("out") + ".json", pc = a.Get("out") + ".csv";
-    const std::string csv = SimulationCsv(L.engine, r, s);
-    WriteFileAtomic(pj, j.dump(1) + "\n");
-    try {
-      WriteFileAtomic(pc, csv);
-    } catch (...) {
-      std::remove(pj.c_str());  // both files or neither
-      throw;
-    }
-  }
+  if (a.Has("out")) WriteFilesAtomic({{pj, j.dump(1) + "\n"}, {pc, SimulationCsv(L.engine, r, s)}});
   if (a.Has("export-model")) WriteFileAtomic(a.Get("export-model"), exported);
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
     return kOk;
   }
-  constexpr double kRpm = 30.0 / M_PI;
   std::printf("engine %s at %s: %.1f rpm, load %.1f N m (%s balance)\n", m.name.c_str(),
               L.op.name.c_str(), r.mean_speed * kRpm, r.load_torque, BalanceName(L.op.balance));
   std::printf("pressure: %s\n", L.op.pressure.source.c_str());
@@ -78,12 +105,6 @@ int RunSimulate(int argc, char** argv) {
   std::printf("periodic steady state in %d cycles (residual", r.iterations);
   for (double v : r.residual_history) std::printf(" %.2e", v * kRpm);
   std::printf(" rpm); %ld steps, %ld rhs evals\n", r.stats.steps, r.stats.rhs_evals);
-  const int e = m.encoder_mass;
-  double mn = 1e300, mx = -1e300;
-  for (int k = 0; k < s.omega.rows(); ++k) {
-    mn = std::min(mn, s.omega(k, e) * kRpm);
-    mx = std::max(mx, s.omega(k, e) * kRpm);
-  }
   std::printf("%s speed: min %.3f, max %.3f, peak-to-peak %.3f rpm\n", m.masses[e].name.c_str(), mn, mx, mx - mn);
   std::printf("%10s %12s\n", "theta_deg", "speed_rpm");
   for (size_t k = 0; k < r.trace.theta.size(); ++k)

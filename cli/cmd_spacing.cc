@@ -17,11 +17,12 @@ the true speed variation. The measured intervals' excess angle, averaged over th
 record's revolutions, is the wheel's error. Pass the result to `flywheel import
 --spacing`. Spacing errors repeat every revolution, so they sit on the integer orders
 and cannot be told from real speed variation in one fired steady-state record.
+A fired record is refused. --force replaces an existing SPACING.json (never an input).
 )";
 }  // namespace
 
 int RunSpacing(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"engine", "out", "solver"}, {"help"});
+  Args a = ParseArgs(argc, argv, {"engine", "out", "solver"}, {"help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -32,6 +33,9 @@ int RunSpacing(int argc, char** argv) {
   SolverOptions so;
   if (a.Has("solver")) so = LoadSolverOptions(a.Get("solver"));
   const RawRecord raw = ReadRawRecord(a.positional[0]);
+  OutputPlan plan = Outputs(a);
+  plan.AddFile("--out", a.Get("out"));
+  plan.Check();
   SpacingEstimate est;
   try {
     est = EstimateSpacingFromMotored(raw, eng, so);

@@ -1,4 +1,5 @@
 // flywheel synth: make a campaign from a truth engine, an operating map and instruments.
+#include <filesystem>
 #include <iostream>
 
 #include "cli/common.h"
@@ -15,14 +16,17 @@ Wiebe, cycle-to-cycle variation, injected-fuel offsets), the truth engine integr
 over consecutive cycles, and what S6, Rotec and the pressure chain record. Writes
 DIR/campaign.json, DIR/raw/ (DIAdem DAT records + metadata), DIR/points/ (the same
 records through `flywheel import`), DIR/truth/ (what the records should give back)
-and DIR/README.md. The folder is replaced only when everything has been written.
+The folder is written aside and put in place by one rename only when everything
+has been written. DIR must be new, empty, or a campaign folder flywheel synth wrote
+(its marker .flywheel-output.json, or a campaign.json it generated); --force
+replaces any other folder (never one holding an input, nor the current folder).
 
 The bundled sets: configs/synth/*.json; `make datasets` regenerates them.
 )";
 }  // namespace
 
 int RunSynth(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out"}, {"help", "quiet"});
+  Args a = ParseArgs(argc, argv, {"out"}, {"help", "quiet", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -30,11 +34,20 @@ int RunSynth(int argc, char** argv) {
   if (a.positional.size() != 1) throw UsageError("expected one synthesis config");
   if (!a.Has("out")) throw UsageError("--out DIR is required");
   const SynthConfig cfg = LoadSynthConfig(a.positional[0]);
+  // The engines it reads, so that the output check knows every input.
+  LoadEngineConfig(cfg.truth_engine);
+  if (!cfg.spacing_model.empty()) LoadEngineConfig(cfg.spacing_model);
+  OutputPlan plan = Outputs(a);
+  plan.AddDirectory("--out", a.Get("out"), "synth");
+  plan.Check();
   try {
     const int n = WriteCampaign(cfg, a.Get("out"), !a.Has("quiet"));
     std::cout << "synth: wrote " << n << " operating points of " << cfg.name << " to " << a.Get("out") << "\n";
   } catch (const InputError&) {
     throw;
+  } catch (const std::filesystem::filesystem_error& e) {
+    throw InputError(a.Get("out"), "--out", "a writable output folder",
+                     "an error of the file system at " + e.path1().string() + " (" + e.code().message() + ")");
   } catch (const std::exception& e) {
     std::cerr << "flywheel synth: numerical failure: " << e.what() << "\n";
     return kNumerical;

@@ -1,7 +1,11 @@
 #include "cli/common.h"
 
+#include "io/limits.h"
+
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <cstdlib>
 
 namespace flywheel::cli {
 
@@ -15,11 +19,35 @@ double Args::GetDouble(const std::string& k, double d) const {
   return v;
 }
 
+long long Args::GetInt(const std::string& k, long long d, long long lo, long long hi) const {
+  if (!Has(k)) return d;
+  const std::string& s = options.at(k);
+  char* end = nullptr;
+  errno = 0;
+  const long long v = std::strtoll(s.c_str(), &end, 10);
+  if (end == s.c_str() || *end != '\0' || errno == ERANGE || v < lo || v > hi)
+    throw UsageError("--" + k + " expects a whole number in [" + std::to_string(lo) + ", " + std::to_string(hi) +
+                     "], got '" + s + "'");
+  return v;
+}
+
+OutputPlan Outputs(const Args& a) { return OutputPlan(a.Has("force")); }
+
+std::string PrefixFile(const std::string& prefix, const std::string& ext) {
+  if (prefix.empty() || prefix.back() == '/') return "";
+  const std::string base = prefix.substr(prefix.find_last_of('/') + 1);
+  if (base == "." || base == "..") return "";
+  return prefix + ext;
+}
+
 Args ParseArgs(int argc, char** argv, const std::vector<std::string>& value_options,
                const std::vector<std::string>& flags) {
   Args a;
   for (int i = 1; i < argc; ++i) {
     std::string s = argv[i];
+    if (s == "-h" && std::find(flags.begin(), flags.end(), "help") != flags.end()) s = "--help";
+    if (s.size() > 1 && s[0] == '-' && s[1] != '-') throw UsageError("unknown option " + s);
+    if (s == "--") throw UsageError("unknown option --");
     if (s.rfind("--", 0) == 0) {
       std::string key = s.substr(2), val;
       const auto eq = key.find('=');
@@ -54,8 +82,9 @@ Loaded LoadCase(const Args& a, bool need_op) {
   if (a.Has("step-deg")) {
     const double s = a.GetDouble("step-deg", 1.0);
     const double n = 720.0 / s;
-    if (!(s > 0) || std::abs(n - std::round(n)) > 1e-9)
-      throw UsageError("--step-deg must divide 720 into whole samples");
+    if (!(s >= kMinStepDeg && s <= 720.0) || std::abs(n - std::round(n)) > 1e-9)
+      throw UsageError("--step-deg must be at least " + std::to_string(kMinStepDeg) +
+                       " deg and divide 720 into whole samples");
     L.solver.output_step = s * M_PI / 180.0;
   }
   if (need_op) {

@@ -9,6 +9,7 @@
 
 #include "io/config.h"
 #include "io/errors.h"
+#include "io/paths.h"
 
 namespace flywheel::cli {
 
@@ -29,6 +30,8 @@ struct Args {
     return it == options.end() ? d : it->second;
   }
   double GetDouble(const std::string& k, double d) const;
+  // A whole number in [lo, hi]; UsageError otherwise (2.5 is not truncated).
+  long long GetInt(const std::string& k, long long d, long long lo, long long hi) const;
 };
 Args ParseArgs(int argc, char** argv, const std::vector<std::string>& value_options,
                const std::vector<std::string>& flags);
@@ -41,6 +44,12 @@ struct Loaded {
   SolverOptions solver;
 };
 Loaded LoadCase(const Args& a, bool need_op);
+
+// The outputs of a command, checked before any work (see io/paths.h); --force lifts the
+// no-clobber rule, never the others.
+OutputPlan Outputs(const Args& a);
+// PREFIX + ext, or "" when the prefix names no file (empty, a folder, ".").
+std::string PrefixFile(const std::string& prefix, const std::string& ext);
 
 int RunSimulate(int argc, char** argv);
 int RunModal(int argc, char** argv);

@@ -1,8 +1,12 @@
 // build/flywheel: the command-line front end. Each subcommand lives in cmd_*.cc.
 #include <cstring>
+#include <filesystem>
+#include <new>
 #include <iostream>
 
 #include "cli/common.h"
+
+#include <nlohmann/json.hpp>
 
 namespace {
 const char* kUsage = R"(flywheel - crankshaft dynamics from cylinder pressure to flywheel speed
@@ -52,6 +56,17 @@ int main(int argc, char** argv) {
     return kBadInput;
   } catch (const UsageError& e) {
     std::cerr << "flywheel " << cmd << ": " << e.what() << " (see --help)\n";
+    return kBadInput;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "flywheel: error: out of memory (an input beyond the limits in the README?)\n";
+    return kNumerical;
+  } catch (const std::filesystem::filesystem_error& e) {
+    std::cerr << "flywheel: error: " << e.path1().string() << ": expected a readable or writable path, found an "
+              << "error of the file system (" << e.code().message() << ")\n";
+    return kBadInput;
+  } catch (const nlohmann::json::exception&) {
+    std::cerr << "flywheel: error: an input holds a JSON value of an unexpected type (not caught by its loader; "
+                 "please report the file)\n";
     return kBadInput;
   } catch (const std::exception& e) {
     std::cerr << "flywheel: error: " << e.what() << "\n";

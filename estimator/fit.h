@@ -90,6 +90,8 @@ struct FitSpec {
   // Start coordinates in layout order (empty: every parameter's initial value), e.g. a
   // refit started from an earlier solution with its per-point values.
   std::vector<double> start_x;
+  // Found while loading, for the result's warnings (e.g. a point recorded on another engine).
+  std::vector<std::string> load_warnings;
   // Fault injection for tests: when it returns true for (point index, the block's
   // evaluation count, whether a Jacobian is asked for), that evaluation runs CVODES
   // with max_steps = 1 per output interval, so the integrator genuinely fails (CV_TOO_MUCH_WORK) as a

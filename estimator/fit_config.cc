@@ -1,6 +1,7 @@
 #include "estimator/fit_config.h"
 
 #include <cmath>
+#include <cstdio>
 #include <set>
 
 #include "io/dataset.h"
@@ -73,7 +74,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   // Data.
   JsonNode data = root.Child("data");
   data.ExpectObject({"campaign", "points", "holdout", "files", "holdout_files", "note"});
-  struct Src { std::string file, name; bool holdout; };
+  struct Src { std::string file, name; bool holdout; bool named = true; };
   std::vector<Src> srcs;
   if (data.Has("campaign")) {
     const std::string cf = ResolvePath(file, data.String("campaign"));
@@ -100,7 +101,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
       const bool h = std::find(hold.begin(), hold.end(), s.name) != hold.end();
       const bool f = data.Has("points") ? std::find(fit.begin(), fit.end(), s.name) != fit.end() : !h;
       if (f && h) data.Fail("holdout", "points not also listed under points", "\"" + s.name + "\" in both");
-      if (f || h) srcs.push_back({s.file, s.name, h});
+      if (f || h) srcs.push_back({s.file, s.name, h, data.Has("points") || h});
     }
   }
   for (const char* key : {"files", "holdout_files"}) {
@@ -113,8 +114,18 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     }
   }
   if (srcs.empty()) data.Fail("", "at least one operating point (campaign points or files)", "none");
+  bool any_fitted = false;
+  for (const Src& s : srcs) any_fitted |= !s.holdout;
+  if (!any_fitted) data.Fail("holdout", "at least one point that is fitted, not held out", "every point held out");
+  std::vector<bool> named;
   for (const Src& s : srcs) {
+    named.push_back(s.named);
     const PointDataset d = ReadPoint(s.file);
+    if (!d.engine.empty() && d.engine != m.name)
+      S.load_warnings.push_back("point " + d.name + " (" + s.file + ") was recorded on engine '" + d.engine +
+                                "'; it is fitted with engine '" + m.name + "'");
+    for (const FitPoint& q : S.points)
+      if (q.name == d.name) throw InputError(s.file, "name", "a point name not used by another point of the fit", "\"" + d.name + "\" again");
     FitPoint fp;
     fp.name = d.name;
     fp.file = s.file;
@@ -193,6 +204,43 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
                            "no absolute damping under friction: energy_balance (the balance sets its scale); "
                            "use \"friction\": \"fitted\" to fit it",
                            "a free absolute damping");
+  // A point the model cannot balance at the start (under energy_balance its indicated
+  // torque must exceed the load, or friction would be <= 0): left out of a default
+  // campaign selection with a warning naming it. A point named explicitly stays: the
+  // fit then fails at its start (exit 3), naming the point.
+  if (S.balance == Balance::kFriction && nc > 0) {
+    std::vector<double> p0 = S.engine.params;
+    for (const FreeParameter& f : S.params) p0[f.index] = f.initial;
+    std::vector<FitPoint> kept;
+    for (size_t k = 0; k < S.points.size(); ++k) {
+      const FitPoint& fp = S.points[k];
+      const OperatingInputs in{&fp.op.pressure, fp.op.load_torque, 1.0};
+      const std::vector<double> tg = MeanRigidTorque(m, p0, in, fp.op.mean_speed);
+      double gas = 0.0;
+      for (int i = 0; i < m.num_masses(); ++i) gas += m.rho(i) * tg[i];
+      const double load = m.rho(m.load_mass) * fp.op.load_torque;
+      if (gas > load) {
+        kept.push_back(fp);
+        continue;
+      }
+      char b[320];
+      std::snprintf(b, sizeof b,
+                    "point %s: its indicated torque %.1f N m (engine '%s' at the start values) does not exceed "
+                    "its load %.1f N m, so friction by energy balance would be <= 0",
+                    fp.name.c_str(), gas, m.name.c_str(), load);
+      if (named[k]) {
+        kept.push_back(fp);
+        continue;
+      }
+      S.load_warnings.push_back(std::string("left out of the default selection: ") + b);
+    }
+    S.points = kept;
+    bool fitted = false;
+    for (const FitPoint& fp : S.points) fitted |= !fp.holdout;
+    if (!fitted)
+      data.Fail("", "at least one fitted point the model can balance",
+                "none: " + (S.load_warnings.empty() ? std::string("every point held out") : S.load_warnings.back()));
+  }
   if (root.Has("options")) {
     JsonNode o = root.Child("options");
     o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",
@@ -201,9 +249,15 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     if (S.max_iterations < 1) o.Fail("max_iterations", "at least 1", std::to_string(S.max_iterations));
     S.threads = o.Integer("threads", S.threads);
     if (S.threads < 1) o.Fail("threads", "at least 1", std::to_string(S.threads));
-    S.function_tolerance = o.Number("function_tolerance", S.function_tolerance);
-    S.gradient_tolerance = o.Number("gradient_tolerance", S.gradient_tolerance);
-    S.parameter_tolerance = o.Number("parameter_tolerance", S.parameter_tolerance);
+    for (auto [key, v] : {std::pair<const char*, double*>{"function_tolerance", &S.function_tolerance},
+                          {"gradient_tolerance", &S.gradient_tolerance},
+                          {"parameter_tolerance", &S.parameter_tolerance}}) {
+      if (!o.Has(key)) continue;
+      *v = o.Number(key);
+      if (!(*v > 0 && *v < 1)) o.Fail(key, "a tolerance in (0, 1)", Describe(o.json()[key]));
+    }
+    if (S.max_iterations > 10000) o.Fail("max_iterations", "at most 10000", std::to_string(S.max_iterations));
+    if (S.threads > 256) o.Fail("threads", "at most 256", std::to_string(S.threads));
     S.whiten = o.Bool("whiten", S.whiten);
     S.progress = o.Bool("progress", S.progress);
     S.warm_start = o.Bool("warm_start", S.warm_start);
@@ -213,8 +267,9 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
 
 FitSpec LoadFitSpec(const std::string& path) { return ParseFitSpec(ReadJsonFile(path), path); }
 
-CheckSpec LoadCheckSpec(const std::string& path) {
-  const nlohmann::json j = ReadJsonFile(path);
+CheckSpec LoadCheckSpec(const std::string& path) { return ParseCheckSpec(ReadJsonFile(path), path); }
+
+CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path) {
   CheckSpec C;
   C.file = path;
   JsonNode root(j, path, "");
@@ -229,6 +284,14 @@ CheckSpec LoadCheckSpec(const std::string& path) {
   C.max_rms_rpm = t.Has("max_rms_rpm") ? t.Positive("max_rms_rpm") : -1.0;
   C.max_holdout_rms_rpm = t.Has("max_holdout_rms_rpm") ? t.Positive("max_holdout_rms_rpm") : -1.0;
   C.require_convergence = t.Bool("require_convergence", true);
+  // A gate passes only on what it tested: a threshold with nothing to test is an error.
+  if (C.max_holdout_rms_rpm > 0) {
+    bool held = false;
+    for (const FitPoint& p : C.fit.points) held |= p.holdout;
+    if (!held)
+      t.Fail("max_holdout_rms_rpm", "held-out points in the fit (data.holdout or data.holdout_files) to test it on",
+             "a fit with no held-out point");
+  }
   if (t.Has("parameters")) {
     JsonNode ps = t.Child("parameters");
     for (size_t i = 0; i < ps.ArraySize(); ++i) {
@@ -245,7 +308,11 @@ CheckSpec LoadCheckSpec(const std::string& path) {
       if (cp.max_rel_error < 0 && cp.max_sigmas < 0) p.Fail("max_rel_error", "max_rel_error and/or max_sigmas", "neither");
       C.parameters.push_back(cp);
     }
+    if (C.parameters.empty()) t.Fail("parameters", "at least one parameter check, or no \"parameters\" key", "an empty array");
   }
+  if (C.max_chi2_per_dof < 0 && C.max_rms_rpm < 0 && C.max_holdout_rms_rpm < 0 && C.parameters.empty())
+    t.Fail("", "at least one threshold (max_chi2_per_dof, max_rms_rpm, max_holdout_rms_rpm or parameters)",
+           "none: a gate that tests nothing cannot pass");
   return C;
 }
 

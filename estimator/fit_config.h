@@ -34,5 +34,6 @@ struct CheckSpec {
   std::vector<CheckParameter> parameters;
 };
 CheckSpec LoadCheckSpec(const std::string& path);
+CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path);
 
 }  // namespace flywheel

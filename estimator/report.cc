@@ -190,13 +190,12 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
 }
 
 void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r) {
-  std::filesystem::create_directories(dir);
-  const std::string j = FitResultJson(spec, r).dump(1);
-  const std::string a = FitParametersCsv(r), b = FitPointsCsv(r), c = FitTracesCsv(r);
-  WriteFileAtomic(dir + "/fit.json", j + "\n");
-  WriteFileAtomic(dir + "/fit_parameters.csv", a);
-  WriteFileAtomic(dir + "/fit_points.csv", b);
-  WriteFileAtomic(dir + "/fit_traces.csv", c);
+  // All four files or none: staged in a hidden sibling folder, put in place by one rename.
+  WriteDirectoryAtomic(dir, "fit",
+                       {{"fit.json", FitResultJson(spec, r).dump(1) + "\n"},
+                        {"fit_parameters.csv", FitParametersCsv(r)},
+                        {"fit_points.csv", FitPointsCsv(r)},
+                        {"fit_traces.csv", FitTracesCsv(r)}});
 }
 
 std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r) {
@@ -221,6 +220,20 @@ std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r)
       std::snprintf(b, sizeof b, "rms %.4g rpm (threshold %.4g rpm)", bl.rms_rpm, lim);
       out.push_back({std::string(bl.holdout ? "holdout_rms[" : "rms[") + id + "]", bl.rms_rpm <= lim, b});
     }
+  }
+  // Every threshold that was set must have been tested at least once.
+  {
+    int chi2 = 0, rms = 0, held = 0;
+    for (const auto& bl : r.blocks) {
+      if (!bl.ok) continue;
+      chi2 += !bl.holdout;
+      rms += !bl.holdout;
+      held += bl.holdout;
+    }
+    if (c.max_chi2_per_dof > 0 && chi2 == 0) out.push_back({"chi2_per_sample", false, "not evaluated: no fitted block"});
+    if (c.max_rms_rpm > 0 && rms == 0) out.push_back({"rms", false, "not evaluated: no fitted block"});
+    if (c.max_holdout_rms_rpm > 0 && held == 0)
+      out.push_back({"holdout_rms", false, "not evaluated: no held-out block was simulated"});
   }
   for (const auto& cp : c.parameters) {
     const EstimateRow* e = nullptr;

@@ -19,8 +19,9 @@ std::string FitPointsCsv(const FitResult& r);
 std::string FitTracesCsv(const FitResult& r);
 // Human-readable summary for stdout.
 std::string FitSummaryText(const FitSpec& spec, const FitResult& r);
-// Writes fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv into dir (each
-// atomically; the directory is created).
+// Writes fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv as the folder dir,
+// all or nothing (a staged folder put in place by one rename; the caller checks dir
+// first with an OutputPlan). Throws InputError naming dir when it cannot.
 void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r);
 
 struct CheckOutcome {

@@ -10,6 +10,8 @@
 
 #include "io/dataset.h"
 #include "io/json_reader.h"
+#include "io/limits.h"
+#include "io/paths.h"
 
 namespace flywheel {
 
@@ -155,6 +157,7 @@ void ParseExtension(const JsonNode& xj, const FindMass& find_mass, EngineModel* 
     xj.ExpectObject({"type", "name", "mass", "order", "cos_amplitude", "sin_amplitude", "note"});
     AuxTorque ax;
     ax.name = xj.String("name");
+    ValidateName(xj, "name", ax.name);
     ax.mass = find_mass(xj, "mass");
     ax.order = xj.Number("order");
     if (!(ax.order > 0.0) || std::abs(2.0 * ax.order - std::round(2.0 * ax.order)) > 1e-9)
@@ -218,6 +221,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
                      "default_operating_point", "extensions"});
   EngineModel& m = cfg.model;
   m.name = root.String("name");
+  ValidateName(root, "name", m.name);
   m.description = root.String("description", "");
   ParameterRegistry& reg = m.registry;
 
@@ -225,13 +229,15 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   JsonNode masses = root.Child("masses");
   const size_t nm = masses.ArraySize();
   if (nm == 0) masses.Fail("", "at least one mass", "an empty array");
+  if (nm > static_cast<size_t>(kMaxMasses))
+    masses.Fail("", "at most " + std::to_string(kMaxMasses) + " masses (README \"Limits\")", std::to_string(nm));
   std::map<std::string, int> mass_index;
   for (size_t i = 0; i < nm; ++i) {
     JsonNode mj = masses.At(i);
     mj.ExpectObject({"name", "inertia", "absolute_damping", "note"});
     Mass ms;
     ms.name = mj.String("name");
-    if (ms.name.empty()) mj.Fail("name", "a non-empty name", "an empty string");
+    ValidateName(mj, "name", ms.name);
     if (mass_index.count(ms.name)) mj.Fail("name", "a unique mass name", "a duplicate \"" + ms.name + "\"");
     const double J = mj.Number("inertia");
     if (!(J > 0.0)) mj.Fail("inertia", "a positive inertia [kg m^2]", Describe(mj.json()["inertia"]));
@@ -253,6 +259,9 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
 
   // Elements.
   JsonNode els = root.Child("elements");
+  if (els.ArraySize() > static_cast<size_t>(kMaxElements))
+    els.Fail("", "at most " + std::to_string(kMaxElements) + " elements (README \"Limits\")",
+             std::to_string(els.ArraySize()));
   std::set<std::string> el_names;
   for (size_t i = 0; i < els.ArraySize(); ++i) {
     JsonNode ej = els.At(i);
@@ -261,6 +270,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     el.from = find_mass(ej, "from");
     el.to = find_mass(ej, "to");
     el.name = ej.String("name", m.masses[el.from].name + "-" + m.masses[el.to].name);
+    ValidateName(ej, "name", el.name);
     if (el_names.count(el.name)) ej.Fail("name", "a unique element name", "a duplicate \"" + el.name + "\"");
     el_names.insert(el.name);
     if (el.from == el.to) ej.Fail("to", "a mass other than \"from\" (an element joins two masses)",
@@ -298,6 +308,8 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
 
   // Cylinders and geometry.
   const size_t nc = root.Has("cylinders") ? root.Child("cylinders").ArraySize() : 0;
+  if (nc > static_cast<size_t>(kMaxCylinders))
+    root.Child("cylinders").Fail("", "at most " + std::to_string(kMaxCylinders) + " cylinders", std::to_string(nc));
   if (nc > 0) {
     JsonNode g = root.Child("geometry");
     g.ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass", "rotating_mass", "note"});
@@ -342,6 +354,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
       cj.ExpectObject({"name", "mass", "note"});
       Cylinder cy;
       cy.name = cj.String("name", "cyl" + std::to_string(c + 1));
+      ValidateName(cj, "name", cy.name);
       cy.mass = find_mass(cj, "mass");
       cy.phase = slot[c] * interval * kDeg;
       const std::string base = "cylinder." + std::to_string(c + 1);
@@ -422,8 +435,9 @@ EngineConfig LoadEngineConfigWith(const std::string& path, nlohmann::json overla
 
 PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
   const std::string where = o.key_path + ".file";
-  std::ifstream f(o.file);
-  if (!f) throw InputError(o.config_file, where, "a readable pressure trace file", "\"" + o.file + "\" not found");
+  if (!std::filesystem::is_regular_file(o.file))
+    throw InputError(o.config_file, where, "a readable pressure trace file", "\"" + o.file + "\" not found");
+  std::istringstream f(ReadInputFile(o.file, "a readable pressure trace file", kMaxTextFileBytes));
   double angle_factor = o.angle_unit == "deg" ? 1.0 : 180.0 / M_PI;  // to degrees
   double pu;
   if (o.pressure_unit == "Pa") pu = 1.0;
@@ -451,10 +465,11 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
     const auto first = line.find_first_not_of(" \t");
     if (first == std::string::npos || line[first] == '#') continue;
     std::stringstream ls(line);
-    std::string a, b;
-    if (!std::getline(ls, a, o.delimiter) || !std::getline(ls, b, o.delimiter))
+    std::string a, b, extra;
+    if (!std::getline(ls, a, o.delimiter) || !std::getline(ls, b, o.delimiter) || std::getline(ls, extra, o.delimiter))
       throw InputError(o.file, "line " + std::to_string(lineno),
-                       std::string("two fields separated by '") + o.delimiter + "'", "\"" + line + "\"");
+                       std::string("exactly two fields separated by '") + o.delimiter + "' (angle, pressure)",
+                       "\"" + line + "\"");
     double x = 0.0, y = 0.0;
     const bool okx = read_number(a, &x);
     const bool oky = read_number(b, &y);
@@ -549,6 +564,9 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
   else if (bal == "none") op.balance = Balance::kNone;
   else root.Fail("balance", "\"friction\", \"load\" or \"none\"", "\"" + bal + "\"");
   op.friction_scale = root.Has("friction_scale") ? root.Positive("friction_scale") : 1.0;
+  if (op.balance == Balance::kFriction && root.Has("friction_scale"))
+    root.Fail("friction_scale", "no friction_scale under \"balance\": \"friction\" (the energy balance sets it)",
+              Describe(j["friction_scale"]));
   if (nc > 0 && root.Has("pressure") && root.Child("pressure").Has("dataset")) {
     // Pressure from an angle-domain dataset (flywheel import / synth).
     JsonNode pj = root.Child("pressure");
@@ -571,6 +589,8 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
     if (t.angle_unit != "deg" && t.angle_unit != "rad") pj.Fail("angle_unit", "\"deg\" or \"rad\"", "\"" + t.angle_unit + "\"");
     t.pressure_unit = pj.String("pressure_unit", "bar");
     t.firing_tdc = pj.Number("firing_tdc_deg", 0.0);
+    if (!(std::abs(t.firing_tdc) <= (t.angle_unit == "deg" ? 720.0 : 4 * M_PI)))
+      pj.Fail("firing_tdc_deg", "an angle within +-720 deg of the file's zero", Describe(pj.json()["firing_tdc_deg"]));
     t.closure = pj.String("closure", "none");
     t.peak = pj.Has("peak_bar") ? pj.Positive("peak_bar") * 1e5 : 0.0;
     t.scale = pj.Has("scale") ? pj.Positive("scale") : 1.0;
@@ -600,7 +620,10 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
                      "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
                      "pss_max_iterations", "method", "max_step_deg", "sens_rtol", "sens_atol_factor", "sens_method"});
-  if (root.Has("rtol")) o.rtol = root.Positive("rtol");
+  if (root.Has("rtol")) {
+    o.rtol = root.Positive("rtol");
+    if (!(o.rtol >= 1e-14 && o.rtol <= 1e-3)) root.Fail("rtol", "a relative tolerance in [1e-14, 1e-3]", Describe(j["rtol"]));
+  }
   if (root.Has("atol_angle")) o.atol_angle = root.Positive("atol_angle");
   if (root.Has("atol_speed")) o.atol_speed = root.Positive("atol_speed");
   if (root.Has("atol_time")) o.atol_time = root.Positive("atol_time");
@@ -616,7 +639,7 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   if (root.Has("output_step_deg")) {
     const double s = root.Positive("output_step_deg");
     const double n = 720.0 / s;
-    if (std::abs(n - std::round(n)) > 1e-9)
+    if (std::abs(n - std::round(n)) > 1e-9 || s < kMinStepDeg)
       root.Fail("output_step_deg", "a step that divides 720 deg into whole samples", Describe(j["output_step_deg"]));
     o.output_step = s * kDeg;
   }
@@ -631,7 +654,11 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
     if (o.pss_max_iterations < 1)
       root.Fail("pss_max_iterations", "a positive integer", std::to_string(o.pss_max_iterations));
   }
-  if (root.Has("sens_rtol")) o.sens_rtol = root.Positive("sens_rtol");
+  if (root.Has("sens_rtol")) {
+    o.sens_rtol = root.Positive("sens_rtol");
+    if (!(o.sens_rtol >= 1e-14 && o.sens_rtol <= 1e-2))
+      root.Fail("sens_rtol", "a relative tolerance in [1e-14, 1e-2]", Describe(j["sens_rtol"]));
+  }
   if (root.Has("sens_atol_factor")) o.sens_atol_factor = root.Positive("sens_atol_factor");
   const std::string sm = root.String("sens_method", "augmented");
   if (sm != "augmented" && sm != "staggered")

@@ -9,6 +9,8 @@
 
 #include "io/diadem.h"
 #include "io/json_reader.h"
+#include "io/limits.h"
+#include "io/paths.h"
 #include "io/output.h"
 
 namespace flywheel {
@@ -28,6 +30,8 @@ std::vector<double> Scaled(const std::vector<double>& v, double f) {
 std::vector<double> NumberArray(const JsonNode& n, const std::string& key, double scale) {
   JsonNode a = n.Child(key);
   const size_t m = a.ArraySize();
+  if (m > static_cast<size_t>(kMaxSamplesPerSignal))
+    a.Fail("", "at most " + std::to_string(kMaxSamplesPerSignal) + " values", std::to_string(m));
   std::vector<double> v(m);
   for (size_t i = 0; i < m; ++i) {
     const auto& x = a.json()[i];
@@ -71,13 +75,22 @@ nlohmann::json PointToJson(const PointDataset& d) {
   return j;
 }
 
+// A step that divides 720 deg into whole samples, within [lo, hi] deg.
+bool DividesCycle(double step_deg, double lo, double hi) {
+  if (!(step_deg >= lo && step_deg <= hi)) return false;
+  const double n = 720.0 / step_deg;
+  return std::abs(n - std::round(n)) <= 1e-6 * n;
+}
+
 PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
   JsonNode r(j, file, "");
   r.ExpectObject({"format", "name", "engine", "speed_rpm", "load_torque", "load_fraction",
                   "exhaust_pressure_bar", "boost_pressure_bar", "fuel_mg", "provenance", "pressure", "speed"});
   if (r.String("format") != "flywheel-point/1") r.Fail("format", "\"flywheel-point/1\"", Describe(j["format"]));
   PointDataset d;
+  d.file = file;
   d.name = r.String("name");
+  ValidateName(r, "name", d.name);
   d.engine = r.String("engine", "");
   d.speed_rpm = r.Positive("speed_rpm");
   d.load_torque = r.Number("load_torque");
@@ -93,11 +106,31 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       p.ExpectObject({"cylinder", "step_deg", "cycles", "peg_offset_mean_bar", "note", "pressure_bar", "sigma_bar"});
       PressureSignal s;
       s.cylinder = p.Integer("cylinder");
-      s.step = p.Positive("step_deg") * kDeg;
+      if (s.cylinder < 1 || s.cylinder > kMaxCylinders)
+        p.Fail("cylinder", "a cylinder number 1.." + std::to_string(kMaxCylinders), std::to_string(s.cylinder));
+      for (const PressureSignal& q : d.pressure)
+        if (q.cylinder == s.cylinder) p.Fail("cylinder", "one pressure signal per cylinder", std::to_string(s.cylinder) + " again");
+      const double step_deg = p.Positive("step_deg");
+      if (!DividesCycle(step_deg, kMinStepDeg, kMaxPressureStepDeg))
+        p.Fail("step_deg", "a step in [" + std::to_string(kMinStepDeg) + ", " + std::to_string(kMaxPressureStepDeg) +
+                               "] deg dividing 720 deg into whole samples", Describe(p.json()["step_deg"]));
+      s.step = step_deg * kDeg;
       s.cycles = p.Integer("cycles", 0);
+      if (s.cycles < 0) p.Fail("cycles", "a count >= 0", std::to_string(s.cycles));
       s.peg_offset_mean = p.Number("peg_offset_mean_bar", 0.0) * 1e5;
       s.pressure = NumberArray(p, "pressure_bar", 1e5);
-      if (p.Has("sigma_bar")) s.sigma = NumberArray(p, "sigma_bar", 1e5);
+      for (size_t k = 0; k < s.pressure.size(); ++k)
+        if (!(s.pressure[k] >= 0.0))
+          p.Fail("pressure_bar[" + std::to_string(k) + "]", "an absolute pressure >= 0 bar",
+                 Describe(p.json()["pressure_bar"][k]));
+      if (p.Has("sigma_bar")) {
+        s.sigma = NumberArray(p, "sigma_bar", 1e5);
+        if (s.sigma.size() != s.pressure.size())
+          p.Fail("sigma_bar", "as many values as pressure_bar (" + std::to_string(s.pressure.size()) + ")",
+                 std::to_string(s.sigma.size()));
+        for (size_t k = 0; k < s.sigma.size(); ++k)
+          if (!(s.sigma[k] >= 0.0)) p.Fail("sigma_bar[" + std::to_string(k) + "]", "a value >= 0", Describe(p.json()["sigma_bar"][k]));
+      }
       const double n = 4.0 * M_PI / s.step;
       if (std::abs(n - std::round(n)) > 1e-6 || static_cast<size_t>(std::llround(n)) != s.pressure.size())
         p.Fail("pressure_bar", std::to_string(std::llround(n)) + " samples (720 deg / step_deg)",
@@ -117,9 +150,19 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       s.body = p.String("body");
       s.kind = p.String("kind", "interval_mean");
       if (s.kind != "interval_mean") p.Fail("kind", "\"interval_mean\"", "\"" + s.kind + "\"");
-      s.interval = p.Positive("interval_deg") * kDeg;
+      const double interval_deg = p.Positive("interval_deg");
+      if (!DividesCycle(interval_deg, kMinStepDeg, 360.0))
+        p.Fail("interval_deg", "a mark interval in [" + std::to_string(kMinStepDeg) +
+                                   ", 360] deg dividing 720 deg into whole samples",
+               Describe(p.json()["interval_deg"]));
+      s.interval = interval_deg * kDeg;
+      for (const SpeedSignal& q : d.speed)
+        if (q.instrument == s.instrument) p.Fail("instrument", "one speed signal per instrument", "\"" + s.instrument + "\" again");
       s.cycles = p.Integer("cycles", 0);
+      if (s.cycles < 0) p.Fail("cycles", "a count >= 0", std::to_string(s.cycles));
       s.lag1_correlation = p.Number("lag1_correlation", 0.0);
+      if (!(std::abs(s.lag1_correlation) < 1.0))
+        p.Fail("lag1_correlation", "a correlation in (-1, 1)", Describe(p.json()["lag1_correlation"]));
       s.bound = p.Number("uncertainty_bound_rpm", 0.0) / kRpm;
       s.note = p.String("note", "");
       s.angle = NumberArray(p, "theta_deg", kDeg);
@@ -128,6 +171,27 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       if (p.Has("floor_rpm")) s.floor = NumberArray(p, "floor_rpm", 1.0 / kRpm);
       if (s.speed.size() != s.angle.size() || s.sigma.size() != s.angle.size())
         p.Fail("speed_rpm", "theta_deg, speed_rpm and sigma_rpm of equal length", "different lengths");
+      if (!s.floor.empty() && s.floor.size() != s.angle.size())
+        p.Fail("floor_rpm", "as many values as theta_deg (" + std::to_string(s.angle.size()) + ")",
+               std::to_string(s.floor.size()));
+      // One whole cycle of interval means at mid-angle: 720 / interval_deg samples on a
+      // uniform grid of that step, increasing, within [0, 720) deg.
+      const size_t want = static_cast<size_t>(std::llround(720.0 / interval_deg));
+      if (s.angle.size() != want)
+        p.Fail("theta_deg", std::to_string(want) + " samples (720 deg / interval_deg " + Describe(p.json()["interval_deg"]) + ")",
+               std::to_string(s.angle.size()));
+      const double tol = 1e-6 * s.interval + 1e-9;
+      for (size_t k = 0; k < s.angle.size(); ++k) {
+        const std::string at = "theta_deg[" + std::to_string(k) + "]";
+        if (!(s.angle[k] >= 0.0 && s.angle[k] < 4 * M_PI))
+          p.Fail(at, "an angle in [0, 720) deg", Describe(p.json()["theta_deg"][k]));
+        if (k > 0 && std::abs(s.angle[k] - s.angle[k - 1] - s.interval) > tol)
+          p.Fail(at, "increasing angles one interval_deg (" + std::to_string(interval_deg) + " deg) apart",
+                 Describe(p.json()["theta_deg"][k]) + " after " + Describe(p.json()["theta_deg"][k - 1]));
+        if (!(s.speed[k] > 0.0)) p.Fail("speed_rpm[" + std::to_string(k) + "]", "a positive speed", Describe(p.json()["speed_rpm"][k]));
+        if (!s.floor.empty() && !(s.floor[k] >= 0.0))
+          p.Fail("floor_rpm[" + std::to_string(k) + "]", "a value >= 0", Describe(p.json()["floor_rpm"][k]));
+      }
       for (size_t k = 0; k < s.sigma.size(); ++k)
         if (!(s.sigma[k] > 0))
           p.Fail("sigma_rpm[" + std::to_string(k) + "]", "a positive uncertainty", std::to_string(s.sigma[k] * kRpm));
@@ -140,11 +204,21 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
 PointDataset ReadPoint(const std::string& path) { return PointFromJson(ReadJsonFile(path), path); }
 
 PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
-  if (d.pressure.empty()) throw InputError(d.name, "pressure", "a measured cylinder pressure", "none");
+  const std::string where = d.file.empty() ? d.name : d.file;
+  if (d.pressure.empty()) throw InputError(where, "pressure", "a measured cylinder pressure", "none");
   const PressureSignal* s = &d.pressure[0];
-  if (cylinder > 0)
-    for (const auto& p : d.pressure)
+  if (cylinder > 0) {
+    s = nullptr;
+    std::string have;
+    for (const auto& p : d.pressure) {
       if (p.cylinder == cylinder) s = &p;
+      have += (have.empty() ? "" : ", ") + std::to_string(p.cylinder);
+    }
+    if (!s)
+      throw InputError(where, "pressure", "a pressure signal of cylinder " + std::to_string(cylinder),
+                       "only cylinder(s) " + have);
+  }
+  if (s->pressure.size() < 4) throw InputError(where, "pressure", "at least 4 pressure samples", std::to_string(s->pressure.size()));
   std::vector<double> x(s->pressure.size());
   for (size_t k = 0; k < x.size(); ++k) x[k] = s->step * k;
   PressureSet ps;
@@ -173,6 +247,7 @@ std::vector<CampaignEntry> ReadCampaignIndex(const std::string& path) {
     const JsonNode p = pts.At(i);
     CampaignEntry e;
     e.name = p.String("name");
+    ValidateName(p, "name", e.name);
     e.file = ResolvePath(path, p.String("file"));
     e.speed_rpm = p.Number("speed_rpm", 0.0);
     e.load_fraction = p.Number("load_fraction", -1.0);
@@ -229,6 +304,13 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
   JsonNode s = r.Child("rotec");
   const double clock = s.Positive("clock_hz");
   const int ppr = s.Integer("pulses_per_rev", 1800);
+  if (ppr < 8 || ppr > 100000) s.Fail("pulses_per_rev", "a pulse count in [8, 100000] per revolution", std::to_string(ppr));
+  const std::string scaler = s.String("scaler", "extrapolate");
+  if (scaler != "extrapolate" && scaler != "ideal" && scaler != "teeth")
+    s.Fail("scaler", "\"extrapolate\", \"ideal\" or \"teeth\"", "\"" + scaler + "\"");
+  if (scaler == "extrapolate" && decimate > 1 && ppr % decimate != 0)
+    s.Fail("pulses_per_rev", "a multiple of " + std::to_string(decimate) + " for the extrapolating scaler",
+           std::to_string(ppr));
   const double trig = s.Number("trigger_angle_deg", 0.0) * kDeg;
   const double pitch = 2 * M_PI / ppr;
   RotecMap R;
@@ -254,7 +336,7 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
     }
     R.phased = true;
   }
-  R.decimate = s.String("scaler", "extrapolate") == "extrapolate" ? decimate : 1;
+  R.decimate = scaler == "extrapolate" ? decimate : 1;
   if (R.decimate > 1) R.map = DecimateMap(R.map, R.decimate, pitch, trig);
   R.pitch = pitch * R.decimate;
   R.per_rev = ppr / R.decimate;
@@ -284,10 +366,10 @@ RawChannel ReadChannel(const JsonNode& src, const std::string& file,
   } else if (src.Has("csv")) {
     const std::string cpath = ResolvePath(file, src.String("csv"));
     const std::string col = src.String("column");
-    std::ifstream f(cpath);
-    if (!f) throw InputError(cpath, "", "a readable CSV file", "no such file");
+    std::istringstream f(ReadInputFile(cpath, "a readable CSV file", kMaxTextFileBytes));
     std::string line;
     std::getline(f, line);
+    if (!line.empty() && line.back() == '\r') line.pop_back();
     std::vector<std::string> hdr;
     {
       std::stringstream ss(line);
@@ -348,6 +430,8 @@ RawRecord ReadRawRecord(const std::string& path) {
   if (r.Has("pressure")) {
     JsonNode s = r.Child("pressure");
     s.ExpectObject({"time", "voltage", "gain_V_per_bar", "cylinder", "timebase"});
+    const std::string tb = s.String("timebase", "rotec");
+    if (tb != "rotec") s.Fail("timebase", "\"rotec\" (the pressure is mapped to angle by the Rotec tooth times)", "\"" + tb + "\"");
     R.pressure_time = ReadChannel(s.Child("time"), path, &cache);
     R.pressure_voltage = ReadChannel(s.Child("voltage"), path, &cache);
     if (R.pressure_time.values.size() != R.pressure_voltage.values.size())
@@ -378,7 +462,11 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     JsonNode s = r.Child("s6");
     const double clock = s.Positive("clock_hz");
     const int bores = s.Integer("bores", 60);
+    if (bores < 4 || bores > 10000) s.Fail("bores", "a bore count in [4, 10000] per revolution", std::to_string(bores));
     const std::vector<long long> ticks = S6Ticks(raw);
+    if (opt.spacing.count("s6") && opt.spacing.at("s6").size() != static_cast<size_t>(bores))
+      throw InputError(opt.spacing_file, "s6.correction_rad", "one correction per bore (" + std::to_string(bores) + ", s6.bores of " + raw.file + ")",
+                       std::to_string(opt.spacing.at("s6").size()));
     try {
       AngleMap map = MapFromS6(ticks, bores, clock);
       if (opt.spacing.count("s6")) ApplySpacingCorrection(&map, opt.spacing.at("s6"), 2 * M_PI / bores);
@@ -425,6 +513,10 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     const int decim = rm.decimate;
     const double spitch = rm.pitch;
     const int sppr = rm.per_rev;
+    if (opt.spacing.count("rotec") && opt.spacing.at("rotec").size() != static_cast<size_t>(sppr))
+      throw InputError(opt.spacing_file, "rotec.correction_rad",
+                       "one correction per kept Rotec mark (" + std::to_string(sppr) + " per revolution for " + raw.file + ")",
+                       std::to_string(opt.spacing.at("rotec").size()));
     if (opt.spacing.count("rotec")) ApplySpacingCorrection(&map, opt.spacing.at("rotec"), spitch);
     try {
       const IntervalSpeed is = SpeedFromMap(map);
@@ -476,6 +568,26 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
   } else if (raw.has_pressure) {
     r.Fail("pressure", "a tooth time base (rotec) to map the pressure samples to crank angle", "none");
   }
+  // Each instrument's time-mean speed against the record's own mean speed and against
+  // the other instrument: a wrong bore or pulse count, or a wrong clock, shows here.
+  std::vector<std::pair<std::string, double>> means;
+  for (const SpeedSignal& sg : d.speed) {
+    double inv = 0.0;
+    for (double w : sg.speed) inv += 1.0 / w;
+    const double mean_rpm = sg.speed.empty() ? 0.0 : sg.speed.size() / inv * kRpm;
+    const std::string key = sg.instrument == "s6" ? "s6.bores" : "rotec.pulses_per_rev";
+    char b[200];
+    std::snprintf(b, sizeof b, "a mean speed within %.0f %% of mean_values.speed_rpm (%.6g rpm)",
+                  100 * kMeanSpeedTolerance, d.speed_rpm);
+    if (!(std::abs(mean_rpm - d.speed_rpm) <= kMeanSpeedTolerance * d.speed_rpm))
+      r.Fail(key, b, sg.instrument + " imports as " + std::to_string(mean_rpm) + " rpm (check " + key + " and clock_hz)");
+    means.push_back({sg.instrument, mean_rpm});
+  }
+  if (means.size() == 2 && !(std::abs(means[0].second - means[1].second) <= kMeanSpeedTolerance * d.speed_rpm))
+    r.Fail("rotec.pulses_per_rev", "instruments that agree on the mean speed within " +
+                                       std::to_string(100 * kMeanSpeedTolerance) + " %",
+           means[0].first + " " + std::to_string(means[0].second) + " rpm, " + means[1].first + " " +
+               std::to_string(means[1].second) + " rpm");
   return d;
 }
 
@@ -489,6 +601,18 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   JsonNode r(raw.meta, raw.file, "");
   if (!raw.has_pressure || !raw.has_rotec)
     r.Fail("pressure", "a motored record with its measured pressure on the Rotec time base", "none");
+  // A fired record's speed variation is mostly combustion: it cannot give spacing errors.
+  {
+    const nlohmann::json& pv = raw.meta.contains("provenance") ? raw.meta["provenance"] : nlohmann::json::object();
+    if (pv.is_object() && pv.contains("motored") && pv["motored"].is_boolean() && !pv["motored"].get<bool>())
+      r.Fail("provenance.motored", "a motored record (no combustion)", "false: a fired record");
+    if (r.Has("load_fraction") && r.Number("load_fraction") > 0)
+      r.Fail("load_fraction", "a motored record (no load fraction)", Describe(raw.meta["load_fraction"]));
+    const double lt = r.Child("mean_values").Number("load_torque");
+    if (lt > 0)
+      r.Fail("mean_values.load_torque", "a motored record (the dynamometer drives the engine: load_torque <= 0)",
+             std::to_string(lt) + " N m (a braked, fired record)");
+  }
   // The record's own pressure drives the model (the cylinders still compress).
   ImportOptions io;
   PointDataset d = ImportRecord(raw, m, io);

@@ -35,6 +35,7 @@ struct PressureSignal {
   double peg_offset_mean = 0.0;  // [Pa]
 };
 struct PointDataset {
+  std::string file;  // where it was read from ("" when built in memory); not written
   std::string name, engine;
   double speed_rpm = 0, load_torque = 0, load_fraction = -1;
   double exhaust_pressure = 0, boost_pressure = 0;
@@ -84,6 +85,7 @@ RawRecord ReadRawRecord(const std::string& path);
 // cylinder phases; spacing: optional per-instrument corrections (rad per mark).
 struct ImportOptions {
   std::map<std::string, std::vector<double>> spacing;  // instrument → correction
+  std::string spacing_file;                             // where spacing came from (messages)
   double pressure_step_deg = 0.5;
   // Rotec with the extrapolating scaler: keep every n-th pulse, those that coincide with
   // a tooth (5 for 1800 pulses on 720 teeth). 1 keeps all, extrapolation error included.

@@ -23,6 +23,8 @@
 #include <utility>
 
 #include "io/errors.h"
+#include "io/limits.h"
+#include "io/paths.h"
 
 namespace flywheel {
 
@@ -51,7 +53,7 @@ int DatTypeSize(DatType t) {
 namespace {
 
 constexpr double kDefaultInvalid = 9.9e34;     // what public writers put in key 111
-constexpr long long kMaxImplicitCount = 1000000000LL;  // values generated in memory
+constexpr long long kMaxImplicitCount = kMaxSamplesPerChannel;  // values generated in memory
 
 std::string Trim(std::string_view s) {
   size_t b = 0, e = s.size();
@@ -150,9 +152,13 @@ struct RawHeader {
 };
 
 std::string ReadWhole(const std::string& path, bool& ok) {
+  std::error_code ec;
+  ok = fs::is_regular_file(path, ec) && fs::file_size(path, ec) <= kMaxBinaryFileBytes;
+  if (!ok) return {};
   std::ifstream f(path, std::ios::binary);
   ok = static_cast<bool>(f);
   if (!ok) return {};
+  NoteInput(path);
   std::string s;
   f.seekg(0, std::ios::end);
   const std::streamoff n = f.tellg();

@@ -14,7 +14,12 @@
 namespace flywheel {
 
 // Parses a JSON file; InputError on a missing file or a syntax error (with line/column).
+// Nesting deeper than kMaxJsonDepth, a key repeated in one object (both positions
+// named) and a number beyond the double range are refused; no message is the JSON
+// library's own.
 nlohmann::json ReadJsonFile(const std::string& path);
+// The same for text already in memory (file: for messages).
+nlohmann::json ParseJsonText(const std::string& text, const std::string& file);
 
 class JsonNode {
  public:
@@ -52,6 +57,11 @@ class JsonNode {
   std::string file_, path_;
 };
 
-std::string Describe(const nlohmann::json& j);  // "a string \"x\"", "the number 3", …
+std::string Describe(const nlohmann::json& j);
+
+// Names that end up in CSV headers, registry names and file names (masses, elements,
+// cylinders, engines, points): 1..kMaxNameLength characters of letters, digits, '_'
+// and '-', not starting with '-'. Fails naming node.key otherwise.
+void ValidateName(const JsonNode& node, const std::string& key, const std::string& name);  // "a string \"x\"", "the number 3", …
 
 }  // namespace flywheel

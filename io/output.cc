@@ -16,31 +16,6 @@ constexpr double kRpm = 30.0 / M_PI;
 constexpr double kDeg = 180.0 / M_PI;
 }  // namespace
 
-void WriteFileAtomic(const std::string& path, const std::string& content) {
-  namespace fs = std::filesystem;
-  const fs::path target(path);
-  const fs::path dir = target.has_parent_path() ? target.parent_path() : fs::path(".");
-  const std::string tmp = (dir / ("." + target.filename().string() + ".tmp" +
-                                  std::to_string(::getpid()))).string();
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw std::runtime_error("cannot write " + path + " (cannot create a file in " + dir.string() + ")");
-    f << content;
-    f.flush();
-    if (!f) {
-      f.close();
-      std::remove(tmp.c_str());
-      throw std::runtime_error("cannot write " + path);
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, target, ec);
-  if (ec) {
-    std::remove(tmp.c_str());
-    throw std::runtime_error("cannot write " + path + ": " + ec.message());
-  }
-}
-
 nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
                               const PeriodicResult& r, const TraceSignals& s) {
   const EngineModel& m = cfg.model;

@@ -7,14 +7,13 @@
 #include <nlohmann/json.hpp>
 
 #include "io/config.h"
+#include "io/paths.h"
 #include "model/modal.h"
 #include "model/orders.h"
 #include "model/simulator.h"
 
 namespace flywheel {
 
-// Throws std::runtime_error naming the path on failure (nothing left behind).
-void WriteFileAtomic(const std::string& path, const std::string& content);
 
 nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
                               const PeriodicResult& r, const TraceSignals& s);

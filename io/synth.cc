@@ -110,11 +110,13 @@ SynthConfig LoadSynthConfig(const std::string& path) {
     P.bits = s.Integer("bits", 16);
   }
   JsonNode pts = r.Child("points");
+  if (pts.ArraySize() == 0) pts.Fail("", "at least one operating point", "an empty array");
   for (size_t i = 0; i < pts.ArraySize(); ++i) {
     JsonNode p = pts.At(i);
     p.ExpectObject({"name", "speed_rpm", "load_fraction", "fuel_offset_mg", "motored", "note"});
     SynthPoint sp;
     sp.name = p.String("name");
+    ValidateName(p, "name", sp.name);
     sp.speed_rpm = p.Positive("speed_rpm");
     sp.motored = p.Bool("motored", false);
     sp.load_fraction = sp.motored ? 0.0 : p.Number("load_fraction");
@@ -155,10 +157,10 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
                      std::to_string(inst.pressure_setup.cylinder));
   inst.s6_setup.rim.spacing_error = DrawSpacing(inst.s6_setup.rim.teeth, cfg.s6_spacing_rms, cfg.options.seed * 7 + 1);
   inst.rotec_setup.disc.spacing_error = DrawSpacing(inst.rotec_setup.disc.teeth, cfg.rotec_spacing_rms, cfg.options.seed * 7 + 2);
-  // Stage everything in a sibling folder; rename at the end.
-  const fs::path out(out_dir);
-  const fs::path stage = out.parent_path() / ("." + out.filename().string() + ".staging");
-  fs::remove_all(stage);
+  // Stage everything in a hidden sibling folder; one rename (an atomic exchange when the
+  // folder exists) puts it in place. The caller checked the target (OutputPlan).
+  StagedDirectory staged(out_dir, "synth");
+  const fs::path stage(staged.path());
   fs::create_directories(stage / "points");
   fs::create_directories(stage / "truth");
   if (cfg.write_raw) fs::create_directories(stage / "raw");
@@ -172,7 +174,7 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
   campaign["points"] = nlohmann::json::array();
   std::vector<std::string> raw_paths;
   std::vector<PressureSet> nominal_pressure;
-  try {
+  {
     for (size_t i = 0; i < cfg.points.size(); ++i) {
       const SynthPoint& sp = cfg.points[i];
       SynthOptions so = cfg.options;
@@ -252,7 +254,9 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       fs::create_directories(rawdir);
       // Alternate byte orders between points so both are exercised by import.
       WriteDat((rawdir / (base + ".DAT")).string(), ch, (i % 2) ? ByteOrder::kBig : ByteOrder::kLittle, "CHANNEL",
-               {{101, "flywheel synthetic record " + sp.name}, {103, "flywheel synth"}});
+               {{101, "flywheel synthetic record " + sp.name}, {103, "flywheel synth"},
+                // A synthetic record has no recording time: a fixed one keeps reruns byte-identical.
+                {104, "01-01-2004"}, {105, "00:00:00"}});
       WriteFileAtomic((rawdir / (base + ".json")).string(), meta.dump(1) + "\n");
       // Truth.
       nlohmann::json tj;
@@ -340,16 +344,8 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
     }
     if (!cfg.write_raw) fs::remove_all(stage / "raw");
     WriteFileAtomic((stage / "campaign.json").string(), campaign.dump(1) + "\n");
-  } catch (...) {
-    if (!std::getenv("FLYWHEEL_KEEP_STAGING")) fs::remove_all(stage);  // for debugging a failed synth
-    throw;
   }
-  // Replace the target folder.
-  const fs::path old = out.parent_path() / ("." + out.filename().string() + ".old");
-  fs::remove_all(old);
-  if (fs::exists(out)) fs::rename(out, old);
-  fs::rename(stage, out);
-  fs::remove_all(old);
+  staged.Commit();
   return static_cast<int>(cfg.points.size());
 }
 

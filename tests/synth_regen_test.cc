@@ -128,7 +128,9 @@ TEST(SynthRegeneration, ReproducesBundledPointsAndTruth) {
               0)
         << err;
     json mine = json::parse(Slurp(out)), theirs = json::parse(Slurp(bundled + "/points/" + name + ".json"));
-    // The CLI import does not add the campaign's "spacing_compensation" provenance note.
+    // The CLI import records the spacing file it was given; the campaign names its own.
+    EXPECT_EQ(mine["provenance"]["spacing_compensation"], bundled + "/spacing.json");
+    mine["provenance"].erase("spacing_compensation");
     theirs["provenance"].erase("spacing_compensation");
     point_cmp(mine, theirs, "points/" + name);
   }
