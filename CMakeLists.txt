@@ -10,8 +10,9 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
 
 # make sanitize: AddressSanitizer + UndefinedBehaviorSanitizer on everything built here.
 option(FLYWHEEL_SANITIZE "build with -fsanitize=address,undefined" OFF)
-# make fuzz: libFuzzer harnesses (clang); the libraries carry the fuzzer's coverage.
-option(FLYWHEEL_FUZZ "build the libFuzzer harnesses in fuzz/ (clang)" OFF)
+# make fuzz / make sanitize (one clang build serves both): ASan + UBSan everywhere, the
+# fuzzer's coverage in the libraries, and the libFuzzer harnesses of fuzz/.
+option(FLYWHEEL_FUZZ "clang: ASan + UBSan, and the libFuzzer harnesses in fuzz/" OFF)
 if(FLYWHEEL_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
@@ -26,10 +27,8 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(Ceres REQUIRED)
 find_package(SUNDIALS REQUIRED COMPONENTS cvodes nvecserial sunmatrixdense sunlinsoldense)
 find_package(nlohmann_json 3 REQUIRED)
-if(NOT FLYWHEEL_FUZZ)
-  find_package(GTest REQUIRED)
-  find_package(benchmark REQUIRED)
-endif()
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
 
 # ---- model/: physics only (no Ceres, no JSON) --------------------------------
 add_library(flywheel_model
@@ -108,7 +107,6 @@ if(FLYWHEEL_FUZZ)
     target_compile_definitions(fuzz_${t} PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
     add_dependencies(fuzz_targets fuzz_${t})
   endforeach()
-  return()
 endif()
 
 # ---- tests ------------------------------------------------------------------

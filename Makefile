@@ -4,17 +4,18 @@
 #               simple model's gap on that campaign (build/demo/)
 #   make test   build and run the whole test suite through ctest
 # and, for hardening (README "Limits and safety"):
-#   make sanitize      the suite built with AddressSanitizer + UndefinedBehaviorSanitizer (build-sanitize/)
-#   make fuzz          libFuzzer harnesses (clang), FUZZ_SECONDS per target (build-fuzz/)
+#   make sanitize      the suite built with AddressSanitizer + UndefinedBehaviorSanitizer (clang, build-asan/)
+#   make fuzz          libFuzzer harnesses, FUZZ_SECONDS per target (the same build-asan/)
 #   make bench-starts  fits from random starts on the bundled truth campaign
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy
-# Only for `make fuzz`: clang's libFuzzer.
+# Only for `make sanitize` and `make fuzz`: clang and its libFuzzer.
 FUZZ_DEBS := clang libfuzzer-14-dev
-SAN_BUILD ?= build-sanitize
-FUZZ_BUILD ?= build-fuzz
+# One clang build with ASan + UBSan serves both (the libraries also carry the fuzzer's
+# coverage instrumentation, which the tests do not use).
+SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
@@ -51,19 +52,20 @@ demo: build
 test: build
 	cd $(BUILD) && ctest --output-on-failure --no-tests=error -j $(JOBS)
 
-# ASan + UBSan (gcc), own build folder; any report aborts the test that triggered it.
-sanitize: deps
-	cmake -S . -B $(SAN_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_SANITIZE=ON
+$(SAN_BUILD)/CMakeCache.txt: | fuzz-deps
+	CC=clang CXX=clang++ cmake -S . -B $(SAN_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_FUZZ=ON
+
+# ASan + UBSan, own build folder; any report aborts the test that triggered it.
+sanitize: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 	cmake --build $(SAN_BUILD) -j $(JOBS) --target flywheel flywheel_tests
 	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500
 
 # libFuzzer harnesses (fuzz/), each run for FUZZ_SECONDS from its committed seed corpus
-# (fuzz/corpus/<target>); new inputs go to $(FUZZ_BUILD)/corpus, crashes to $(FUZZ_BUILD)/crashes.
-fuzz: fuzz-deps
-	CC=clang CXX=clang++ cmake -S . -B $(FUZZ_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_FUZZ=ON
-	cmake --build $(FUZZ_BUILD) -j $(JOBS) --target fuzz_targets
-	./fuzz/run_fuzz.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)
+# (fuzz/corpus/<target>); new inputs go to $(SAN_BUILD)/corpus, crashes to $(SAN_BUILD)/crashes.
+fuzz: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
+	cmake --build $(SAN_BUILD) -j $(JOBS) --target fuzz_targets
+	./fuzz/run_fuzz.sh $(SAN_BUILD) $(FUZZ_SECONDS)
 
 # Regenerates every bundled data set (deterministic from the configs' seeds).
 datasets: build
@@ -86,4 +88,4 @@ bench-starts: build
 	./benchmarks/run_random_starts.sh $(BUILD) $(STARTS)
 
 clean:
-	rm -rf $(BUILD) $(SAN_BUILD) $(FUZZ_BUILD)
+	rm -rf $(BUILD) $(SAN_BUILD)

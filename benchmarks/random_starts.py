@@ -8,10 +8,11 @@ bounds (uniformly for a linear, null-able parameter), seeded per fit. Each fit r
   no-conv    ran to its iteration limit or stopped without convergence
   failed     exit 3: the fit could not run (its start failed), with the reason printed
   crash      any other exit status or a signal
-  hang       over the wall-clock limit
+  hang       over the CPU-time limit (--cpu, default 300 s; SIGXCPU), or over a wall-clock
+             limit of 10x that
 Results: OUT/results.jsonl (one line per fit) and OUT/summary.json; a summary on stdout.
 usage: random_starts.py FLYWHEEL N OUT [--seed S] [--jobs J] [--timeout T]"""
-import argparse, json, math, os, random, subprocess, sys, time
+import argparse, json, math, os, random, resource, signal, subprocess, sys, time
 from concurrent.futures import ThreadPoolExecutor
 
 root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -22,7 +23,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("flywheel"); ap.add_argument("n", type=int); ap.add_argument("out")
     ap.add_argument("--seed", type=int, default=16); ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--cpu", type=int, default=300)
     a = ap.parse_args()
     os.makedirs(os.path.join(a.out, "starts"), exist_ok=True)
     base = json.load(open(os.path.join(root, "benchmarks/random_starts_fit.json")))
@@ -50,14 +51,19 @@ def main():
         f = os.path.join(a.out, "starts", "%04d.json" % i)
         json.dump(cfg, open(f, "w"), indent=1)
         t0 = time.time()
+        def limit():
+            resource.setrlimit(resource.RLIMIT_CPU, (a.cpu, a.cpu + 5))
         try:
-            pr = subprocess.run([a.flywheel, "fit", f, "--json", "--quiet"], capture_output=True, text=True,
-                                timeout=a.timeout)
+            pr = subprocess.run([a.flywheel, "fit", f, "--json", "--quiet", "--threads", "1"], capture_output=True,
+                                text=True, timeout=10 * a.cpu, preexec_fn=limit)
         except subprocess.TimeoutExpired:
-            return {"i": i, "outcome": "hang", "seconds": time.time() - t0, "start": start}
+            return {"i": i, "outcome": "hang", "seconds": time.time() - t0, "start": start, "reason": "wall clock"}
         dt = time.time() - t0
         rec = {"i": i, "exit": pr.returncode, "seconds": dt, "start": start}
-        if pr.returncode == 0:
+        if pr.returncode in (-signal.SIGXCPU, -signal.SIGKILL):
+            rec["outcome"] = "hang"
+            rec["reason"] = "over %d s of CPU time" % a.cpu
+        elif pr.returncode == 0:
             j = json.loads(pr.stdout)
             est = {e["name"]: e["value"] for e in j["estimates"]}
             rec["termination"] = j.get("termination")
@@ -87,7 +93,7 @@ def main():
     secs = sorted(r["seconds"] for r in recs)
     summary = {"fits": len(recs), "counts": counts, "fraction_truth": counts.get("truth", 0) / max(1, len(recs)),
                "median_seconds": secs[len(secs) // 2] if secs else None, "max_seconds": secs[-1] if secs else None,
-               "seed": a.seed, "timeout_s": a.timeout}
+               "seed": a.seed, "cpu_limit_s": a.cpu}
     json.dump(summary, open(os.path.join(a.out, "summary.json"), "w"), indent=1)
     print(json.dumps(summary))
     bad = counts.get("crash", 0) + counts.get("hang", 0)

@@ -5,4 +5,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 build="${1:-build}"; n="${2:-500}"; jobs="${3:-1}"
-python3 benchmarks/random_starts.py "$build/flywheel" "$n" "$build/random_starts" --jobs "$jobs" --timeout 600
+python3 benchmarks/random_starts.py "$build/flywheel" "$n" "$build/random_starts" --jobs "$jobs" --cpu 300

@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <map>
 #include <set>
 
 #include "io/dataset.h"
@@ -118,12 +119,11 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   for (const Src& s : srcs) any_fitted |= !s.holdout;
   if (!any_fitted) data.Fail("holdout", "at least one point that is fitted, not held out", "every point held out");
   std::vector<bool> named;
+  std::map<std::string, std::string> other_engine;  // engine a point was recorded on -> its points
   for (const Src& s : srcs) {
     named.push_back(s.named);
     const PointDataset d = ReadPoint(s.file);
-    if (!d.engine.empty() && d.engine != m.name)
-      S.load_warnings.push_back("point " + d.name + " (" + s.file + ") was recorded on engine '" + d.engine +
-                                "'; it is fitted with engine '" + m.name + "'");
+    if (!d.engine.empty() && d.engine != m.name) other_engine[d.engine] += (other_engine[d.engine].empty() ? "" : ", ") + d.name;
     for (const FitPoint& q : S.points)
       if (q.name == d.name) throw InputError(s.file, "name", "a point name not used by another point of the fit", "\"" + d.name + "\" again");
     FitPoint fp;
@@ -153,6 +153,8 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
       throw InputError(s.file, "speed", "a signal of the fit's instruments", "none of them");
     S.points.push_back(fp);
   }
+  for (const auto& [eng, pts] : other_engine)
+    S.load_warnings.push_back("points recorded on engine '" + eng + "' are fitted with engine '" + m.name + "': " + pts);
   // Parameters.
   JsonNode ps = root.Child("parameters");
   if (ps.ArraySize() == 0) root.Fail("parameters", "at least one free parameter", "an empty list");

@@ -8,6 +8,7 @@
 
 #include "fuzz/fuzz_util.h"
 #include "io/diadem.h"
+#include "io/errors.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 2 || size > (1 << 20)) return 0;

@@ -6,6 +6,7 @@
 
 #include "fuzz/fuzz_util.h"
 #include "io/config.h"
+#include "io/errors.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 1 || size > (1 << 20)) return 0;

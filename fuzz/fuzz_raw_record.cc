@@ -7,6 +7,7 @@
 
 #include "fuzz/fuzz_util.h"
 #include "io/config.h"
+#include "io/errors.h"
 #include "io/dataset.h"
 
 namespace {

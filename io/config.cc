@@ -548,7 +548,14 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
     xs.push_back(p.first);
     ys.push_back(p.second);
   }
-  return PeriodicHermite(xs, ys, 4.0 * M_PI);
+  // A sample at 720 deg duplicates the one at 0 and was dropped above.
+  if (xs.size() < 4)
+    throw InputError(o.file, "", "at least 4 distinct samples within one 720 deg cycle", std::to_string(xs.size()));
+  try {
+    return PeriodicHermite(xs, ys, 4.0 * M_PI);
+  } catch (const std::invalid_argument& e) {
+    throw InputError(o.file, "", "a pressure trace the periodic interpolation accepts", e.what());
+  }
 }
 
 OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& file, int nc) {

@@ -34,6 +34,17 @@ std::set<std::string>& Inputs() {
   static std::set<std::string> s;
   return s;
 }
+// (device, inode) of every input, so that a hard link to an input is recognised too.
+std::set<std::pair<unsigned long, unsigned long>>& InputInodes() {
+  static std::set<std::pair<unsigned long, unsigned long>> s;
+  return s;
+}
+bool Inode(const std::string& p, std::pair<unsigned long, unsigned long>* id) {
+  struct stat st;
+  if (::stat(p.c_str(), &st) != 0) return false;
+  *id = {static_cast<unsigned long>(st.st_dev), static_cast<unsigned long>(st.st_ino)};
+  return true;
+}
 
 std::atomic<unsigned> g_serial{0};
 
@@ -183,8 +194,11 @@ void RenameInto(const fs::path& tmp, const fs::path& target) {
 // ---- inputs -----------------------------------------------------------------------------
 void NoteInput(const std::string& path) {
   const std::string c = Canonical(path).string();
+  std::pair<unsigned long, unsigned long> id;
+  const bool has_id = Inode(c, &id);
   std::lock_guard<std::mutex> lock(g_inputs_mutex);
   Inputs().insert(c);
+  if (has_id) InputInodes().insert(id);
 }
 
 std::vector<std::string> InputsRead() {
@@ -195,6 +209,7 @@ std::vector<std::string> InputsRead() {
 void ClearInputsRead() {
   std::lock_guard<std::mutex> lock(g_inputs_mutex);
   Inputs().clear();
+  InputInodes().clear();
 }
 
 std::string ReadInputFile(const std::string& path, const std::string& expected, std::size_t max_bytes) {
@@ -244,6 +259,11 @@ void OutputPlan::Check() const {
       if (s == abs || (t.directory && Inside(abs, s)) || Inside(s, abs))
         fail("outputs at different places", "the same path (or one inside the other) given twice");
     seen.push_back(abs);
+    std::pair<unsigned long, unsigned long> id;
+    if (!t.directory && Inode(abs.string(), &id)) {
+      std::lock_guard<std::mutex> lock(g_inputs_mutex);
+      if (InputInodes().count(id)) fail(what + " that is not one of the command's inputs", "a link to one of them");
+    }
     if (t.directory && Inside(abs, cwd))
       fail("an output folder other than the current folder or one above it", "\"" + t.path + "\"");
     for (const std::string& in : inputs) {

@@ -99,6 +99,10 @@ TEST_F(Hardening, AnOutputThatIsAnInputIsRefusedBeforeAnyWork) {
   Refused("simulate " + Q(P("E.json")) + kOp + " --out " + Q(P("E")), 2, {P("E.json"), "inputs"});
   Refused("simulate " + Q(P("E.json")) + kOp + " --out " + Q(P("E")) + " --force", 2, {"inputs"});
   Refused("modal " + Q(P("E.json")) + " --out " + Q(P("E.json")) + " --force", 2, {P("E.json"), "--out"});
+  fs::create_hard_link(dir_ / "E.json", dir_ / "E_link.json");
+  fs::create_symlink(dir_ / "E.json", dir_ / "E_sym.json");
+  Refused("modal " + Q(P("E.json")) + " --out " + Q(P("E_link.json")) + " --force", 2, {"a link to one of them"});
+  Refused("modal " + Q(P("E.json")) + " --out " + Q(P("E_sym.json")) + " --force", 2, {"inputs"});
   Refused("import " + Q(raw) + " --engine configs/d12_simple.json --out " + Q(raw) + " --force", 2, {raw, "inputs"});
   Refused("spacing " + Q(raw) + " --engine configs/d12_simple.json --out " + Q(raw), 2, {raw});
   // An input named inside a config: the fit's campaign lies inside the output folder.
@@ -283,7 +287,7 @@ TEST_F(Hardening, APointOfAnotherEngineIsAWarningInTheOutput) {
   ASSERT_EQ(r.code, 0) << r.err;
   const json j = ReadJson(out + "/fit.json");
   bool found = false;
-  for (const auto& w : j["warnings"]) found |= w.get<std::string>().find("recorded on engine 'd12_testbed'") != std::string::npos;
+  for (const auto& w : j["warnings"]) found |= w.get<std::string>().find("recorded on engine 'd12_testbed' are fitted with engine 'd12_simple'") != std::string::npos;
   EXPECT_TRUE(found) << j["warnings"].dump();
 }
 
@@ -437,8 +441,15 @@ TEST_F(Hardening, SynthKilledMidWayLeavesTheOldFolderAndNoLitterAfterTheNextRun)
     execl("/bin/sh", "sh", "-c", ("exec " + cmd + " > /dev/null 2>&1").c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
-  std::this_thread::sleep_for(std::chrono::milliseconds(700));
+  // Kill it once its staging folder exists (it is writing then).
+  bool staging = false;
+  for (int k = 0; k < 600 && !staging; ++k) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    for (const auto& e : fs::directory_iterator(dir_)) staging |= e.path().filename().string().rfind(".camp.staging", 0) == 0;
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
   kill(pid, SIGKILL);
+  EXPECT_TRUE(staging) << "the second run never started writing";
   int st = 0;
   waitpid(pid, &st, 0);
   EXPECT_TRUE(Snap(out) == first);  // the folder is the complete old one
@@ -493,6 +504,25 @@ TEST_F(Hardening, MinorSilentAcceptances) {
   const CliResult h = RunFlywheel("simulate -h");
   EXPECT_EQ(h.code, 0);
   EXPECT_NE(h.out.find("usage: flywheel simulate"), std::string::npos);
+}
+
+// ---- crashes the fuzzers found, kept as regression cases ----------------------------------------------
+TEST_F(Hardening, FuzzFoundPressureTraceOfFourSamplesClosingAt720) {
+  // fuzz/pressure_csv: four samples, the last at 720 deg, left three after the closure
+  // and an exception from the interpolation instead of an input error.
+  WriteText(dir_ / "p.csv", "0; 0.26\n28.0; 0.85\n543.2; 0.70\n720; 0.25\n");
+  flywheel::TraceOptions t;
+  t.file = P("p.csv");
+  t.delimiter = ';';
+  t.closure = "mean";
+  t.pressure_unit = "MPa";
+  try {
+    flywheel::LoadPressureTrace(t);
+    ADD_FAILURE() << "accepted";
+  } catch (const flywheel::InputError& e) {
+    EXPECT_EQ(e.file(), P("p.csv"));
+    EXPECT_NE(std::string(e.what()).find("at least 4"), std::string::npos) << e.what();
+  }
 }
 
 // ---- the JSON reader itself ----------------------------------------------------------------------------
