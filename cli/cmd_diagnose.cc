@@ -35,14 +35,18 @@ options:
   --campaign FILE    use this campaign instead of the fit config's data
   --json             print diagnosis.json on stdout instead of the summary
   --quiet            no progress lines
+  --force            replace an existing DIR that flywheel diagnose did not write
   --help             this text
+
+DIR must be new, empty, or a folder flywheel diagnose wrote; it is replaced as a
+whole (all four files or none), after the summary is printed.
 
 exit codes: 0 the diagnosis ran, 2 bad input, 3 it could not run
 )";
 }  // namespace
 
 int RunDiagnose(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "campaign"}, {"json", "quiet", "help"});
+  Args a = ParseArgs(argc, argv, {"out", "campaign"}, {"json", "quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -51,16 +55,9 @@ int RunDiagnose(int argc, char** argv) {
   if (a.positional.size() != 1) throw UsageError("expected one diagnosis configuration");
   DiagnoseSpec spec = LoadDiagnoseSpec(a.positional[0], a.Get("campaign", ""));
   spec.progress = !a.Has("quiet");
-  namespace fs = std::filesystem;
-  std::string out;
-  if (a.Has("out")) {
-    out = a.Get("out");
-    if (out.empty()) throw UsageError("--out needs a folder name");
-    std::error_code ec;
-    fs::create_directories(out, ec);
-    if (ec || !fs::is_directory(out))
-      throw InputError(out, "--out", "a folder that can be created and written", ec ? ec.message() : "not a folder");
-  }
+  OutputPlan plan = Outputs(a);
+  if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "diagnose");
+  plan.Check();
   const Diagnosis d = RunDiagnosis(spec);
   if (!d.ok) {
     std::cerr << "flywheel diagnose: " << d.message << "\n";
@@ -69,12 +66,13 @@ int RunDiagnose(int argc, char** argv) {
   const nlohmann::json j = DiagnosisJson(spec, d);
   if (a.Has("json")) std::cout << j.dump(1) << "\n";
   else std::cout << DiagnosisSummaryText(spec, d);
-  if (!out.empty()) {
-    WriteFileAtomic((fs::path(out) / "diagnosis_gap.csv").string(), DiagnosisGapCsv(d));
-    WriteFileAtomic((fs::path(out) / "diagnosis_candidates.csv").string(), DiagnosisCandidatesCsv(d));
-    WriteFileAtomic((fs::path(out) / "diagnosis_steps.csv").string(), DiagnosisStepsCsv(d));
-    WriteFileAtomic((fs::path(out) / "diagnosis.json").string(), j.dump(1) + "\n");
-  }
+  std::cout.flush();
+  if (a.Has("out"))
+    WriteDirectoryAtomic(a.Get("out"), "diagnose",
+                         {{"diagnosis_gap.csv", DiagnosisGapCsv(d)},
+                          {"diagnosis_candidates.csv", DiagnosisCandidatesCsv(d)},
+                          {"diagnosis_steps.csv", DiagnosisStepsCsv(d)},
+                          {"diagnosis.json", j.dump(1) + "\n"}});
   return kOk;
 }
 

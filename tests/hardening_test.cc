@@ -121,6 +121,9 @@ TEST_F(Hardening, AnOutputThatIsAnInputIsRefusedBeforeAnyWork) {
 TEST_F(Hardening, NoClobberWithoutForce) {
   WriteText(dir_ / "modes.json", "keep me");
   Refused("modal configs/d12_simple.json --out " + Q(P("modes.json")), 2, {P("modes.json"), "--force"});
+  WriteText(dir_ / "diag/notes.txt", "mine");
+  Refused("diagnose configs/diagnose/d12_testbed.json --quiet --out " + Q(P("diag")), 2, {P("diag"), "notes.txt"});
+  Refused("sensitivity configs/d12_simple.json --out " + Q(P("diag")), 2, {P("diag"), "notes.txt"});
   const CliResult r = RunFlywheel("modal configs/d12_simple.json --out " + Q(P("modes.json")) + " --force");
   ASSERT_EQ(r.code, 0) << r.err;
   EXPECT_TRUE(ReadJson(P("modes.json")).contains("undamped_modes"));
