@@ -77,6 +77,7 @@ add_executable(flywheel
   cli/cmd_check.cc
   cli/cmd_sensitivity.cc
   cli/cmd_diagnose.cc
+  cli/cmd_check_diagnosis.cc
 )
 target_link_libraries(flywheel PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -6,6 +6,7 @@
 #include "cli/common.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
+#include "io/json_reader.h"
 #include "io/output.h"
 
 namespace flywheel::cli {
@@ -14,7 +15,9 @@ namespace {
 const char* kHelp = R"(usage: flywheel check CHECK.json [options]
 
 Runs the fit named in CHECK.json (format flywheel-check/1) and tests it against
-the thresholds there: convergence, chi2 per sample of every fitted block, rms
+the thresholds there (or, with "diagnose" naming a flywheel-diagnose/1 config
+instead of "fit", runs that diagnosis and tests max_significant_effects and
+expect_classes): convergence, chi2 per sample of every fitted block, rms
 residual [rpm] of fitted and held-out blocks, and recovery of named parameters
 (relative error and/or distance in standard deviations from a known truth).
 
@@ -38,6 +41,11 @@ int RunCheck(int argc, char** argv) {
   // Ceres logs a failed start through glog as well; the command reports it itself.
   FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one check configuration");
+  {
+    // A gate on a diagnosis ("diagnose" instead of "fit"): cli/cmd_check_diagnosis.cc.
+    const nlohmann::json j = ReadJsonFile(a.positional[0]);
+    if (IsDiagnosisCheck(j)) return RunDiagnosisCheck(a.positional[0], j, a.Get("junit", ""), a.Has("quiet"));
+  }
   CheckSpec c = LoadCheckSpec(a.positional[0]);
   if (a.Has("quiet")) c.fit.progress = false;
   const FitResult r = RunFit(c.fit);

@@ -958,13 +958,20 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       out.message = std::string("the candidates could not be added to the model: ") + e.what();
       return out;
     }
+    // One direction per registry parameter, shared by the entries that use it.
     std::vector<ParameterDirection> extra;
     std::vector<std::vector<int>> cols(lib.size());
+    std::map<int, int> column_of;
     for (size_t c = 0; c < lib.size(); ++c) {
       if (lib[c].method != "score") continue;
       for (const std::string& n : lib[c].params) {
-        cols[c].push_back(static_cast<int>(extra.size()));
-        extra.push_back(UnitDirection(*aug, aug->engine.model.registry.Index(n)));
+        const int idx = aug->engine.model.registry.Index(n);
+        auto it = column_of.find(idx);
+        if (it == column_of.end()) {
+          it = column_of.emplace(idx, static_cast<int>(extra.size())).first;
+          extra.push_back(UnitDirection(*aug, idx));
+        }
+        cols[c].push_back(it->second);
       }
     }
     const FitProblem P(*aug);
@@ -1129,7 +1136,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     auto tr = std::chrono::steady_clock::now();
     std::vector<size_t> pick;
     std::set<std::string> classes;
-    for (size_t i = 0; i < sc.size(); ++i) {
+    // Nothing to explain (no significant cell and no significant score): no refits.
+    const bool anything = S.gap.significant > 0 || n_sig > 0;
+    for (size_t i = 0; anything && i < sc.size(); ++i) {
       if (classes.count(sc[i].res.cls)) continue;
       if (static_cast<int>(classes.size()) >= D.refit_classes) break;
       classes.insert(sc[i].res.cls);
@@ -1163,6 +1172,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         continue;
       }
       say("step " + std::to_string(step) + ": refit with " + cr.name + " (" + cr.cls + ")");
+      rs->max_iterations = std::min(rs->max_iterations, 20);
       const FitResult rr = RunFit(*rs);
       cr.refitted = true;
       cr.refit_ok = rr.ran;
@@ -1215,8 +1225,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     if (win < 0) {
       bool any_sig = false;
       for (size_t i : pick) any_sig |= sc[i].res.refit_ok && sc[i].res.lr_p_adjusted < D.alpha;
-      S.stop_reason = any_sig ? "the significant refits make the held-out points worse"
-                              : "no refitted candidate is significant at family-wise alpha " + Fmt("%g", D.alpha);
+      S.stop_reason = !anything ? "no significant gap cell and no significant candidate score"
+                      : any_sig ? "the significant refits make the held-out points worse"
+                                : "no refitted candidate is significant at family-wise alpha " + Fmt("%g", D.alpha);
       out.steps.push_back(std::move(S));
       break;
     }
