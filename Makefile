@@ -8,7 +8,7 @@ JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy
 
-.PHONY: all deps configure build demo test bench bench-fit datasets clean
+.PHONY: all deps configure build demo test bench bench-fit bench-diagnosis datasets clean
 
 all: build
 
@@ -52,6 +52,12 @@ bench: build
 # Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 5 minutes on 2 cores.
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
+
+# Blind diagnosis suite (issue 11): synthesise the withheld-effect campaigns of
+# benchmarks/diagnosis/cases.json into $(BUILD)/bench-diagnosis/, diagnose each with the simple model,
+# fit each truth for its own chi2, and write $(BUILD)/bench-diagnosis/summary.md. Needs flywheel diagnose.
+bench-diagnosis: build
+	BUILD=$(BUILD) ./benchmarks/diagnosis/run.sh
 
 clean:
 	rm -rf $(BUILD)
