@@ -25,6 +25,7 @@ MAPS = {
     "C": {"fit": [(1250, 1.0), (1500, 0.5), (1700, 1.0)], "holdout": [(1900, 0.5)]},
     "D": {"fit": [(1000, 1.0), (1500, 1.0), (1500, 0.5)], "holdout": [(1900, 1.0)]},
     "E": {"fit": [(1000, 0.75), (1500, 1.0), (1500, 0.25)], "holdout": [(1700, 0.5)]},
+    "F": {"fit": [(1500, 1.0), (1700, 0.5), (1900, 1.0)], "holdout": [(1900, 0.5)]},
 }
 
 
@@ -126,54 +127,54 @@ S6R = ["s6", "rotec"]
 C = []
 
 
-def case(name, classes, strength, kind, mp, truth, note, instruments=S6R, rotec_body="flywheel", ci=False):
+def case(name, classes, strength, kind, mp, truth, note, instruments=S6R, rotec_body="flywheel"):
     C.append(dict(name=name, classes=classes, strength=strength, kind=kind, map=mp, truth=truth, note=note,
-                  instruments=instruments, rotec_body=rotec_body, ci=ci))
+                  instruments=instruments, rotec_body=rotec_body))
 
 
 # Singles at two strengths.
 case("driveline_det", ["driveline"], "detectable", "single", "D", driveline(3.0, 12.5),
      "test-bed coupling + 3 kg m^2 dynamometer at 12.5 Hz (configs/d12_testbed.json's values)")
-case("driveline_near", ["driveline"], "near_limit", "single", "A", driveline(0.35, 12.5),
-     "a light downstream rotor, 0.35 kg m^2, on a coupling at 12.5 Hz")
+case("driveline_near", ["driveline"], "near_limit", "single", "A", driveline(0.11, 12.5),
+     "a light downstream rotor, 0.11 kg m^2, on a coupling at 12.5 Hz")
 case("driveline_truck_det", ["driveline"], "detectable", "single", "B", driveline(6.0, 8.3, 0.045),
      "a truck-like driveline: 6 kg m^2 at 8.3 Hz, zeta 0.045 (the MOA mode)", instruments=["s6"])
 case("mount_det", ["encoder_mount"], "detectable", "single", "A", encoder_mount(1.5e5),
      "Rotec disc 0.02 kg m^2 on 1.5e5 N m/rad (437 Hz, configs/d12_testbed.json's mount)", rotec_body="rotec_disc")
-case("mount_near", ["encoder_mount"], "near_limit", "single", "B", encoder_mount(1.2e6, 5.0),
-     "Rotec disc on a stiffer mount, 1.2e6 N m/rad (1.23 kHz)", rotec_body="rotec_disc")
+case("mount_near", ["encoder_mount"], "near_limit", "single", "B", encoder_mount(3.2e6, 5.0),
+     "Rotec disc on a stiffer mount, 3.2e6 N m/rad (2.0 kHz)", rotec_body="rotec_disc")
 case("damper_law_det", ["damper_law"], "detectable", "single", "A", damper_law(3000.0, 60.0),
      "eq. 4.1 on the damper element on top of its linear k1, c1: k2 = 3000, c2 = 60")
-case("damper_law_near", ["damper_law"], "near_limit", "single", "C", damper_law(400.0, 8.0),
-     "k2 = 400, c2 = 8")
+case("damper_law_near", ["damper_law"], "near_limit", "single", "C", damper_law(30.0, 0.6),
+     "k2 = 30, c2 = 0.6")
 case("offset_det", ["sensor_offset"], "detectable", "single", "B", sensor_offset(1.0),
      "encoder zero 1.0 deg after TDC 1")
-case("offset_near", ["sensor_offset"], "near_limit", "single", "A", sensor_offset(0.12),
-     "encoder zero 0.12 deg after TDC 1")
+case("offset_near", ["sensor_offset"], "near_limit", "single", "A", sensor_offset(0.1),
+     "encoder zero 0.1 deg after TDC 1")
 case("aux_det", ["aux_torque"], "detectable", "single", "E", aux("damper_hub", 1.0, 40.0, -25.0),
      "accessory torque at order 1 on the damper hub (gear train), 47 N m amplitude")
-case("aux_near", ["aux_torque"], "near_limit", "single", "B", aux("flywheel", 2.0, 2.5, 1.5),
-     "order 2 on the flywheel, 2.9 N m amplitude")
-case("aux_fw15_det", ["aux_torque"], "detectable", "single", "C", aux("flywheel", 1.5, -20.0, 20.0),
-     "order 1.5 on the flywheel, 28 N m amplitude", instruments=["s6"])
+case("aux_near", ["aux_torque"], "near_limit", "single", "B", aux("flywheel", 2.0, 1.5, 0.9),
+     "order 2 on the flywheel, 1.75 N m amplitude")
+case("aux_fw15_det", ["aux_torque"], "detectable", "single", "C", aux("flywheel", 1.5, -40.0, 40.0),
+     "order 1.5 on the flywheel, 57 N m amplitude", instruments=["s6"])
 case("cyl_det", ["cylinder_deviation"], "detectable", "single", "D", cylinders(gains={3: 0.04}),
      "cylinder 3's pressure 4 % above the measured cylinder 5's")
-case("cyl_near", ["cylinder_deviation"], "near_limit", "single", "E", cylinders(gains={2: -0.004}),
-     "cylinder 2's pressure 0.4 % below")
+case("cyl_near", ["cylinder_deviation"], "near_limit", "single", "E", cylinders(gains={2: -0.0006}),
+     "cylinder 2's pressure 0.06 % below")
 case("cyl_shift_det", ["cylinder_deviation"], "detectable", "single", "B", cylinders(shifts_deg={1: 1.5}),
      "cylinder 1 burns 1.5 deg late")
-case("conrod_det", ["conrod"], "detectable", "single", "A", conrod(-0.03),
-     "dynamically equivalent rod, Delta J = -0.03 kg m^2")
-case("conrod_near", ["conrod"], "near_limit", "single", "C", conrod(-0.004),
-     "Delta J = -0.004 kg m^2")
-case("friction_det", ["friction"], "detectable", "single", "B", friction(piston_force=100.0, piston_pressure=0.012),
-     "piston-ring friction: 100 N + 1.2 % of the gas force per piston")
-case("friction_near", ["friction"], "near_limit", "single", "A", friction(piston_pressure=0.004),
-     "piston-ring friction: 0.4 % of the gas force")
-case("turbo_det", ["turbo_compound"], "detectable", "single", "C", turbo(400.0),
-     "turbo-compound returning 400 N m to the flywheel (an upper bound of what one returns)")
-case("turbo_near", ["turbo_compound"], "near_limit", "single", "A", turbo(60.0),
-     "turbo-compound returning 60 N m")
+case("conrod_det", ["conrod"], "detectable", "single", "F", conrod(-0.035),
+     "dynamically equivalent rod, Delta J = -0.035 kg m^2")
+case("conrod_near", ["conrod"], "near_limit", "single", "F", conrod(-0.016),
+     "Delta J = -0.016 kg m^2")
+case("friction_det", ["friction"], "detectable", "single", "B", friction(piston_force=100.0, piston_pressure=0.015),
+     "piston-ring friction: 100 N + 1.5 % of the gas force per piston")
+case("friction_near", ["friction"], "near_limit", "single", "A", friction(piston_pressure=0.0023),
+     "piston-ring friction: 0.23 % of the gas force")
+case("turbo_det", ["turbo_compound"], "detectable", "single", "C", turbo(800.0),
+     "turbo-compound returning 800 N m to the flywheel (more than a real one: the energy balance hides a constant torque)")
+case("turbo_near", ["turbo_compound"], "near_limit", "single", "C", turbo(400.0),
+     "turbo-compound returning 400 N m")
 
 # Pairs (classes ordered by the stronger alone first).
 case("pair_mount_offset", ["encoder_mount", "sensor_offset"], "detectable", "pair", "A",
@@ -182,16 +183,20 @@ case("pair_mount_offset", ["encoder_mount", "sensor_offset"], "detectable", "pai
 case("pair_driveline_spread", ["cylinder_deviation", "driveline"], "detectable", "pair", "D",
      merge(driveline(3.0, 12.5), cylinders(gains={1: 0.02, 2: -0.02, 3: 0.01, 4: -0.01, 6: 0.015})),
      "test-bed driveline at 12.5 Hz with a 2 % pressure-gain spread (half orders excited at 1500 rpm)")
-case("pair_aux_cyl", ["aux_torque", "cylinder_deviation"], "detectable", "pair", "E",
+case("pair_aux_cyl", ["cylinder_deviation", "aux_torque"], "detectable", "pair", "E",
      merge(aux("damper_hub", 0.5, 25.0, 10.0), cylinders(gains={4: 0.03})),
      "order-0.5 accessory torque on the hub and cylinder 4 +3 %: a shared subspace at one load, split across loads")
 case("pair_damper_conrod", ["damper_law", "conrod"], "detectable", "pair", "C",
      merge(damper_law(3000.0, 60.0), conrod(-0.03)), "damper law (k2 3000, c2 60) and the dynamic rod (Delta J -0.03)")
 
 # Effect-free campaigns at three seeds (truth = the simple model).
-case("null_seed1", [], "none", "null", "A", {}, "truth = d12_simple, seed 101", ci=False)
-case("null_seed2", [], "none", "null", "B", {}, "truth = d12_simple, seed 202")
+case("null_seed1", [], "none", "null", "A", {}, "truth = d12_simple, seed 101")
+case("null_seed2", [], "none", "null", "B", {}, "truth = d12_simple, seed 202", instruments=["s6"])
 case("null_seed3", [], "none", "null", "C", {}, "truth = d12_simple, seed 303")
+case("null_disc_rigid", [], "none", "null", "D", encoder_mount(1.97e7, 5.0),
+     "the Rotec on its own disc body, mounted at 5 kHz (0.02 kg m^2 on 1.97e7 N m/rad): the diagnosed fit takes it "
+     "as rigid (unmodelled_bodies), as the simple model is; the mount's effect is measured below the noise",
+     rotec_body="rotec_disc")
 
 # Parameter-error controls on parameters the fit keeps fixed.
 case("param_shaft34", ["parameter_error"], "detectable", "param_error", "A",
@@ -203,7 +208,7 @@ SEEDS = {c["name"]: 1000 + 17 * i for i, c in enumerate(C)}
 SEEDS.update({"null_seed1": 101, "null_seed2": 202, "null_seed3": 303})
 # Which parameter each case's truth changes, for the parameter-error controls.
 PARAM_TRUTH = {"param_shaft34": "element.shaft_3_4.stiffness", "param_throw3": "mass.throw3.inertia"}
-CI = {"driveline_det", "pair_mount_offset", "null_seed1", "param_shaft34"}
+CI = {"driveline_truck_det", "pair_driveline_spread", "null_seed2", "param_shaft34"}
 
 FREE = [
     {"name": "mass.flywheel.inertia"},

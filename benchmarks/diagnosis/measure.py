@@ -89,14 +89,36 @@ def fit_here(build, src, campaign, out, log, body_rename=False):
             "iterations": r["iterations"], "wall_s": r["wall_seconds"], "holdout_chi2": hold}
 
 
+def table(man, res):
+    print("| case | strength | truth | largest raw order difference (point/instrument, order: rpm) | x floor |"
+          " chi2 simple | chi2 truth | delta chi2 (fitted) | delta chi2 (held out) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c in man["cases"]:
+        r = res.get(c["name"])
+        if not r or not r.get("synth_ok"):
+            print("| %s | %s | %s | not measured | | | | | |" % (c["name"], c["strength"], c["truth"]))
+            continue
+        best = max(r["raw"].items(), key=lambda kv: kv[1]["max_ratio"])
+        o, amp = best[1]["top"][0]
+        fs, ft = r.get("fit_simple") or {}, r.get("fit_truth") or {}
+        print("| %s | %s | %s | %s, %g: %.4f | %.1f | %s | %s | %s | %s |" % (
+            c["name"], c["strength"], c["truth"], best[0], o, amp, best[1]["max_ratio"],
+            "%.1f" % fs["chi2"] if fs else "-", "%.1f" % ft["chi2"] if ft else "-",
+            "%.1f" % r["delta_chi2"] if "delta_chi2" in r else "-",
+            "%.1f" % r["delta_holdout_chi2"] if "delta_holdout_chi2" in r else "-"))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--build", default=os.path.join(ROOT, "build"))
     ap.add_argument("--work", default="/tmp/flywheel-diagnosis-measure")
     ap.add_argument("--no-fit", action="store_true")
+    ap.add_argument("--table", action="store_true", help="print DIR/strengths.json as a markdown table and stop")
     ap.add_argument("cases", nargs="*")
     a = ap.parse_args()
     man = json.load(open(os.path.join(HERE, "cases.json")))
+    if a.table:
+        return table(man, json.load(open(os.path.join(a.work, "strengths.json"))))
     cases = [c for c in man["cases"] if not a.cases or c["name"] in a.cases]
     os.makedirs(a.work, exist_ok=True)
     res_path = os.path.join(a.work, "strengths.json")
@@ -131,6 +153,8 @@ def main():
             pt = json.load(open(os.path.join(out, "points", pn + ".json")))
             for s in pt["speed"]:
                 inst = s["instrument"]
+                if inst not in c["instruments"]:
+                    continue
                 x = np.array(t[inst + "_speed_rpm"]) - np.array(t0[inst + "_speed_rpm"])
                 n = len(x)
                 floor = float(np.mean(s["sigma_rpm"])) * math.sqrt(2.0 / n)
@@ -140,7 +164,11 @@ def main():
                                              "max_ratio": top[0][1] / floor}
                 worst = max(worst, top[0][1] / floor)
         r = {"synth_ok": True, "raw": raw, "raw_max_ratio": worst}
-        if not a.no_fit:
+        if a.no_fit:
+            for k in ("fit_simple", "fit_truth", "delta_chi2", "delta_holdout_chi2"):
+                if k in results.get(c["name"], {}):
+                    r[k] = results[c["name"]][k]
+        else:
             camp = os.path.join(out, "campaign.json")
             rename = any(s["body"] != "flywheel" for s in json.load(open(os.path.join(out, "points", c["points"][0] + ".json")))["speed"])
             fs = fit_here(a.build, os.path.join(d, "fit.json"), camp, out + "_fit_simple", out + "_fit_simple.log", rename)

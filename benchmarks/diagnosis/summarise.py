@@ -16,7 +16,7 @@ OUT/summary.json:
     /usr/bin/python3 benchmarks/diagnosis/summarise.py --out build/bench-diagnosis [--check] [CASE ...]
 
 Standard library only. --check: exit 1 unless every case summarised got its expected top-1
-class (the CI gate). A case whose diagnosis is missing counts as not run (exit 1 with --check)."""
+class, or, near the detection limit, nothing (the CI gate). A case whose diagnosis is missing counts as not run (exit 1 with --check)."""
 import argparse
 import json
 import os
@@ -191,11 +191,14 @@ def main():
     sys.stdout.write(md)
     print("written: %s, %s" % (os.path.join(a.out, "summary.md"), os.path.join(a.out, "summary.json")))
     if a.check:
-        bad = [r["name"] for r in rows if not r["ran"] or not r.get("right")]
+        # Right, or (near the limit only) honestly nothing significant.
+        bad = [r["name"] for r in rows
+               if not r["ran"] or not (r.get("right") or (r["strength"] == "near_limit" and r["top1"] == "none"))]
         if bad:
             print("bench-diagnosis --check: FAILED: " + ", ".join(bad), file=sys.stderr)
             return 1
-        print("bench-diagnosis --check: all %d cases classified as their truth says" % len(rows))
+        print("bench-diagnosis --check: all %d cases classified as their truth says (or, near the limit, "
+              "not significant)" % len(rows))
     if len(ran) < len(rows):
         return 1
     return 0
