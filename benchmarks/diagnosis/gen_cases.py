@@ -144,7 +144,7 @@ case("mount_det", ["encoder_mount"], "detectable", "single", "A", encoder_mount(
 case("mount_near", ["encoder_mount"], "near_limit", "single", "B", encoder_mount(3.2e6, 5.0),
      "Rotec disc on a stiffer mount, 3.2e6 N m/rad (2.0 kHz)", rotec_body="rotec_disc")
 case("damper_law_det", ["damper_law"], "detectable", "single", "A", damper_law(3000.0, 60.0),
-     "eq. 4.1 on the damper element on top of its linear k1, c1: k2 = 3000, c2 = 60")
+     "eq. 4.1 on the damper element on top of its linear k1, c1: k2 = 3000, c2 = 60", instruments=["s6"])
 case("damper_law_near", ["damper_law"], "near_limit", "single", "C", damper_law(30.0, 0.6),
      "k2 = 30, c2 = 0.6")
 case("offset_det", ["sensor_offset"], "detectable", "single", "B", sensor_offset(1.0),
@@ -152,17 +152,17 @@ case("offset_det", ["sensor_offset"], "detectable", "single", "B", sensor_offset
 case("offset_near", ["sensor_offset"], "near_limit", "single", "A", sensor_offset(0.1),
      "encoder zero 0.1 deg after TDC 1")
 case("aux_det", ["aux_torque"], "detectable", "single", "E", aux("damper_hub", 1.0, 40.0, -25.0),
-     "accessory torque at order 1 on the damper hub (gear train), 47 N m amplitude")
+     "accessory torque at order 1 on the damper hub (gear train), 47 N m amplitude", instruments=["s6"])
 case("aux_near", ["aux_torque"], "near_limit", "single", "B", aux("flywheel", 2.0, 1.5, 0.9),
      "order 2 on the flywheel, 1.75 N m amplitude")
 case("aux_fw15_det", ["aux_torque"], "detectable", "single", "C", aux("flywheel", 1.5, -40.0, 40.0),
      "order 1.5 on the flywheel, 57 N m amplitude", instruments=["s6"])
 case("cyl_det", ["cylinder_deviation"], "detectable", "single", "D", cylinders(gains={3: 0.04}),
-     "cylinder 3's pressure 4 % above the measured cylinder 5's")
+     "cylinder 3's pressure 4 % above the measured cylinder 5's", instruments=["s6"])
 case("cyl_near", ["cylinder_deviation"], "near_limit", "single", "E", cylinders(gains={2: -0.0006}),
      "cylinder 2's pressure 0.06 % below")
 case("cyl_shift_det", ["cylinder_deviation"], "detectable", "single", "B", cylinders(shifts_deg={1: 1.5}),
-     "cylinder 1 burns 1.5 deg late")
+     "cylinder 1 burns 1.5 deg late", instruments=["s6"])
 case("conrod_det", ["conrod"], "detectable", "single", "F", conrod(-0.035),
      "dynamically equivalent rod, Delta J = -0.035 kg m^2")
 case("conrod_near", ["conrod"], "near_limit", "single", "F", conrod(-0.016),
