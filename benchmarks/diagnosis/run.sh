@@ -36,7 +36,7 @@ done
 if [ ! -x "$FW" ]; then
   echo "bench-diagnosis: $FW not found: build first (make build)" >&2; exit 2
 fi
-if ! "$FW" diagnose --help >/dev/null 2>&1; then
+if ! "$FW" diagnose --help >/dev/null 2>&1 && ! "$FW" --help 2>/dev/null | grep -qE '^ +diagnose '; then
   echo "bench-diagnosis: FAILED: '$FW diagnose' does not exist yet (issue 11); nothing was run." >&2
   echo "  The suite needs the diagnosis command; build a tree that has it and run make bench-diagnosis." >&2
   exit 2

@@ -70,6 +70,10 @@ def main():
             r["final_chi2"] = v.get("final_chi2")
             r["significant_gap"] = v.get("significant_gap")
             r["diagnose_total_s"] = diag.get("timings", {}).get("total_s")
+            steps = diag.get("steps") or []
+            if steps:
+                r["holdout_chi2_before"] = steps[0].get("holdout_chi2_before")
+                r["holdout_chi2_after"] = steps[-1].get("holdout_chi2_after")
             if c["kind"] == "pair":
                 r["right"] = r["top1"] in c["classes"]
                 r["pair_whole"] = all(k in r["selected"] for k in c["classes"])
@@ -158,21 +162,24 @@ def main():
         L.append("(no case diagnosed)")
     L.append("")
     L.append("## Per case\n")
-    L.append("| case | kind | strength | truth | selected (in order) | right | baseline chi2/dof | final chi2 | truth chi2 | final/truth | diagnose s |")
-    L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    L.append("| case | kind | strength | truth | selected (in order) | right | baseline chi2/dof | final chi2 | truth chi2 "
+             "| final/truth | held-out chi2 before -> after | diagnose s |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if not r["ran"]:
-            L.append("| %s | %s | %s | %s | NOT RUN | | | | %s | | |" % (
+            L.append("| %s | %s | %s | %s | NOT RUN | | | | %s | | | |" % (
                 r["name"], r["kind"], r["strength"], ", ".join(r["truth"]) or "none", fmt(r.get("truth_chi2"))))
             continue
         right = "yes" if r.get("right") else ("not significant" if r["top1"] == "none" and r["strength"] == "near_limit" else "NO")
         if r["kind"] == "pair" and r.get("right"):
             right += " (whole)" if r.get("pair_whole") else " (one of two)"
-        L.append("| %s | %s | %s | %s | %s | %s | %s%s | %s | %s | %s | %s |" % (
+        hold = "-" if r.get("holdout_chi2_before") is None else "%s -> %s" % (
+            fmt(r.get("holdout_chi2_before")), fmt(r.get("holdout_chi2_after")))
+        L.append("| %s | %s | %s | %s | %s | %s | %s%s | %s | %s | %s | %s | %s |" % (
             r["name"], r["kind"], r["strength"], ", ".join(r["truth"]) or "none",
             ", ".join(r.get("selected_names") or []) or "none", right, fmt(r.get("baseline_chi2_per_dof"), "%.3f"),
             "" if r.get("baseline_converged", True) else " (unconverged)", fmt(r.get("final_chi2")),
-            fmt(r.get("truth_chi2")), fmt(r.get("shrink_ratio"), "%.3f"), fmt(r.get("diagnose_total_s"))))
+            fmt(r.get("truth_chi2")), fmt(r.get("shrink_ratio"), "%.3f"), hold, fmt(r.get("diagnose_total_s"))))
     L.append("")
     if params:
         L.append("## Parameter-error controls\n")
