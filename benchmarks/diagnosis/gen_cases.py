@@ -280,7 +280,8 @@ def main():
         write(os.path.join(d, "fit_truth.json"), tfit)
         diag = {"format": "flywheel-diagnose/1", "name": name,
                 "description": "Blind diagnosis of case " + name + " with the simple model.",
-                "fit": "fit.json", "candidates": "all", "alpha": 0.01, "max_effects": 3}
+                "fit": "fit.json", "candidates": "all", "alpha": 0.01, "max_effects": 3,
+                "holdout": hold_pts}
         write(os.path.join(d, "diagnose.json"), diag)
         entry = {"name": name, "classes": c["classes"], "strength": c["strength"], "kind": c["kind"],
                  "ci": name in CI, "map": c["map"], "points": fit_pts, "holdout": hold_pts,
