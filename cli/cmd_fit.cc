@@ -25,6 +25,11 @@ Jacobian and the parameter combinations the data cannot determine, and fit
 quality per point (fitted and held out) and per order.
 
 options:
+  --campaign FILE  fit the fired points of this campaign index instead of the
+                 config's data (the config's holdout list is dropped unless
+                 --holdout is given)
+  --points A,B   fit only these points (of --campaign, or of the config's campaign)
+  --holdout A,B  hold these points out (with --campaign or --points)
   --out DIR      write fit.json, fit_parameters.csv, fit_points.csv and
                  fit_traces.csv (measured, simulated, sigma, residual per sample)
   --threads N    override options.threads
@@ -38,7 +43,8 @@ exit codes: 0 the fit ran (see its termination), 2 bad input, 3 the fit could no
 }  // namespace
 
 int RunFit(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations"}, {"json", "quiet", "help"});
+  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout"},
+                     {"json", "quiet", "help"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -46,7 +52,7 @@ int RunFit(int argc, char** argv) {
   // Ceres logs a failed start through glog as well; the command reports it itself.
   FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one fit configuration");
-  FitSpec spec = LoadFitSpec(a.positional[0]);
+  FitSpec spec = LoadFitSpecWithData(a.positional[0], a.Get("campaign"), a.Get("points"), a.Get("holdout"));
   if (a.Has("threads")) spec.threads = static_cast<int>(a.GetDouble("threads", 2));
   if (a.Has("max-iterations")) spec.max_iterations = static_cast<int>(a.GetDouble("max-iterations", 50));
   if (spec.threads < 1 || spec.max_iterations < 1) throw UsageError("--threads and --max-iterations must be >= 1");

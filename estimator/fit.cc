@@ -424,6 +424,32 @@ bool SimulateMeasurements(FitSpec* spec, const std::vector<double>& p, std::stri
   return true;
 }
 
+double ChiSquareQuantile(double q, double k) {
+  // Normal quantile (Acklam's rational approximation, relative error < 1.2e-9).
+  const double a[] = {-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02,
+                      1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00};
+  const double b[] = {-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02,
+                      6.680131188771972e+01, -1.328068155288572e+01};
+  const double c[] = {-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00,
+                      -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00};
+  const double d[] = {7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00};
+  double z;
+  if (q < 0.02425) {
+    const double t = std::sqrt(-2 * std::log(q));
+    z = (((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5]) / ((((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1);
+  } else if (q > 1 - 0.02425) {
+    const double t = std::sqrt(-2 * std::log(1 - q));
+    z = -(((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5]) / ((((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1);
+  } else {
+    const double t = q - 0.5, r = t * t;
+    z = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * t /
+        (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1);
+  }
+  const double h = 2.0 / (9.0 * k);
+  const double v = 1.0 - h + z * std::sqrt(h);
+  return k * v * v * v;
+}
+
 FitResult RunFit(const FitSpec& spec) {
   FitResult R;
   const auto t0 = std::chrono::steady_clock::now();
@@ -583,7 +609,10 @@ FitResult RunFit(const FitSpec& spec) {
       std::vector<const double*> cb(pblocks.begin(), pblocks.end());
       Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> C(n, n);
       if (cov.GetCovarianceMatrix(cb, C.data())) {
-        R.covariance_x = C * R.sigma2_hat;
+        const bool stated = spec.sigma == FitSpec::Sigma::kStated;
+        R.sigma_scaling = stated ? "stated" : "estimated";
+        R.covariance_scale = stated ? std::max(1.0, R.sigma2_hat) : R.sigma2_hat;
+        R.covariance_x = C * R.covariance_scale;
         R.covariance_ok = true;
       }
     }
@@ -624,11 +653,57 @@ FitResult RunFit(const FitSpec& spec) {
   for (int i = 0; i < ns; ++i) add_row(i, L.shared[i], "");
   for (size_t k = 0; k < L.fit_points.size(); ++k)
     for (int j = 0; j < npp; ++j) add_row(ns + static_cast<int>(k) * npp + j, L.per_point[j], spec.points[L.fit_points[k]].name);
-  for (int i = 0; i < n; ++i)
-    for (int j = i + 1; j < n; ++j)
-      if (std::abs(R.correlation(i, j)) > 0.95)
-        R.warnings.push_back("estimates " + R.estimates[i].label() + " and " + R.estimates[j].label() +
-                             " are correlated " + std::to_string(R.correlation(i, j)));
+  // Correlated groups: the connected sets of estimates linked by |correlation| > 0.95,
+  // each reported once with the combination its data determine least (the principal
+  // direction of its block of the covariance, in x, normalised).
+  {
+    std::vector<int> group(n, -1);
+    int ng = 0;
+    for (int i = 0; i < n; ++i) {
+      if (group[i] >= 0) continue;
+      std::vector<int> stack{i};
+      group[i] = ng;
+      bool linked = false;
+      while (!stack.empty()) {
+        const int a = stack.back();
+        stack.pop_back();
+        for (int b = 0; b < n; ++b)
+          if (b != a && group[b] < 0 && std::abs(R.correlation(a, b)) > 0.95) {
+            group[b] = ng;
+            stack.push_back(b);
+            linked = true;
+          }
+      }
+      if (!linked) {
+        group[i] = -2;  // alone
+        continue;
+      }
+      ++ng;
+    }
+    for (int g = 0; g < ng; ++g) {
+      std::vector<int> mem;
+      for (int i = 0; i < n; ++i)
+        if (group[i] == g) mem.push_back(i);
+      const int k = static_cast<int>(mem.size());
+      Eigen::MatrixXd C(k, k);
+      double rmax = 0.0;
+      for (int a = 0; a < k; ++a)
+        for (int b = 0; b < k; ++b) {
+          C(a, b) = R.covariance_x(mem[a], mem[b]);
+          if (a != b) rmax = std::max(rmax, std::abs(R.correlation(mem[a], mem[b])));
+        }
+      Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(C);
+      Eigen::VectorXd v = Eigen::VectorXd::Zero(n);
+      const Eigen::VectorXd top = es.eigenvectors().col(k - 1);
+      for (int a = 0; a < k; ++a) v[mem[a]] = top[a];
+      std::string names;
+      for (int a = 0; a < k; ++a) names += (a ? ", " : "") + R.estimates[mem[a]].label();
+      char b[96];
+      std::snprintf(b, sizeof b, " are correlated (|r| up to %.4f); sd of the least determined combination %.3g: ",
+                    rmax, std::sqrt(std::max(0.0, es.eigenvalues()[k - 1])));
+      R.warnings.push_back("estimates " + names + b + Combination(spec, L, v));
+    }
+  }
   // Block reports at the solution: fitted, then held out (per-point parameters of a
   // held-out point at their initial values).
   for (const auto* list : {&blocks, &held})
@@ -639,6 +714,38 @@ FitResult RunFit(const FitSpec& spec) {
       const bool ok = b->Evaluate(p, nullptr, &w, nullptr, &err);
       R.blocks.push_back(Report(spec, *b, w, ok, err));
     }
+  // Misfit: χ² beyond its 99.9 % quantile, overall (dof = m − n) or in a fitted block
+  // (dof = its samples; the block's share of the parameters is not known), says the model
+  // does not describe the data within the stated noise.
+  if (R.dof > 0) {
+    R.chi2_limit = ChiSquareQuantile(0.999, R.dof);
+    const double chi2 = 2.0 * R.final_cost;
+    std::vector<std::string> bad;
+    for (const BlockReport& b : R.blocks) {
+      if (b.holdout || !b.ok || b.samples < 1) continue;
+      const double lim = ChiSquareQuantile(0.999, b.samples);
+      if (b.chi2 > lim) {
+        char buf[200];
+        std::snprintf(buf, sizeof buf, "%s/%s (chi2/n %.3g, limit %.3g)", b.point.c_str(), b.instrument.c_str(),
+                      b.chi2 / b.samples, lim / b.samples);
+        bad.push_back(buf);
+      }
+    }
+    if (chi2 > R.chi2_limit || !bad.empty()) {
+      R.misfit = true;
+      char buf[200];
+      std::snprintf(buf, sizeof buf, "misfit: chi2/dof = %.3g (99.9 %% limit %.3g for %d dof)", chi2 / R.dof,
+                    R.chi2_limit / R.dof, R.dof);
+      std::string w = buf;
+      if (!bad.empty()) {
+        w += "; blocks beyond their 99.9 % limit:";
+        for (const auto& x : bad) w += " " + x;
+      }
+      w += ". The model does not describe the data within the stated noise: the estimates and their intervals "
+           "are not to be trusted (a missing effect is absorbed by the parameters).";
+      R.warnings.push_back(w);
+    }
+  }
   R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return R;
 }

@@ -79,6 +79,16 @@ struct FitSpec {
   // Instruments whose data body the engine lacks, taken as rigidly on its encoder mass
   // ("unmodelled_bodies": "rigid"): instrument → the data's body name.
   std::map<std::string, std::string> unmodelled_bodies;
+  // Covariance scaling: kStated scales by max(1, σ̂²) (the stated σ are a floor: a fit
+  // better than its noise does not shrink its intervals below what σ supports), kEstimated
+  // by σ̂² (config "sigma": "stated" | "estimated").
+  enum class Sigma { kStated, kEstimated } sigma = Sigma::kStated;
+  // The pressure's uncertainty in the fit (config "pressure_uncertainty"): "nuisance"
+  // (default) adds pressure.offset (per point), pressure.scale and pressure.shift as free
+  // parameters with priors of the points' stated systematics; "off" leaves them out and
+  // the report says so. pressure_nuisances names what was added, and why not, if not.
+  bool pressure_nuisance = true;
+  std::vector<std::string> pressure_nuisances;
   bool whiten = true;
   int threads = 2;
   int max_iterations = 50;
@@ -219,6 +229,10 @@ struct FitResult {
   long residual_solves = 0, jacobian_solves = 0;
   int num_residuals = 0, num_coordinates = 0, dof = 0;
   double sigma2_hat = 0.0;               // Σ r² / (m − n)
+  double covariance_scale = 0.0;         // what the covariance was scaled by
+  std::string sigma_scaling;             // "stated" (max(1, σ̂²)) or "estimated" (σ̂²)
+  double chi2_limit = 0.0;               // 99.9 % quantile of χ² with dof degrees of freedom
+  bool misfit = false;                   // χ² beyond it, overall or in a block
   std::vector<EstimateRow> estimates;
   Eigen::MatrixXd covariance_x, correlation;
   bool covariance_ok = false;
@@ -236,6 +250,11 @@ struct FitResult {
   std::vector<ResidualRow> rows;
   Eigen::MatrixXd svd_u, svd_v;
 };
+
+// The q-quantile of the χ² distribution with k degrees of freedom (Wilson–Hilferty:
+// (χ²/k)^(1/3) is normal with mean 1 − 2/(9k) and variance 2/(9k); at q = 0.999 it is
+// 0.6 % high at k = 10, 0.05 % at 100, 0.01 % at 1000). q in (0, 1), k ≥ 1.
+double ChiSquareQuantile(double q, double k);
 
 // Runs the fit. Never throws for numerical problems: they are in the result.
 FitResult RunFit(const FitSpec& spec);

@@ -1,6 +1,8 @@
 #include "estimator/fit_config.h"
 
 #include <cmath>
+#include <cstdio>
+#include <filesystem>
 #include <set>
 
 #include "io/dataset.h"
@@ -24,12 +26,50 @@ std::vector<SpeedSamples> SamplesFromPoint(const PointDataset& d) {
   return out;
 }
 
+void AddPressureNuisances(FitSpec* S, double sys_offset, double sys_scale_rel, double sys_phase, bool all_stated) {
+  const EngineModel& m = S->engine.model;
+  struct N {
+    const char* name;
+    double sigma;     // SI (offset Pa, shift rad) or relative (scale)
+    bool per_point;
+  };
+  for (const N& n : {N{"pressure.offset", sys_offset, true}, N{"pressure.scale", sys_scale_rel, false},
+                     N{"pressure.shift", sys_phase, false}}) {
+    const int index = m.registry.Find(n.name);
+    if (index < 0) continue;
+    bool listed = false;
+    for (const FreeParameter& f : S->params) listed |= f.index == index;
+    if (listed) {
+      S->pressure_nuisances.push_back(std::string(n.name) + ": as the config lists it");
+      continue;
+    }
+    if (!(n.sigma > 0.0) || (n.per_point && !all_stated)) {
+      S->pressure_nuisances.push_back(std::string(n.name) + ": not added (a fitted point states no systematic for it)");
+      continue;
+    }
+    FreeParameter f = FreeParameterFor(S->engine, index);
+    f.per_point = n.per_point;
+    f.has_prior = true;
+    f.prior_value = S->engine.params[index];
+    f.prior_sigma = f.param == Parametrisation::kLog ? n.sigma : n.sigma / f.scale;
+    S->params.push_back(f);
+    char b[160];
+    if (f.param == Parametrisation::kLog)
+      std::snprintf(b, sizeof b, "%s: nuisance, prior sigma %.3g (relative)", n.name, n.sigma);
+    else
+      std::snprintf(b, sizeof b, "%s: nuisance%s, prior sigma %.4g %s", n.name, n.per_point ? " per point" : "",
+                    n.sigma, f.unit.c_str());
+    S->pressure_nuisances.push_back(b);
+  }
+}
+
 FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   FitSpec S;
   S.file = file;
   JsonNode root(j, file, "");
   root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments",
-                     "friction", "parameters", "options", "unmodelled_bodies"});
+                     "friction", "parameters", "options", "unmodelled_bodies", "sigma",
+                     "pressure_uncertainty"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-fit/1") root.Fail("format", "\"flywheel-fit/1\"", "\"" + fmt + "\"");
   S.name = root.String("name");
@@ -113,8 +153,19 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     }
   }
   if (srcs.empty()) data.Fail("", "at least one operating point (campaign points or files)", "none");
+  // The largest stated pressure systematics of the fitted points (0 where one is not stated).
+  double sys_offset = 0.0, sys_scale = 0.0, sys_phase = 0.0;
+  bool sys_all = true;
   for (const Src& s : srcs) {
     const PointDataset d = ReadPoint(s.file);
+    if (!s.holdout) {
+      if (d.pressure.empty() || d.pressure[0].systematic <= 0.0) sys_all = false;
+      if (!d.pressure.empty()) {
+        sys_offset = std::max(sys_offset, d.pressure[0].systematic);
+        sys_scale = std::max(sys_scale, d.pressure[0].systematic_scale_rel);
+        sys_phase = std::max(sys_phase, d.pressure[0].systematic_phase);
+      }
+    }
     FitPoint fp;
     fp.name = d.name;
     fp.file = s.file;
@@ -185,6 +236,17 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     }
     S.params.push_back(f);
   }
+  // Pressure nuisances.
+  {
+    const std::string pu = root.String("pressure_uncertainty", "nuisance");
+    if (pu != "nuisance" && pu != "off") root.Fail("pressure_uncertainty", "\"nuisance\" or \"off\"", "\"" + pu + "\"");
+    S.pressure_nuisance = pu == "nuisance";
+    const std::string sg = root.String("sigma", "stated");
+    if (sg == "stated") S.sigma = FitSpec::Sigma::kStated;
+    else if (sg == "estimated") S.sigma = FitSpec::Sigma::kEstimated;
+    else root.Fail("sigma", "\"stated\" or \"estimated\"", "\"" + sg + "\"");
+  }
+  if (S.pressure_nuisance) AddPressureNuisances(&S, sys_offset, sys_scale, sys_phase, sys_all);
   if (S.balance == Balance::kFriction)
     for (const FreeParameter& f : S.params)
       for (const Mass& ms : m.masses)
@@ -213,6 +275,46 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
 
 FitSpec LoadFitSpec(const std::string& path) { return ParseFitSpec(ReadJsonFile(path), path); }
 
+FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign, const std::string& points,
+                            const std::string& holdout) {
+  nlohmann::json j = ReadJsonFile(path);
+  if (campaign.empty() && points.empty() && holdout.empty()) return ParseFitSpec(j, path);
+  auto names = [](const std::string& csv) {
+    nlohmann::json a = nlohmann::json::array();
+    std::string cur;
+    for (char c : csv + ",") {
+      if (c == ',') {
+        if (!cur.empty()) a.push_back(cur);
+        cur.clear();
+      } else {
+        cur += c;
+      }
+    }
+    return a;
+  };
+  if (!j.is_object()) return ParseFitSpec(j, path);  // let the parser name the problem
+  nlohmann::json& data = j["data"];
+  if (!campaign.empty()) {
+    if (!std::filesystem::exists(campaign))
+      throw InputError(campaign, "--campaign", "a campaign index (campaign.json)", "no such file");
+    data = {{"campaign", std::filesystem::absolute(campaign).string()}};
+  } else if (!data.is_object() || !data.contains("campaign")) {
+    throw InputError(path, "data.campaign", "a campaign for --points/--holdout to choose from (or --campaign)",
+                     "none");
+  }
+  if (!points.empty()) data["points"] = names(points);
+  if (!holdout.empty()) data["holdout"] = names(holdout);
+  else if (!points.empty() && data.contains("holdout")) {
+    // Keep only the held-out points not now fitted.
+    nlohmann::json keep = nlohmann::json::array();
+    const nlohmann::json p = names(points);
+    for (const auto& h : data["holdout"])
+      if (std::find(p.begin(), p.end(), h) == p.end()) keep.push_back(h);
+    data["holdout"] = keep;
+  }
+  return ParseFitSpec(j, path);
+}
+
 CheckSpec LoadCheckSpec(const std::string& path) {
   const nlohmann::json j = ReadJsonFile(path);
   CheckSpec C;
@@ -224,8 +326,11 @@ CheckSpec LoadCheckSpec(const std::string& path) {
   C.name = root.String("name");
   C.fit = LoadFitSpec(ResolvePath(path, root.String("fit")));
   JsonNode t = root.Child("thresholds");
-  t.ExpectObject({"max_chi2_per_dof", "max_rms_rpm", "max_holdout_rms_rpm", "require_convergence", "parameters", "note"});
+  t.ExpectObject({"max_chi2_per_dof", "max_global_chi2_per_dof", "max_order_sigmas", "max_rms_rpm",
+                  "max_holdout_rms_rpm", "require_convergence", "parameters", "note"});
   C.max_chi2_per_dof = t.Has("max_chi2_per_dof") ? t.Positive("max_chi2_per_dof") : -1.0;
+  C.max_global_chi2_per_dof = t.Has("max_global_chi2_per_dof") ? t.Positive("max_global_chi2_per_dof") : -1.0;
+  C.max_order_sigmas = t.Has("max_order_sigmas") ? t.Positive("max_order_sigmas") : -1.0;
   C.max_rms_rpm = t.Has("max_rms_rpm") ? t.Positive("max_rms_rpm") : -1.0;
   C.max_holdout_rms_rpm = t.Has("max_holdout_rms_rpm") ? t.Positive("max_holdout_rms_rpm") : -1.0;
   C.require_convergence = t.Bool("require_convergence", true);

@@ -13,6 +13,18 @@
 namespace flywheel {
 
 FitSpec LoadFitSpec(const std::string& path);
+// The same with the config's data overridden (`flywheel fit --campaign/--points/--holdout`):
+// a non-empty campaign replaces data by that campaign index (its holdout list too, unless
+// holdout is given); points and holdout (comma-separated names) replace the lists. A
+// point name the campaign lacks is an InputError naming the option.
+FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign, const std::string& points,
+                            const std::string& holdout);
+// Adds the pressure nuisances (FitSpec::pressure_nuisance) not already among the
+// parameters: pressure.offset per point (prior σ sys_offset [Pa]), pressure.scale (prior
+// σ sys_scale_rel, relative) and pressure.shift (prior σ sys_phase [rad]), each with its
+// prior at the engine's value; one with no stated systematic (0, or offset unstated at
+// some point: all_stated false) is left out. Records each decision in pressure_nuisances.
+void AddPressureNuisances(FitSpec* spec, double sys_offset, double sys_scale_rel, double sys_phase, bool all_stated);
 FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file);
 
 // Signals of an angle-domain point dataset as fit samples (SI units).
@@ -28,6 +40,10 @@ struct CheckSpec {
   std::string name, file;
   FitSpec fit;
   double max_chi2_per_dof = -1.0;       // fitted blocks, whitened
+  double max_global_chi2_per_dof = -1.0;  // the whole fit: 2 cost / (m − n), priors included
+  // Every fitted block's residual orders, each amplitude over its white-noise unit
+  // σ_rms·√(2/N) (the std of a DFT amplitude's components for N samples of std σ).
+  double max_order_sigmas = -1.0;
   double max_rms_rpm = -1.0;            // every fitted block
   double max_holdout_rms_rpm = -1.0;    // every held-out block
   bool require_convergence = true;

@@ -55,8 +55,21 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   j["num_coordinates"] = r.num_coordinates;
   j["dof"] = r.dof;
   j["sigma2_hat"] = r.sigma2_hat;
+  j["sigma_scaling"] = {{"mode", r.sigma_scaling}, {"covariance_scale", r.covariance_scale},
+                        {"note", "stated: the covariance is scaled by max(1, sigma2_hat) (the stated sigma is a floor); "
+                                 "estimated: by sigma2_hat"}};
+  j["chi2_limit_999"] = r.chi2_limit;
+  j["misfit"] = r.misfit;
+  j["pressure_uncertainty"] = {
+      {"mode", spec.pressure_nuisance ? "nuisance" : "off"},
+      {"parameters", spec.pressure_nuisances},
+      {"note", spec.pressure_nuisance
+                   ? "pressure.offset (per point), pressure.scale and pressure.shift are free with priors of the "
+                     "points' stated systematics: the intervals include the pressure's uncertainty"
+                   : "OFF: the pressure is taken as exact; the intervals leave out its uncertainty"}};
   j["note"] = "cost = 1/2 sum of squared whitened residuals (priors included); sd and intervals in the "
-              "fit coordinate x (log p or p/scale), scaled by sigma2_hat = 2 cost / dof; ci95 = x +- 1.96 sd mapped to values";
+              "fit coordinate x (log p or p/scale), scaled by covariance_scale (sigma_scaling); ci95 = x +- 1.96 sd "
+              "mapped to values";
   json est = json::array();
   for (const auto& e : r.estimates)
     est.push_back({{"name", e.name}, {"point", e.point}, {"unit", e.unit}, {"initial", e.initial}, {"value", e.value},
@@ -148,6 +161,12 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
   std::snprintf(b, sizeof b, "cost %.6g -> %.6g, %d residuals, %d coordinates, sigma2_hat %.4g (chi2/dof)\n",
                 r.initial_cost, r.final_cost, r.num_residuals, r.num_coordinates, r.sigma2_hat);
   o << b;
+  std::snprintf(b, sizeof b, "covariance scaled by %.4g (sigma: %s)\n", r.covariance_scale, r.sigma_scaling.c_str());
+  o << b;
+  if (!spec.pressure_nuisance)
+    o << "pressure uncertainty OFF: the pressure is taken as exact, the intervals leave out its uncertainty\n";
+  else
+    for (const auto& n : spec.pressure_nuisances) o << "pressure uncertainty: " << n << "\n";
   std::snprintf(b, sizeof b, "%-44s %14s %14s %12s  %-29s %s\n", "parameter", "initial", "estimate", "sd", "95 % interval", "");
   o << b;
   for (const auto& e : r.estimates) {
@@ -205,6 +224,12 @@ std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r)
   if (c.require_convergence) {
     out.push_back({"converged", r.converged, r.termination + ": " + r.message});
   }
+  if (c.max_global_chi2_per_dof > 0) {
+    const double v = r.dof > 0 ? 2.0 * r.final_cost / r.dof : INFINITY;
+    std::snprintf(b, sizeof b, "chi2/dof %.4g over %d dof (threshold %.4g; 99.9 %% quantile %.4g)", v, r.dof,
+                  c.max_global_chi2_per_dof, r.dof > 0 ? r.chi2_limit / r.dof : 0.0);
+    out.push_back({"chi2_per_dof", v <= c.max_global_chi2_per_dof, b});
+  }
   for (const auto& bl : r.blocks) {
     const std::string id = bl.point + "/" + bl.instrument;
     if (!bl.ok) {
@@ -215,6 +240,17 @@ std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r)
       const double v = bl.chi2 / std::max(1, bl.samples);
       std::snprintf(b, sizeof b, "chi2/n %.4g (threshold %.4g)", v, c.max_chi2_per_dof);
       out.push_back({"chi2_per_sample[" + id + "]", v <= c.max_chi2_per_dof, b});
+    }
+    if (!bl.holdout && c.max_order_sigmas > 0 && bl.samples > 0 && !bl.orders.empty()) {
+      double s2 = 0.0;
+      for (double sg : bl.sigma_rpm) s2 += sg * sg;
+      const double unit = std::sqrt(s2 / bl.samples) * std::sqrt(2.0 / bl.samples);
+      double worst = 0.0, at = 0.0;
+      for (size_t k = 0; k < bl.orders.size(); ++k)
+        if (bl.order_residual_rpm[k] / unit > worst) worst = bl.order_residual_rpm[k] / unit, at = bl.orders[k];
+      std::snprintf(b, sizeof b, "largest residual order %g: %.3g noise units of %.3g rpm (threshold %.3g)", at, worst,
+                    unit, c.max_order_sigmas);
+      out.push_back({"order_residual[" + id + "]", worst <= c.max_order_sigmas, b});
     }
     const double lim = bl.holdout ? c.max_holdout_rms_rpm : c.max_rms_rpm;
     if (lim > 0) {

@@ -55,6 +55,8 @@ nlohmann::json PointToJson(const PointDataset& d) {
   for (const auto& p : d.pressure)
     pa.push_back({{"cylinder", p.cylinder}, {"step_deg", p.step / kDeg}, {"cycles", p.cycles},
                   {"peg_offset_mean_bar", p.peg_offset_mean / 1e5},
+                  {"systematic_bar", p.systematic / 1e5}, {"systematic_scale_rel", p.systematic_scale_rel},
+                  {"systematic_deg", p.systematic_phase / kDeg},
                   {"note", "cycle mean over the cylinder's own angle (0 = its firing TDC), pegged to the exhaust pressure"},
                   {"pressure_bar", Scaled(p.pressure, 1e-5)}, {"sigma_bar", Scaled(p.sigma, 1e-5)}});
   j["pressure"] = pa;
@@ -90,12 +92,16 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
     JsonNode pa = r.Child("pressure");
     for (size_t i = 0; i < pa.ArraySize(); ++i) {
       JsonNode p = pa.At(i);
-      p.ExpectObject({"cylinder", "step_deg", "cycles", "peg_offset_mean_bar", "note", "pressure_bar", "sigma_bar"});
+      p.ExpectObject({"cylinder", "step_deg", "cycles", "peg_offset_mean_bar", "note", "pressure_bar", "sigma_bar",
+                      "systematic_bar", "systematic_scale_rel", "systematic_deg"});
       PressureSignal s;
       s.cylinder = p.Integer("cylinder");
       s.step = p.Positive("step_deg") * kDeg;
       s.cycles = p.Integer("cycles", 0);
       s.peg_offset_mean = p.Number("peg_offset_mean_bar", 0.0) * 1e5;
+      s.systematic = p.NonNegative("systematic_bar", 0.0) * 1e5;
+      s.systematic_scale_rel = p.NonNegative("systematic_scale_rel", 0.0);
+      s.systematic_phase = p.NonNegative("systematic_deg", 0.0) * kDeg;
       s.pressure = NumberArray(p, "pressure_bar", 1e5);
       if (p.Has("sigma_bar")) s.sigma = NumberArray(p, "sigma_bar", 1e5);
       const double n = 4.0 * M_PI / s.step;
@@ -194,6 +200,7 @@ AngleMap DecimateMap(const AngleMap& map, int d, double pitch, double ref) {
     dm.t.push_back(map.t[i]);
     dm.angle.push_back(map.angle[i]);
     dm.resolution.push_back(map.resolution[i]);
+    if (!map.variance.empty()) dm.variance.push_back(map.variance[i]);
   }
   return dm;
 }
@@ -234,9 +241,9 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
   RotecMap R;
   try {
     R.map = MapFromTrigger(raw.rotec_pulses.values, raw.rotec_trigger.values, pitch, trig, clock,
-                           raw.rotec_pulses.real32, "rotec pulses");
+                           raw.rotec_pulses.real32, "rotec pulses", "rotec trigger");
   } catch (const RawDataError& e) {
-    throw WrapRaw(e, raw.rotec_pulses.where);
+    throw WrapRaw(e, e.channel == "rotec trigger" ? raw.rotec_trigger.where : raw.rotec_pulses.where);
   }
   if (R.map.angle.empty() || R.map.angle.back() - R.map.angle.front() < 4 * M_PI)
     throw WrapRaw(RawDataError("rotec pulses", static_cast<long long>(raw.rotec_pulses.values.size()),
@@ -263,7 +270,7 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
 
 RawChannel ReadChannel(const JsonNode& src, const std::string& file,
                        std::map<std::string, DatFile>* dat_cache) {
-  src.ExpectObject({"dat", "channel", "csv", "column"});
+  src.ExpectObject({"dat", "channel", "csv", "column", "stamp_type"});
   RawChannel c;
   if (src.Has("dat")) {
     const std::string dpath = ResolvePath(file, src.String("dat"));
@@ -312,6 +319,15 @@ RawChannel ReadChannel(const JsonNode& src, const std::string& file,
       c.values.push_back(x);
     }
     c.where = cpath + ":" + col;
+    // A CSV holds decimal text: how the numbers were stored before (e.g. REAL32 time
+    // stamps exported as text) sets their resolution, and only the source can say.
+    const std::string st = src.String("stamp_type", "real64");
+    if (st == "real32") {
+      // The text is the float's decimal rendering: back to the float it was.
+      c.real32 = true;
+      for (double& v : c.values) v = static_cast<double>(static_cast<float>(v));
+    }
+    else if (st != "real64") src.Fail("stamp_type", "\"real32\" or \"real64\" (how the values were stored)", "\"" + st + "\"");
   } else {
     src.Fail("", "a source: {\"dat\", \"channel\"} or {\"csv\", \"column\"}", "neither");
   }
@@ -347,7 +363,11 @@ RawRecord ReadRawRecord(const std::string& path) {
   }
   if (r.Has("pressure")) {
     JsonNode s = r.Child("pressure");
-    s.ExpectObject({"time", "voltage", "gain_V_per_bar", "cylinder", "timebase"});
+    s.ExpectObject({"time", "voltage", "gain_V_per_bar", "cylinder", "timebase", "peg_uncertainty_bar",
+                    "gain_uncertainty_rel", "phase_uncertainty_deg"});
+    s.NonNegative("peg_uncertainty_bar", kDefaultPegUncertaintyBar);
+    s.NonNegative("gain_uncertainty_rel", kDefaultGainUncertaintyRel);
+    s.NonNegative("phase_uncertainty_deg", kDefaultPhaseUncertaintyDeg);
     R.pressure_time = ReadChannel(s.Child("time"), path, &cache);
     R.pressure_voltage = ReadChannel(s.Child("voltage"), path, &cache);
     if (R.pressure_time.values.size() != R.pressure_voltage.values.size())
@@ -468,6 +488,14 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
         double s = 0;
         for (double o : ap.peg_offset) s += o;
         sg.peg_offset_mean = ap.peg_offset.empty() ? 0.0 : s / ap.peg_offset.size();
+        // Systematics: the pegging assumption's allowance and the pegs' own standard error
+        // (independent); the gain's calibration; the stated phase allowance and the angle
+        // map's interpolation bound (taken as a further standard uncertainty).
+        const double peg_ref = ps.NonNegative("peg_uncertainty_bar", kDefaultPegUncertaintyBar) * 1e5;
+        sg.systematic = std::sqrt(peg_ref * peg_ref + ap.peg_sigma * ap.peg_sigma);
+        sg.systematic_scale_rel = ps.NonNegative("gain_uncertainty_rel", kDefaultGainUncertaintyRel);
+        const double ph = ps.NonNegative("phase_uncertainty_deg", kDefaultPhaseUncertaintyDeg) * kDeg;
+        sg.systematic_phase = std::sqrt(ph * ph + ap.map_phase_error * ap.map_phase_error);
         d.pressure.push_back(sg);
       } catch (const RawDataError& e) {
         throw WrapRaw(e, raw.pressure_voltage.where);
@@ -492,7 +520,16 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   // The record's own pressure drives the model (the cylinders still compress).
   ImportOptions io;
   PointDataset d = ImportRecord(raw, m, io);
-  const OperatingPoint op = OperatingPointFromDataset(d, static_cast<int>(m.cylinders.size()));
+  OperatingPoint op = OperatingPointFromDataset(d, static_cast<int>(m.cylinders.size()));
+  {
+    // The model runs at the record's measured mean speed over its whole cycles (marks a
+    // whole number of cycles apart sit on the same wheel position, so their spacing
+    // errors cancel), not at the stated set-point.
+    const RotecMap rm = RotecMapOf(raw, m, ImportOptions().rotec_decimate);
+    const size_t per_cycle = static_cast<size_t>(2 * rm.per_rev);
+    const size_t cycles = (rm.map.t.size() - 1) / per_cycle;
+    if (cycles >= 1) op.mean_speed = 4 * M_PI * cycles / (rm.map.t[cycles * per_cycle] - rm.map.t[0]);
+  }
   SolverOptions so = solver_in;
   so.output_step = 0.1 * kDeg;
   const PeriodicResult pss = SolvePeriodic(m, engine.params, op, so);
@@ -521,7 +558,7 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
     return mr;
   };
   SpacingEstimate est;
-  auto estimate = [&](const std::string& inst, AngleMap map, int per_rev, const std::string& body) {
+  auto estimate = [&](const std::string& inst, AngleMap map, int per_rev, const std::string& body, int virtual_mark) {
     const double t_last = map.t.back() - map.t.front();
     const double a_first = map.angle.front();
     const int periods = static_cast<int>(std::ceil((map.angle.back() - std::floor(a_first / (4 * M_PI)) * 4 * M_PI) / (4 * M_PI))) + 1;
@@ -535,7 +572,7 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
       const double t0 = mr.TimeAt(0, a0 - base), t1 = mr.TimeAt(0, a1 - base);
       wtrue.push_back((a1 - a0) / (t1 - t0));
     }
-    const std::vector<double> corr = EstimateSpacing(map, wtrue, per_rev);
+    const std::vector<double> corr = EstimateSpacing(map, wtrue, per_rev, virtual_mark);
     double ss = 0;
     for (double c : corr) ss += c * c;
     est.correction[inst] = corr;
@@ -544,12 +581,13 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   {
     // The same marks the import keeps (ImportOptions::rotec_decimate).
     const RotecMap rm = RotecMapOf(raw, m, ImportOptions().rotec_decimate);
-    estimate("rotec", rm.map, rm.per_rev, r.Child("rotec").String("body", "flywheel"));
+    estimate("rotec", rm.map, rm.per_rev, r.Child("rotec").String("body", "flywheel"), -1);
   }
   if (raw.has_s6) {
     JsonNode s = r.Child("s6");
     const int bores = s.Integer("bores", 60);
-    estimate("s6", MapFromS6(S6Ticks(raw), bores, s.Positive("clock_hz")), bores, s.String("body", "flywheel"));
+    // Bore 0 is S6's virtual bore (bridged, not measured).
+    estimate("s6", MapFromS6(S6Ticks(raw), bores, s.Positive("clock_hz")), bores, s.String("body", "flywheel"), 0);
   }
   return est;
 }

@@ -33,6 +33,11 @@ struct PressureSignal {
   std::vector<double> pressure, sigma;  // [Pa]
   int cycles = 0;
   double peg_offset_mean = 0.0;  // [Pa]
+  // Systematic uncertainties common to the whole curve (standard uncertainties, what a fit
+  // takes as its pressure nuisances' prior σ; 0 = not stated): of the pegged offset [Pa]
+  // (the pegging assumption and the pegs' own error), of the chain's gain (relative) and
+  // of the pressure-to-angle phase [rad].
+  double systematic = 0.0, systematic_scale_rel = 0.0, systematic_phase = 0.0;
 };
 struct PointDataset {
   std::string name, engine;
@@ -66,6 +71,14 @@ struct CampaignEntry {
 std::vector<CampaignEntry> ReadCampaignIndex(const std::string& path);
 
 // ---- raw records -----------------------------------------------------------------------
+// Stated allowances of the pressure chain where the raw record states none (its pressure
+// section's peg_uncertainty_bar, gain_uncertainty_rel, phase_uncertainty_deg): the
+// pegging assumption (lowest pressure = exhaust pressure, thesis 3.3.1: "close to"),
+// the charge amplifier's calibration, the TDC / crank-twist phase of the mapping.
+inline constexpr double kDefaultPegUncertaintyBar = 0.2;
+inline constexpr double kDefaultGainUncertaintyRel = 0.01;
+inline constexpr double kDefaultPhaseUncertaintyDeg = 0.1;
+
 // A channel's values and whether they were stored as REAL32 (resolution matters).
 struct RawChannel {
   std::vector<double> values;
@@ -120,7 +133,8 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
 namespace flywheel {
 
 // Spacing errors of each instrument's wheel from a motored record (`flywheel spacing`):
-// the model, driven by the record's own measured pressure at the record's mean speed and
+// the model, driven by the record's own measured pressure at the record's measured mean
+// speed (over its whole cycles; the stated speed_rpm does not enter) and
 // load (energy balance for friction), predicts the true interval-mean speed at every mark
 // interval; the measured intervals' excess angle, averaged over the record's
 // revolutions, is the wheel's spacing error (fixed in the body, so it repeats every

@@ -206,7 +206,22 @@ TEST_F(Cli, SimulateJson) {
   EXPECT_EQ(j["engine"], "d12_simple");
   EXPECT_NEAR(j["operating_point"]["speed_rpm"].get<double>(), 1500.0, 1e-9);
   EXPECT_EQ(j["operating_point"]["balance"], "friction");
-  for (const auto& v : j["trace"]["speed_rpm"]) EXPECT_NEAR(v.get<double>(), 1500.0, 100.0);
+  // The trace itself: its time mean over the cycle, 720° / Σ Δθ/ω (the trapezoid rule on
+  // the 10° grid is spectrally exact for a periodic trace whose orders stay below 36), is
+  // the operating point's 1500 rpm within 0.05 rpm; and its peak-to-peak is that of a
+  // six-cylinder's 3rd order at full load on a ~3.5 kg m² line: amplitude T₃/(J·3ω̄) with
+  // T₃ ≈ 1–3 kN m gives 6–17 rpm, so 5–60 rpm peak to peak.
+  double inv = 0, lo = 1e9, hi = -1e9;
+  for (const auto& v : j["trace"]["speed_rpm"]) {
+    const double w = v.get<double>();
+    ASSERT_GT(w, 0.0);
+    inv += 10.0 / w;
+    lo = std::min(lo, w);
+    hi = std::max(hi, w);
+  }
+  EXPECT_NEAR(720.0 / inv, 1500.0, 0.05);
+  EXPECT_GT(hi - lo, 5.0);
+  EXPECT_LT(hi - lo, 60.0);
 }
 
 TEST_F(Cli, SimulateOutWritesJsonAndCsvOnly) {

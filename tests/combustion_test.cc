@@ -285,9 +285,16 @@ TEST(Combustion, FrictionPositiveAndTorqueBalanceClosesOverTheMap) {
       // Indicated (from ∮ p dV of the trace) = brake + friction.
       EXPECT_NEAR(R.indicated_torque, R.brake_torque + R.friction_torque,
                   2e-6 * R.indicated_torque);
-      // FMEP from its definition at the trace's own peak.
-      EXPECT_NEAR(R.fmep, FrictionMeanEffectivePressure(kGeom, rpm, PeakPressure(R.trace)),
-                  1e-6);
+      // FMEP written out here (Chen–Flynn with model/combustion.h's constants: 0.3 bar +
+      // 0.005·p_max + 0.08 bar/(m/s)·c_m + 0.0006 bar/(m/s)²·c_m², c_m = 2·stroke·n/60) at the
+      // peak of the trace read off its samples, and the friction torque FMEP·V_d·6/(4π).
+      double pmax = 0.0;
+      for (double phi = -360.0; phi < 360.0; phi += 0.05) pmax = std::max(pmax, R.trace(phi * kDeg));
+      const double cm = 2 * 0.154 * rpm / 60.0;
+      const double fmep = (0.3 + 0.005 * pmax / 1e5 + 0.08 * cm + 0.0006 * cm * cm) * 1e5;
+      EXPECT_NEAR(R.fmep, fmep, 1e-4 * fmep);
+      const double vd = M_PI / 4 * 0.127 * 0.127 * 0.154;
+      EXPECT_NEAR(R.friction_torque, fmep * 6 * vd / (4 * M_PI), 1e-4 * R.friction_torque);
       EXPECT_LT(R.iterations, 10);
     }
   }

@@ -297,10 +297,13 @@ TEST(Conrod, MeanInertiaIsCycleMeanOfModelInertia) {
 // denominator is l cos β), and prints
 //   f' = (r + l − s r cos θ + s' r sin θ) / (r + l − (s + r cos θ))²,
 // which at θ = 0.3 rad, r = 0.077 m, l = 0.255 m is 5.15, while the slope of f is
-// 0.292. The correct derivative is f' = β'/cos² β = λ cos θ / cos³ β.
+// 0.292. The correct derivative is f' = β'/cos² β = λ cos θ / cos³ β. Here s and s' are
+// the project's (SliderKinematics), so f = tan β holds only if its s(θ) is right, and the
+// printed formula is evaluated with its s and s'; f = tan β and f' = λ cos θ/cos³ β are
+// checked over the whole revolution, not at one angle.
 TEST(Conrod, ThesisPrintedDerivativeIsWrong) {
   const double th = 0.3, r = kR, l = kL, lam = r / l;
-  auto s = [&](double t) { return r * (1 - std::cos(t)) + l * (1 - std::sqrt(1 - lam * lam * std::sin(t) * std::sin(t))); };
+  auto s = [&](double t) { return SliderKinematics::Eval(t, r, l).s; };
   auto f = [&](double t) { return r * std::sin(t) / (r + l - (s(t) + r * std::cos(t))); };
   const double sp = SliderKinematics::Eval(th, r, l).ds;
   const double den = r + l - (s(th) + r * std::cos(th));
@@ -316,6 +319,11 @@ TEST(Conrod, ThesisPrintedDerivativeIsWrong) {
   EXPECT_NEAR(fd, 0.292, 0.0005);
   EXPECT_NEAR(correct, fd, 1e-9);
   EXPECT_NEAR(f(th), std::tan(std::asin(lam * std::sin(th))), 1e-15);  // f = tan β
+  for (double t = -M_PI + 0.05; t < M_PI; t += 0.1) {
+    const double b = std::asin(lam * std::sin(t)), c = std::cos(b);
+    EXPECT_NEAR(f(t), std::tan(b), 1e-14) << t;
+    EXPECT_NEAR((f(t + h) - f(t - h)) / (2 * h), lam * std::cos(t) / (c * c * c), 1e-8) << t;
+  }
 }
 
 }  // namespace

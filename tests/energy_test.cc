@@ -18,6 +18,7 @@
 // makes an error of order E_vib or of the crank-slider energy exchange (≈ 1e-2 E),
 // i.e. ≥ 100× the bound.
 #include <cmath>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -120,6 +121,68 @@ TEST(Energy, ConservedOverTenCyclesWithoutDampingGasOrLoad) {
     ke_max = std::max(ke_max, ke);
   }
   EXPECT_GT((ke_max - ke_min) / e0, 100 * 1e-6);
+}
+
+// The same invariant with the energy built here from the mechanism itself, not from
+// the model's J(θ): each mass's own inertia ½J_iω_i², each cylinder's crank pin (m_B at
+// radius r: ½m_B(rω)²) and piston pin, whose position x(φ) = r cos φ + √(l² − r² sin² φ)
+// (φ = θ − ψ the throw's angle from its TDC) is differentiated here by a central
+// difference (h = 1e-6 rad: truncation h²x‴/6 ≈ 1e-14 m/rad, rounding 1e-16/h ≈ 1e-10
+// against x' ≈ 0.08 m/rad), so v = x'(φ)·ω; and each shaft's ½kΔ². A wrong J(θ) or mass
+// torque in the integrator shows here as in the test above, but through positions and
+// velocities that the model's own energy functions never see.
+TEST(Energy, ConservedFromMechanismPositionsAndVelocities) {
+  EnergySetup s;
+  const EngineModel& m = s.cfg.model;
+  const Eigen::VectorXd y0 = TwistedState(m, 157.0, 1e-3, 10.0);
+  SolverOptions opt;
+  opt.rtol = 1e-10;
+  opt.atol_angle = 1e-12;
+  opt.atol_speed = 1e-10;
+  opt.atol_time = 1e-13;
+  CycleIntegrator integ(m, opt);
+  std::vector<double> grid;
+  for (int k = 0; k <= 900; ++k) grid.push_back(5 * kCycle * k / 900);
+  Eigen::MatrixXd out;
+  Eigen::VectorXd y_end;
+  const SimStatus st = integ.Integrate(s.p, s.in, y0, 0.0, 5 * kCycle, &grid, &out, &y_end);
+  ASSERT_TRUE(st.ok) << st.message;
+  const double r = 0.5 * s.p[m.geometry.stroke], l = s.p[m.geometry.conrod_length];
+  const double mA = s.p[m.geometry.reciprocating_mass], mB = s.p[m.geometry.rotating_mass];
+  auto pin = [&](double phi) { return r * std::cos(phi) + std::sqrt(l * l - r * r * std::sin(phi) * std::sin(phi)); };
+  std::vector<double> th(m.num_masses()), om(m.num_masses());
+  double pist = 0.0;
+  auto energy = [&](double th_e, const Eigen::VectorXd& y) {
+    Unpack(m, th_e, y.data(), th.data(), om.data());
+    double e = 0.0;
+    for (int i = 0; i < m.num_masses(); ++i) e += 0.5 * s.p[m.masses[i].inertia] * om[i] * om[i];
+    pist = 0.0;
+    for (const Cylinder& c : m.cylinders) {
+      const double phi = th[c.mass] - c.phase, w = om[c.mass], h = 1e-6;
+      const double v = (pin(phi + h) - pin(phi - h)) / (2 * h) * w;
+      e += 0.5 * mB * r * r * w * w;
+      pist += 0.5 * mA * v * v;
+    }
+    e += pist;
+    for (const Element& el : m.elements) {
+      EXPECT_EQ(el.ratio, 1.0);
+      const double d = th[el.to] - th[el.from];
+      e += 0.5 * s.p[el.stiffness] * d * d;
+    }
+    return e;
+  };
+  const double e0 = energy(0.0, y0);
+  double drift = 0.0, ex_min = 1e300, ex_max = -1e300;
+  for (int k = 0; k < out.rows(); ++k) {
+    const Eigen::VectorXd y = out.row(k).transpose();
+    drift = std::max(drift, std::abs(energy(grid[k], y) - e0) / e0);
+    ex_min = std::min(ex_min, pist);  // the pistons' share moves: the test is not empty
+    ex_max = std::max(ex_max, pist);
+  }
+  std::printf("[energy] from mechanism positions and velocities: drift %.2e of E over 5 cycles; piston energy "
+              "swings %.2e of E\n", drift, (ex_max - ex_min) / e0);
+  EXPECT_LT(drift, 1e-6);
+  EXPECT_GT((ex_max - ex_min) / e0, 100 * 1e-6);
 }
 
 TEST(Energy, MeanInertiaEnergyIsNotAnInvariant) {

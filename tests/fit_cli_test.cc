@@ -32,6 +32,9 @@ TEST(FitCli, WritesEstimatesQualityAndTracesWithProgress) {
     EXPECT_TRUE(fs::exists(out / f)) << f;
   const auto j = nlohmann::json::parse(ReadText((out / "fit.json").string()));
   ASSERT_EQ(j["estimates"].size(), 3u);
+  EXPECT_EQ(j["pressure_uncertainty"]["mode"], "off");
+  EXPECT_EQ(j["sigma_scaling"]["mode"], "stated");
+  EXPECT_GE(j["sigma_scaling"]["covariance_scale"].get<double>(), 1.0);
   EXPECT_TRUE(j["converged"].get<bool>());
   // The truth is d12_simple's nominal flywheel inertia; the pressure chain's errors keep
   // the estimate within about 1 %.
@@ -63,6 +66,57 @@ TEST(CheckCli, PassesAGoodFitAndFailsAWrongModel) {
   EXPECT_EQ(imp.code, 3) << imp.out << imp.err;
   EXPECT_NE(imp.err.find("energy balance"), std::string::npos) << imp.err;
   EXPECT_NE(ReadText((d / "imp.xml").string()).find("fit_ran"), std::string::npos);
+  fs::remove_all(d);
+}
+
+// `fit --campaign FILE --points A` fits another campaign's point with the same config
+// (the config's holdout is dropped); a point the campaign lacks is bad input naming it;
+// "pressure_uncertainty": "off" is reported as off.
+TEST(FitCli, CampaignAndPointsOverrideTheConfigsData) {
+  const CliResult r = RunFlywheel(
+      "fit tests/data/fit_small_truth.json --quiet --json --campaign datasets/d12_simple_truth/campaign.json "
+      "--points 1900rpm_100pct");
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  ASSERT_EQ(j["blocks"].size(), 1u);
+  EXPECT_EQ(j["blocks"][0]["point"], "1900rpm_100pct");
+  EXPECT_FALSE(j["blocks"][0]["holdout"].get<bool>());
+  const CliResult bad = RunFlywheel("fit tests/data/fit_small_truth.json --quiet --points nosuch");
+  EXPECT_EQ(bad.code, 2) << bad.err;
+  EXPECT_NE(bad.err.find("nosuch"), std::string::npos) << bad.err;
+  const CliResult missing = RunFlywheel("fit tests/data/fit_small_truth.json --quiet --campaign no/such/campaign.json");
+  EXPECT_EQ(missing.code, 2) << missing.err;
+  EXPECT_NE(missing.err.find("--campaign"), std::string::npos) << missing.err;
+  // The config switches the pressure's uncertainty off, and the summary says so.
+  const CliResult off = RunFlywheel("fit tests/data/fit_small_truth.json --quiet");
+  ASSERT_EQ(off.code, 0) << off.err;
+  EXPECT_NE(off.out.find("pressure uncertainty OFF"), std::string::npos) << off.out;
+  EXPECT_EQ(off.out.find("pressure.offset@"), std::string::npos) << off.out;
+  // By default (the key left out) the three listed parameters come with the pressure
+  // nuisances the config does not list (pressure.shift it lists): pressure.scale (shared),
+  // then pressure.offset of the one fitted point (per-point coordinates come last), with
+  // the datasets' stated systematics as priors.
+  const fs::path d = TempDir("fit_nuisance");
+  fs::create_directories(d);
+  const std::string root = FLYWHEEL_SOURCE_DIR;
+  auto cfg = nlohmann::json::parse(ReadText(root + "/tests/data/fit_small_truth.json"));
+  cfg.erase("pressure_uncertainty");
+  cfg["engine"] = root + "/configs/d12_simple.json";
+  cfg["data"]["campaign"] = root + "/datasets/d12_simple_truth/campaign.json";
+  const std::string f = (d / "nuisance.json").string();
+  std::ofstream(f) << cfg.dump();
+  const CliResult on = RunFlywheel("fit " + Q(f) + " --quiet --json");
+  ASSERT_EQ(on.code, 0) << on.err;
+  const auto k = nlohmann::json::parse(on.out);
+  ASSERT_EQ(k["estimates"].size(), 5u);
+  EXPECT_EQ(k["estimates"][3]["name"], "pressure.scale");
+  EXPECT_TRUE(k["estimates"][3]["prior"].get<bool>());
+  EXPECT_EQ(k["estimates"][4]["name"], "pressure.offset");
+  EXPECT_EQ(k["estimates"][4]["point"], "1500rpm_100pct");
+  EXPECT_TRUE(k["estimates"][4]["prior"].get<bool>());
+  EXPECT_EQ(k["pressure_uncertainty"]["mode"], "nuisance");
+  // The offset's interval is about its prior's (0.2 bar): the data add little to it.
+  EXPECT_NEAR(k["estimates"][4]["sd_value"].get<double>(), 0.2e5, 0.05e5);
   fs::remove_all(d);
 }
 

@@ -225,7 +225,9 @@ TEST(FitRecovery, NoisyIntervalsCoverTheTruth) {
   // Looser integration keeps 50 fits affordable; data and fit use the same settings.
   FitSpec clean = SyntheticSpec({"1000rpm_100pct", "1900rpm_100pct"}, kEight, false);
   clean.solver.rtol = 1e-7;
-  clean.solver.pss_tol_speed = 1e-4;
+  // At rtol 1e-7 the periodic residual's floor is about 1e-4 rad/s (1900 rpm: 1.3e-4 seen),
+  // so the periodic tolerance sits above it; 3e-4 rad/s is 4 % of the S6 floor (0.0068 rad/s).
+  clean.solver.pss_tol_speed = 3e-4;
   clean.solver.pss_tol_angle = 1e-7;
   clean.threads = 2;
   clean.max_iterations = 10;

@@ -56,10 +56,13 @@ std::string Slurp(const std::string& path) {
 // stated eq.-(3.2) figure. What is left after the spacing compensation: cycle-to-cycle
 // variation (the truth averages the record's whole cycles, the import those it can place,
 // so both carry sampling noise of the cycle mean, which σ states), stamp resolution
-// (floored into σ) and the estimation error of the spacing compensation (not in σ).
+// (floored into σ) and the estimation error of the spacing compensation (not in σ: the
+// simple model that estimates it lacks the truth's compliant disc; the test adds its
+// effect, known here from the truth's wheel errors, to the criteria).
 TEST(BundledCampaign, SpeedWithinStatedUncertaintyEverywhere) {
   const std::string dir = Src("datasets/d12_testbed");
   const json camp = json::parse(Slurp(dir + "/campaign.json"));
+  const json spacing = json::parse(Slurp(dir + "/spacing.json"));
   int signals = 0;
   double worst_z_all[2] = {0, 0};
   for (const auto& p : camp["points"]) {
@@ -74,6 +77,15 @@ TEST(BundledCampaign, SpeedWithinStatedUncertaintyEverywhere) {
       const std::vector<double> truth = tr[inst + "_speed_rpm"];
       const double interval = s["interval_deg"], bound = s["uncertainty_bound_rpm"];
       ASSERT_EQ(truth.size(), sp.size()) << p["name"] << " " << inst;
+      // The compensation's own error, from the truth's applied wheel errors: the marks'
+      // residual displacement δ = correction − error (marks of the kept intervals: S6 bores,
+      // every 2nd Rotec tooth) moves a sample by ω·|δ_k − δ_{k−1}|/Δθ, which σ does not
+      // state (the import cannot know it; here the test can).
+      const std::vector<double> applied = tr[inst + "_spacing_error_rad"];
+      const std::vector<double> corr = spacing[inst]["correction_rad"];
+      const size_t per_rev = corr.size(), step = applied.size() / per_rev;
+      std::vector<double> delta(per_rev);
+      for (size_t k = 0; k < per_rev; ++k) delta[k] = corr[k] - applied[k * step];
       ASSERT_NEAR(720.0 / interval, static_cast<double>(sp.size()), 1e-9);
       int within5 = 0, over = 0;
       double zmax = 0, emax = 0;
@@ -85,14 +97,16 @@ TEST(BundledCampaign, SpeedWithinStatedUncertaintyEverywhere) {
         ASSERT_LT(k, static_cast<long long>(truth.size()));
         const double e = std::abs(sp[j] - truth[k]);
         ASSERT_GT(sg[j], 0.0);
-        within5 += e <= 5 * sg[j];
-        over += e > bound + 3 * sg[j];
-        zmax = std::max(zmax, e / sg[j]);
+        const size_t m1 = static_cast<size_t>(k + 1) % per_rev, m0 = static_cast<size_t>(k) % per_rev;
+        const double comp = truth[k] * std::abs(delta[m1] - delta[m0]) / (interval * kDeg);
+        within5 += e <= 5 * sg[j] + comp;
+        over += e > bound + 3 * sg[j] + comp;
+        zmax = std::max(zmax, std::max(0.0, e - comp) / sg[j]);
         emax = std::max(emax, e);
       }
       const double frac = static_cast<double>(within5) / sp.size();
-      std::printf("[campaign] %-20s %-5s %3zu samples over %d cycles: max |err| %.3f rpm, max |err|/sigma %.2f, "
-                  "within 5 sigma %.1f %%, beyond bound %.3f + 3 sigma: %d\n",
+      std::printf("[campaign] %-20s %-5s %3zu samples over %d cycles: max |err| %.3f rpm, max (|err| - comp)/sigma %.2f, "
+                  "within 5 sigma + comp %.1f %%, beyond bound %.3f + 3 sigma + comp: %d\n",
                   p["name"].get<std::string>().c_str(), inst.c_str(), sp.size(), s["cycles"].get<int>(), emax, zmax,
                   100 * frac, bound, over);
       EXPECT_GE(frac, 0.99) << p["name"] << " " << inst;
@@ -104,6 +118,37 @@ TEST(BundledCampaign, SpeedWithinStatedUncertaintyEverywhere) {
   std::printf("[campaign] %d signals; worst |err|/sigma: s6 %.2f, rotec %.2f\n", signals, worst_z_all[0],
               worst_z_all[1]);
   EXPECT_EQ(signals, 2 * 26);
+}
+
+// The test above reads committed files; this one runs the import itself (`flywheel
+// import --spacing`, as a user would) on three raw records of the campaign and requires
+// the committed points' speeds, sigmas and pressures back to the last printed digit, so
+// the comparison above is a statement about the import, not about stale files.
+TEST(BundledCampaign, CommittedPointsAreWhatTheImportGives) {
+  const std::string dir = Src("datasets/d12_testbed");
+  const fs::path tmp = fs::temp_directory_path() / ("flywheel_bundled_" + std::to_string(::getpid()));
+  fs::create_directories(tmp);
+  for (const char* name : {"1000rpm_8pct", "1500rpm_100pct", "1900rpm_50pct"}) {
+    const std::string out = (tmp / (std::string(name) + ".json")).string();
+    const std::string cmd = "import " + Q(dir + "/raw/" + name + ".json") + " --engine configs/d12_testbed.json --spacing " +
+                            Q(dir + "/spacing.json") + " --out " + Q(out);
+    const std::string run = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + cmd + " 2>/dev/null";
+    ASSERT_EQ(std::system(run.c_str()), 0) << run;
+    const json a = json::parse(Slurp(out)), b = json::parse(Slurp(dir + "/points/" + name + ".json"));
+    ASSERT_EQ(a["speed"].size(), b["speed"].size());
+    for (size_t i = 0; i < a["speed"].size(); ++i)
+      for (const char* key : {"speed_rpm", "sigma_rpm", "floor_rpm"}) {
+        const std::vector<double> x = a["speed"][i][key], y = b["speed"][i][key];
+        ASSERT_EQ(x.size(), y.size());
+        for (size_t k = 0; k < x.size(); ++k) EXPECT_NEAR(x[k], y[k], 1e-9 * std::abs(y[k])) << name << " " << key << k;
+      }
+    const std::vector<double> pa = a["pressure"][0]["pressure_bar"], pb = b["pressure"][0]["pressure_bar"];
+    ASSERT_EQ(pa.size(), pb.size());
+    for (size_t k = 0; k < pa.size(); ++k) EXPECT_NEAR(pa[k], pb[k], 1e-9 * std::abs(pb[k])) << name << k;
+    EXPECT_EQ(a["pressure"][0]["systematic_bar"], b["pressure"][0]["systematic_bar"]);
+    std::printf("[campaign] %s: the import reproduces the committed point\n", name);
+  }
+  fs::remove_all(tmp);
 }
 
 // =====================================================================================
@@ -337,16 +382,38 @@ TEST_F(BadRecord, PulseRepeats) {
   ExpectRefused({"rotec_pulses", "rotec pulses sample 2345", "repeats"});
 }
 
+// The message names the trigger channel (its file), not the pulses'.
 TEST_F(BadRecord, NoTrigger) {
   Ch("rotec_trigger").values.clear();
   Rewrite();
-  ExpectRefused({"rotec_pulses", "trigger sample 0", "no trigger"});
+  const Result r = ExpectRefused({".DAT:rotec_trigger", "rotec trigger sample 0", "no trigger"});
+  EXPECT_EQ(r.err.find(".DAT:rotec_pulses"), std::string::npos) << r.err;
 }
 
 TEST_F(BadRecord, TriggersOutsideThePulseRecord) {
   for (double& t : Ch("rotec_trigger").values) t += 100.0;
   Rewrite();
-  ExpectRefused({"rotec_pulses", "trigger", "no trigger falls inside the pulse record"});
+  ExpectRefused({".DAT:rotec_trigger", "trigger", "no trigger falls inside the pulse record"});
+}
+
+// A trigger missing mid-record (the third of the record's): the next one is two
+// revolutions after its predecessor. Only the first trigger sets the labels, so this
+// used to pass silently; it is refused, naming the trigger after the gap.
+TEST_F(BadRecord, TriggerMissingMidRecord) {
+  auto& v = Ch("rotec_trigger").values;
+  ASSERT_GT(v.size(), 5u);
+  v.erase(v.begin() + 2);
+  Rewrite();
+  ExpectRefused({".DAT:rotec_trigger", "rotec trigger sample 2", "trigger missing", "2 revolutions"});
+}
+
+// The last trigger missing: the pulses run on for more than a revolution after it.
+TEST_F(BadRecord, TriggerMissingAtTheEnd) {
+  auto& v = Ch("rotec_trigger").values;
+  v.pop_back();
+  v.pop_back();
+  Rewrite();
+  ExpectRefused({".DAT:rotec_trigger", "trigger missing", "after the last trigger"});
 }
 
 TEST_F(BadRecord, DroppedPulseIsAGap) {

@@ -183,26 +183,30 @@ TEST(Instruments, S6TicksAtConstantSpeed) {
   EXPECT_EQ(sum, static_cast<int64_t>(std::floor((t0 + 240 * dth / w) * f) - std::floor(t0 * f)));
 }
 
-// S6 under a constant acceleration: the virtual bore's time is the mean of its
-// neighbours' (not its true passage), so the two intervals around it split the measured
-// 12° evenly; the first bore is t_0 = 2t_1 − t_2. Closed form with the exact t(θ).
+// S6 under a constant acceleration, against the exact passage times t(θ) (no copy of the
+// bridging rule here): every interval not touching a virtual bore is the floored
+// difference of the true times; the two intervals beside the virtual bore 60 together
+// span the true 12° (their sum is exact), split evenly (within a tick of each other),
+// although the true 6° halves differ by ≈ αΔθ²/ω³ (2.1 µs, ~10 ticks here) — the bridged
+// bore comes early by αΔθ²/(2ω³): the bridging's error, which the import carries in those
+// intervals' σ.
 TEST(Instruments, S6VirtualBoreBridging) {
   const double w0 = 1500 * kRpm, alpha = 3000.0, f = 5e6, dth = 2 * M_PI / 60;
   const MotionRecord rec = ConstantAcceleration(w0, alpha, 4 * M_PI + 3 * kDeg);
   const std::vector<int64_t> ticks = RecordS6(rec, 0, S6Setup{});
   ASSERT_EQ(ticks.size(), 120u);
-  std::vector<double> T(121);
-  for (int i = 0; i <= 120; ++i) T[i] = AccelTime(w0, alpha, dth * i);
-  for (int i = 60; i < 120; i += 60) T[i] = 0.5 * (T[i - 1] + T[i + 1]);
-  T[0] = T[1] - (T[2] - T[1]);
-  for (int i = 1; i <= 120; ++i)
-    ASSERT_EQ(ticks[i - 1], static_cast<int64_t>(std::floor(T[i] * f) - std::floor(T[i - 1] * f))) << i - 1;
-  // The bridged time differs from the true passage by the curvature of t(θ): t'' = −α/ω³,
-  // so (t59 + t61)/2 = t60 − αΔθ²/(2ω³) + O(Δθ⁴): the bridged bore comes early by
-  // αΔθ²/(2ω³) (1.06 µs here, 5 ticks at 5 MHz). Relative O(Δθ²) remainder: 2 % is ample.
+  auto T = [&](int i) { return AccelTime(w0, alpha, dth * i); };
+  auto floored = [&](int a, int b) { return static_cast<int64_t>(std::floor(T(b) * f) - std::floor(T(a) * f)); };
+  for (int i = 2; i <= 120; ++i) {
+    if (i == 60 || i == 61) continue;  // the intervals touching the virtual bore 60
+    ASSERT_EQ(ticks[i - 1], floored(i - 1, i)) << i - 1;
+  }
+  EXPECT_EQ(ticks[59] + ticks[60], floored(59, 61));
+  EXPECT_LE(std::abs(ticks[59] - ticks[60]), 1);
   const double w60 = AccelSpeed(w0, alpha, 60 * dth);
-  const double early = AccelTime(w0, alpha, 60 * dth) - T[60];
-  EXPECT_NEAR(early, alpha * dth * dth / (2 * std::pow(w60, 3)), 0.02 * alpha * dth * dth / (2 * std::pow(w60, 3)));
+  const double true_split = (T(60) - T(59)) - (T(61) - T(60));  // ≈ αΔθ²/ω³
+  EXPECT_NEAR(true_split, alpha * dth * dth / std::pow(w60, 3), 0.02 * alpha * dth * dth / std::pow(w60, 3));
+  EXPECT_GT(true_split * f, 8.0);  // the even split is the bridging, not the motion
 }
 
 // Rotec at constant speed: extrapolating the last tooth interval is exact, so the
@@ -287,12 +291,13 @@ TEST(Instruments, RotecExtrapolationErrorFirstOrderInAcceleration) {
 
 // Synthetic chain: own angle φ = θ − ψ, p(φ) = p_exh + A cos²(π(φ − φc)/(2w)) for
 // |φ − φc| < w (wrapped over 720°), else p_exh; u = gain·p + offset + drift·t.
-// The cycle's lowest voltage is on the flat part at its earliest sample (drift > 0), the
-// first sample at own angle ≥ φc + w, so the peg offset of cycle c is exactly
-//   −(offset + drift·t*_c)/gain,
-// and the pegged pressure is p(φ) + (drift/gain)(t(φ) − t*_c): the true pressure plus the
-// drift accumulated since t*. Remaining error: linear interpolation of samples 0.18° apart
-// (h²/8·max p'' = h²/8 · 2A(π/2w)² ≈ 6e-4 bar) twice (map, then grid): tolerance 2e-3 bar.
+// Noise-free, each cycle's lowest part is the flat p_exh, where the quadratic fit is exact
+// (a line in time: the drift), so the peg of cycle c is exactly −(offset + drift·t_c)/gain
+// at the peg's time t_c (its sample), and with the offset interpolated linearly between
+// the pegs a linear drift leaves nothing: the pegged pressure is the true one. Remaining
+// error: linear interpolation of samples 0.18° apart (h²/8·max p'' = h²/8 · 2A(π/2w)² ≈
+// 6e-4 bar) twice (map, then grid): tolerance 2e-3 bar — against a drift of 0.032 bar per
+// cycle that pegging to one lowest sample per cycle used to leave as a ramp.
 TEST(Pegging, RecoversKnownOffsetAndDrift) {
   const double w = 1500 * kRpm, psi = 240 * kDeg;  // cylinder phase
   const double gain = 0.05 / 1e5, offset = 0.5, drift = 0.02, p_exh = 1.6e5, A = 100e5;
@@ -328,40 +333,29 @@ TEST(Pegging, RecoversKnownOffsetAndDrift) {
   ASSERT_EQ(P.cycles, 3);
   ASSERT_EQ(P.peg_offset.size(), 3u);
   for (int c = 0; c < 3; ++c) {
-    // First sample at own angle ≥ 4πc + φc + w.
-    const double a_star = psi + 4 * M_PI * c + phic + hw;
-    const double t_star = std::ceil(a_star / w * rate - 1e-9) / rate;
-    const double want = -(offset + drift * t_star) / gain;
-    std::printf("[pegging] cycle %d: peg offset %.6f bar, injected -(offset + drift t*)/gain = %.6f bar\n", c,
-                P.peg_offset[c] / 1e5, want / 1e5);
-    EXPECT_NEAR(P.peg_offset[c], want, 1e-9 * std::abs(want));
+    const double t_c = (psi + 4 * M_PI * c + P.peg_angle[c]) / w;
+    const double want = -(offset + drift * t_c) / gain;
+    std::printf("[pegging] cycle %d: peg at %.2f deg, offset %.6f bar, injected -(offset + drift t)/gain = %.6f bar\n",
+                c, P.peg_angle[c] / kDeg, P.peg_offset[c] / 1e5, want / 1e5);
+    EXPECT_NEAR(P.peg_offset[c], want, 1e-6 * std::abs(want));
+    EXPECT_GE(std::abs(wrapc(P.peg_angle[c] - phic)), hw - 1e-9);  // on the flat part
   }
-  // Pegged cycle-mean pressure = truth + mean over cycles of the drift since t*_c.
-  double worst = 0, worst_raw = 0;
-  for (size_t g = 0; g < P.angle.size(); ++g) {
-    const double own = P.angle[g];
-    double ramp = 0;
-    for (int c = 0; c < 3; ++c) {
-      const double t = (psi + 4 * M_PI * c + own) / w;
-      const double t_star = std::ceil((psi + 4 * M_PI * c + phic + hw) / w * rate - 1e-9) / rate;
-      ramp += drift * (t - t_star) / gain / 3;
-    }
-    worst = std::max(worst, std::abs(P.pressure[g] - p_true(own) - ramp));
-    worst_raw = std::max(worst_raw, std::abs(P.pressure[g] - p_true(own)));
-  }
-  std::printf("[pegging] max |pegged - true - drift ramp| = %.2e bar; without the ramp %.3f bar "
-              "(drift over a cycle: %.3f bar)\n", worst / 1e5, worst_raw / 1e5, drift * 4 * M_PI / w / gain / 1e5);
+  double worst = 0;
+  for (size_t g = 0; g < P.angle.size(); ++g) worst = std::max(worst, std::abs(P.pressure[g] - p_true(P.angle[g])));
+  std::printf("[pegging] max |pegged - true| = %.2e bar (drift over a cycle: %.3f bar)\n", worst / 1e5,
+              drift * 4 * M_PI / w / gain / 1e5);
   EXPECT_LT(worst, 2e-3 * 1e5);
-  // The drift bound itself: at most the drift over one cycle.
-  EXPECT_LE(worst_raw, drift * 4 * M_PI / w / gain + 2e-3 * 1e5);
+  EXPECT_LT(P.peg_sigma, 1e-6 * 1e5);  // noise-free: the fits are exact
 }
 
-// Pegging to the single lowest sample picks the noise's extreme: with white noise σ the
-// pegged flat part sits at p_exh + E[−min of n] σ/gain, E[−min] ≈ 3.4 for the
-// n ≈ 3700 flat samples per cycle. A property of the method (thesis 3.3.1) worth knowing:
-// with 2 mV noise at 0.05 V/bar it is +0.14 bar. Checked in [2.5σ, 4.5σ] (the minimum of
-// n normals has a spread of about 0.3σ, averaged over cycles).
-TEST(Pegging, LowestSampleBiasWithNoise) {
+// Pegging to the single lowest sample picked the noise's extreme (E[−min of n] ≈ 3.4σ for
+// the ~3700 flat samples per cycle: +0.14 bar at 2 mV and 0.05 V/bar). Now each cycle's
+// peg is a quadratic over ±15° (n ≈ 170 samples at 1500 rpm) evaluated at its centre, an
+// unbiased estimate with standard error σ·√(9/(4n)) ≈ 0.115σ per cycle (the intercept of
+// a quadratic on a uniform grid over [−1, 1]), so over the 5 cycles peg_sigma ≈ 0.052σ;
+// the cycle-mean flat part must sit within 4 peg_sigma of p_exh (was 3.4σ ≈ 65 of them)
+// and peg_sigma match its derivation to 20 % (its own scatter from 5 × 167 residuals).
+TEST(Pegging, UnbiasedWithNoise) {
   const double w = 1500 * kRpm, gain = 0.05 / 1e5, sigma = 0.002, p_exh = 1.6e5;
   AngleMap map;
   for (int i = 0; i <= 6 * 720; ++i) {
@@ -386,10 +380,12 @@ TEST(Pegging, LowestSampleBiasWithNoise) {
   for (size_t k = 0; k < P.angle.size(); ++k)
     if (P.angle[k] > 90 * kDeg) flat += P.pressure[k], ++n;
   const double bias_sigma = (flat / n - p_exh) * gain / sigma;
-  std::printf("[pegging] noise %.1f mV: flat part pegged %.3f sigma (%.3f bar) above p_exh\n", sigma * 1e3,
-              bias_sigma, bias_sigma * sigma / gain / 1e5);
-  EXPECT_GT(bias_sigma, 2.5);
-  EXPECT_LT(bias_sigma, 4.5);
+  std::printf("[pegging] noise %.1f mV: flat part pegged %+.3f sigma (%+.4f bar) from p_exh; peg_sigma %.3f sigma\n",
+              sigma * 1e3, bias_sigma, bias_sigma * sigma / gain / 1e5, P.peg_sigma * gain / sigma);
+  EXPECT_LT(std::abs(bias_sigma), 4 * P.peg_sigma * gain / sigma);
+  const int ncyc = P.cycles;
+  const double n_win = 30.0 / (1500 * 6.0) * 50e3;  // samples in ±15° at 1500 rpm, 50 kHz
+  EXPECT_NEAR(P.peg_sigma * gain / sigma, std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc), 0.2 * std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc));
 }
 
 // =====================================================================================
@@ -463,6 +459,38 @@ TEST(Spacing, EstimateRecoversKnownError) {
   EXPECT_LT(worst, bound);
   EXPECT_LT(worst, 0.05 * Rms(e));   // in practice the bound is loose; 5 % of rms is stated
   EXPECT_LT(worst_exact, 1e-12);
+}
+
+// Closure: the model's speed is scaled to each revolution's measured duration, so a
+// model running 2 rpm fast or slow (a stated set-point error) — which, unclosed, leaves
+// a ramp of 2/1000·360° = 0.72° per revolution in the estimate — gives the same estimate
+// as the exact one (to roundoff); and a perfect wheel gets no correction at all.
+TEST(Spacing, ClosureIgnoresTheModelsMeanSpeed) {
+  const std::vector<double> e = spacing::WheelError();
+  const ThirdOrder mo{1000 * kRpm, 0.01, 0.3};
+  const MotionRecord rec = mo.Record(8 * 2 * M_PI + 1 * kDeg);
+  for (const bool perfect : {false, true}) {
+    ToothWheel w{60, 0.0, perfect ? std::vector<double>{} : e};
+    const AngleMap map = spacing::Map(rec, w);
+    std::vector<double> w_exact, w_fast, w_slow;
+    for (size_t i = 1; i < map.t.size(); ++i) {
+      const double v = (w.MarkAngle(i) - w.MarkAngle(i - 1)) / (map.t[i] - map.t[i - 1]);
+      w_exact.push_back(v);
+      w_fast.push_back(v * 1002.0 / 1000.0);
+      w_slow.push_back(v * 998.0 / 1000.0);
+    }
+    const std::vector<double> a = EstimateSpacing(map, w_exact, 60), b = EstimateSpacing(map, w_fast, 60),
+                              c = EstimateSpacing(map, w_slow, 60);
+    double d = 0, err = 0;
+    for (int k = 0; k < 60; ++k) {
+      d = std::max({d, std::abs(b[k] - a[k]), std::abs(c[k] - a[k])});
+      err = std::max(err, std::abs(a[k] - (perfect ? 0.0 : e[k])));
+    }
+    std::printf("[spacing] %s wheel: estimate error %.1e deg; model speed +-2 rpm moves it by %.1e deg\n",
+                perfect ? "perfect" : "0.01 deg", err / kDeg, d / kDeg);
+    EXPECT_LT(err, 1e-12);
+    EXPECT_LT(d, 1e-12);
+  }
 }
 
 // Compensation on a different record (1900 rpm, ε = 0.02, another phase): after
@@ -598,14 +626,22 @@ TEST(CycleAverage, SigmaIsStdOfCycleMean) {
   EXPECT_EQ(A.low_resolution_samples, 0);
 }
 
-// Noise-free data: the std of the cycle mean is 0, sigma is the floor res/√(3K) > 0.
+// Noise-free data: the std of the cycle mean is 0, sigma is the floor > 0. Given only the
+// eq.-3.2 figure res ≈ 2ωu/Δt, the rounding std per sample is ωu/(√6Δt) = res/(2√6), so
+// the floor of the mean of K is res/(2√(6K)); given each sample's rounding std q, it is
+// √(Σq²)/K.
 TEST(CycleAverage, NoiseFreeGetsFloor) {
   const int K = 9, per = 120;
   const double res = 0.05;
+  IntervalSpeed with_sd = avg::Make(K, per, {}, res);
+  for (size_t i = 0; i < with_sd.speed.size(); ++i) with_sd.quantisation_sd.push_back(0.01 * (1 + (i / per) % 3));
+  const CycleAverage B = AverageCycles(with_sd, per);
+  // q cycles through 0.01, 0.02, 0.03 over the 9 cycles: Σq² = 3·(1 + 4 + 9)·1e-4.
+  for (int j = 0; j < per; ++j) EXPECT_DOUBLE_EQ(B.floor[j], std::sqrt(3 * 14e-4) / K);
   const CycleAverage A = AverageCycles(avg::Make(K, per, {}, res), per);
   for (int j = 0; j < per; ++j) {
     EXPECT_GT(A.sigma[j], 0.0);
-    EXPECT_DOUBLE_EQ(A.floor[j], res / std::sqrt(3.0 * K));
+    EXPECT_NEAR(A.floor[j], res / (2 * std::sqrt(6.0 * K)), 1e-15);
     EXPECT_DOUBLE_EQ(A.sigma[j], A.floor[j]);
   }
   EXPECT_EQ(A.low_resolution_samples, per);
@@ -619,8 +655,11 @@ TEST(CycleAverage, NoiseFreeGetsFloor) {
 // floor (the floor is meant as an upper estimate). Derivation: with Δt·f = n + a (a the
 // fractional part) a floored difference is n or n + 1, its error Bernoulli(a) − a with
 // variance a(1−a) ticks², so the speed's std is ω²T_s√(a(1−a))/Δθ, divided by √K for the
-// mean. SpeedFromMap's resolution is ≈ 2T_sω²/Δθ (the eq.-3.2 width with each stamp ± T_s)
-// and the floor divides it by √(3K): floor/actual = 2/√(3a(1−a)) ≥ 2.31 (a = ½).
+// mean. The floor is the rounding's std averaged over the fractional part: two stamps
+// each uniform over one period give a triangular difference of variance T_s²/6, the mean
+// of a(1−a) over a uniform a, so floor/actual = 1/√(6a(1−a)) at one fixed a (0.82 at a = ½,
+// ≥ 1 only for a(1−a) ≤ 1/6), and 1 over samples whose a spread uniformly (speed varies
+// through a cycle), checked below with 40 speeds that step a through [0, 1).
 TEST(CycleAverage, FloorCoversQuantisation) {
   const double w = 1487.3 * kRpm, f = 5e6, dth = 6 * kDeg;
   const int K = 400;
@@ -647,12 +686,33 @@ TEST(CycleAverage, FloorCoversQuantisation) {
   const double predicted = w * w / (f * dth) * std::sqrt(a * (1 - a) / K);
   std::printf("[cycle average] quantisation error of the cycle mean: rms %.3e rad/s (predicted %.3e); "
               "floor %.3e rad/s (floor/actual %.2f, derived %.2f)\n", actual, predicted, floor, floor / actual,
-              2 / std::sqrt(3 * a * (1 - a)));
-  EXPECT_LE(actual, floor);
-  EXPECT_NEAR(floor / predicted, 2 / std::sqrt(3 * a * (1 - a)), 0.02);
+              1 / std::sqrt(6 * a * (1 - a)));
+  EXPECT_NEAR(floor / predicted, 1 / std::sqrt(6 * a * (1 - a)), 0.02);
   // All 120 samples of a cycle follow from that cycle's one clock phase, so the rms over
   // samples scatters like an rms over K independent draws: ≈ 1/√(2K) = 3.5 %; 5σ ≈ 0.18.
   EXPECT_NEAR(actual / predicted, 1.0, 0.18);
+  // Fractional parts spread over [0, 1): speed i of 40 makes Δt·f = n + (i + ½)/40.
+  const int Ks = 50, S = 40;
+  const double n0 = std::floor(dth / w * f);
+  double se2 = 0, sf2 = 0;
+  for (int i = 0; i < S; ++i) {
+    const double wi = dth * f / (n0 + (i + 0.5) / S);
+    std::vector<long long> tk;
+    for (int k = 0; k < Ks; ++k) {
+      const MotionRecord rec = ConstantSpeed(wi, 4 * M_PI + 1 * kDeg, 0.01 + u(g) / f);
+      const std::vector<int64_t> t = RecordS6(rec, 0, S6Setup{});
+      tk.insert(tk.end(), t.begin(), t.end());
+    }
+    tk.push_back(tk.front());
+    const CycleAverage B = AverageCycles(SpeedFromMap(MapFromS6(tk, 60, f)), 120);
+    for (int j = 0; j < 120; ++j) {
+      se2 += (B.mean[j] - wi) * (B.mean[j] - wi);
+      sf2 += B.floor[j] * B.floor[j];
+    }
+  }
+  // S·Ks = 2000 independent clock phases: the rms's own scatter 1/√(2·2000) = 1.6 %; 5σ.
+  std::printf("[cycle average] fractional parts spread: quantisation error rms / floor = %.3f\n", std::sqrt(se2 / sf2));
+  EXPECT_NEAR(std::sqrt(se2 / sf2), 1.0, 0.08);
 }
 
 // AR(1) deviations d_j = φ d_{j−1} + √(1−φ²) η_j within each cycle (stationary start),
