@@ -13,6 +13,7 @@
 #include <ceres/ceres.h>
 #include <ceres/covariance.h>
 
+#include "estimator/stats.h"
 #include "model/orders.h"
 
 namespace flywheel {
@@ -422,32 +423,6 @@ bool SimulateMeasurements(FitSpec* spec, const std::vector<double>& p, std::stri
       for (size_t j = 0; j < sig.speed.size(); ++j) sig.speed[j] = b.simulated()[j];
     }
   return true;
-}
-
-double ChiSquareQuantile(double q, double k) {
-  // Normal quantile (Acklam's rational approximation, relative error < 1.2e-9).
-  const double a[] = {-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02,
-                      1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00};
-  const double b[] = {-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02,
-                      6.680131188771972e+01, -1.328068155288572e+01};
-  const double c[] = {-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00,
-                      -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00};
-  const double d[] = {7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00};
-  double z;
-  if (q < 0.02425) {
-    const double t = std::sqrt(-2 * std::log(q));
-    z = (((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5]) / ((((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1);
-  } else if (q > 1 - 0.02425) {
-    const double t = std::sqrt(-2 * std::log(1 - q));
-    z = -(((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5]) / ((((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1);
-  } else {
-    const double t = q - 0.5, r = t * t;
-    z = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * t /
-        (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1);
-  }
-  const double h = 2.0 / (9.0 * k);
-  const double v = 1.0 - h + z * std::sqrt(h);
-  return k * v * v * v;
 }
 
 FitResult RunFit(const FitSpec& spec) {

@@ -251,11 +251,6 @@ struct FitResult {
   Eigen::MatrixXd svd_u, svd_v;
 };
 
-// The q-quantile of the χ² distribution with k degrees of freedom (Wilson–Hilferty:
-// (χ²/k)^(1/3) is normal with mean 1 − 2/(9k) and variance 2/(9k); at q = 0.999 it is
-// 0.6 % high at k = 10, 0.05 % at 100, 0.01 % at 1000). q in (0, 1), k ≥ 1.
-double ChiSquareQuantile(double q, double k);
-
 // Runs the fit. Never throws for numerical problems: they are in the result.
 FitResult RunFit(const FitSpec& spec);
 

@@ -18,6 +18,7 @@
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
+#include "estimator/stats.h"
 #include "io/dataset.h"
 
 namespace flywheel {
@@ -158,13 +159,13 @@ TEST_F(FitReportRun, Sigma2HatCountsTheFittedParameters) {
   EXPECT_DOUBLE_EQ(r.covariance_scale, std::max(1.0, r.sigma2_hat));
 }
 
-// χ² quantiles at 99.9 % (tabulated: 29.588 for 10 dof, 149.449 for 100, 1143.917 for
-// 1000); Wilson–Hilferty is within 0.7 % at 10 dof, 0.05 % at 100 and 0.01 % at 1000.
+// χ² quantiles at 99.9 % (estimator/stats.h, the misfit limit) against tabulated values:
+// 29.588 for 10 dof, 149.449 for 100, 1143.917 for 1000 (to their printed digits).
 TEST(FitReport, ChiSquareQuantile) {
-  EXPECT_NEAR(ChiSquareQuantile(0.999, 10), 29.588, 0.007 * 29.588);
-  EXPECT_NEAR(ChiSquareQuantile(0.999, 100), 149.449, 5e-4 * 149.449);
-  EXPECT_NEAR(ChiSquareQuantile(0.999, 1000), 1143.917, 1e-4 * 1143.917);
-  EXPECT_NEAR(ChiSquareQuantile(0.5, 1000), 999.333, 1e-4 * 999.333);
+  EXPECT_NEAR(ChiSquareQuantile(0.999, 10), 29.588, 6e-4);
+  EXPECT_NEAR(ChiSquareQuantile(0.999, 100), 149.449, 6e-4);
+  EXPECT_NEAR(ChiSquareQuantile(0.999, 1000), 1143.917, 6e-4);
+  EXPECT_NEAR(ChiSquareQuantile(0.5, 1000), 999.333, 6e-4);
 }
 
 // The misfit warning: the same data with σ stated ten times too small (χ²/dof ≈ 100) is
