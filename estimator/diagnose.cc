@@ -547,9 +547,24 @@ Evaluated EvaluateAt(const FitSpec& S, const FitProblem& P, const State& st,
   const Eigen::VectorXd& s = svd.singularValues();
   int r = 0;
   while (r < s.size() && s[r] > 1e-9 * s[0]) ++r;
-  E.U = svd.matrixU().leftCols(r);
   const Eigen::MatrixXd V = svd.matrixV().leftCols(r);
   E.Sigma = V * s.head(r).cwiseInverse().cwiseAbs2().asDiagonal() * V.transpose();
+  // The fitted span: the coordinates' columns and, per fitted block, its mean speed. A block
+  // holds the time mean of its own samples, so the residual has lost that direction too:
+  // a uniform speed offset, in σ units and whitened (a nuisance of every block).
+  int nfb = 0;
+  for (const auto& d : E.blocks) nfb += !d.holdout;
+  Eigen::MatrixXd Jm = Eigen::MatrixXd::Zero(E.J.rows(), r + nfb);
+  Jm.leftCols(r) = svd.matrixU().leftCols(r);
+  int col = r;
+  for (const auto& d : E.blocks) {
+    if (d.holdout) continue;
+    const SpeedSamples& smp = d.block->samples();
+    Eigen::VectorXd u(d.size);
+    for (int k = 0; k < d.size; ++k) u[k] = 1.0 / smp.sigma[k];
+    Jm.block(d.offset, col++, d.size, 1) = d.block->Whiten(u);
+  }
+  E.U = RangeBasis(Normalised(Jm), 1e-6);
   E.ok = true;
   return E;
 }
