@@ -26,6 +26,17 @@ add_library(flywheel_model
   model/modal.cc
   model/orders.cc
   model/combustion.cc
+  model/extensions/family.cc
+  model/extensions/catalogue.cc
+  model/extensions/structural.cc
+  model/extensions/damper_law.cc
+  model/extensions/parallel_spring.cc
+  model/extensions/conrod.cc
+  model/extensions/sensor_offset.cc
+  model/extensions/aux_torque.cc
+  model/extensions/turbo_compound.cc
+  model/extensions/cylinder_deviation.cc
+  model/extensions/friction.cc
   measure/instruments.cc
   measure/processing.cc
   measure/campaign.cc
@@ -41,6 +52,7 @@ add_library(flywheel_io
   io/errors.cc
   io/json_reader.cc
   io/config.cc
+  io/csv.cc
   io/output.cc
   io/diadem.cc
   io/dataset.cc

@@ -71,22 +71,7 @@ int RunImport(int argc, char** argv) {
   ImportOptions opt;
   opt.pressure_step_deg = a.GetDouble("step-deg", 0.5);
   if (a.Has("spacing")) {
-    const std::string f = a.Get("spacing");
-    const nlohmann::json j = ReadJsonFile(f);
-    JsonNode r(j, f, "");
-    r.ExpectObject({"format", "note", "s6", "rotec"});
-    for (const char* inst : {"s6", "rotec"}) {
-      if (!r.Has(inst)) continue;
-      JsonNode c = r.Child(inst);
-      c.ExpectObject({"correction_rad", "marks_per_rev", "source"});
-      std::vector<double> v;
-      JsonNode arr = c.Child("correction_rad");
-      for (size_t i = 0; i < arr.ArraySize(); ++i) {
-        if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
-        v.push_back(arr.json()[i].get<double>());
-      }
-      opt.spacing[inst] = v;
-    }
+    for (const auto& [inst, v] : ReadSpacing(a.Get("spacing"))) opt.spacing[inst] = v;
   }
   const RawRecord raw = ReadRawRecord(a.positional[0]);
   const PointDataset d = ImportRecord(raw, eng.model, opt);

@@ -41,12 +41,10 @@ int RunSpacing(int argc, char** argv) {
     std::cerr << "flywheel spacing: numerical failure: " << e.what() << "\n";
     return kNumerical;
   }
-  nlohmann::json j;
-  j["format"] = "flywheel-spacing/1";
-  j["note"] = "angle correction [rad] added to each mark's nominal angle (mark 0 at angle 0), estimated from a motored record";
-  for (const auto& [inst, c] : est.correction)
-    j[inst] = {{"correction_rad", c}, {"marks_per_rev", c.size()}, {"source", raw.file}};
-  WriteFileAtomic(a.Get("out"), j.dump(1) + "\n");
+  WriteSpacing(a.Get("out"), est.correction,
+               "angle correction [rad] added to each mark's nominal angle (mark 0 at angle 0), estimated from a "
+               "motored record",
+               raw.file);
   for (const auto& [inst, r] : est.rms)
     std::cout << "spacing: " << inst << " rms " << r * 180.0 / M_PI << " deg over " << est.correction[inst].size()
               << " marks\n";

@@ -15,6 +15,24 @@ namespace flywheel {
 
 namespace fs = std::filesystem;
 
+const char* BalanceName(Balance b) {
+  switch (b) {
+    case Balance::kFriction: return "friction";
+    case Balance::kLoad: return "load";
+    case Balance::kNone: return "none";
+  }
+  return "?";
+}
+
+bool ParseBalance(const std::string& word, Balance* b) {
+  for (Balance x : {Balance::kFriction, Balance::kLoad, Balance::kNone})
+    if (word == BalanceName(x)) {
+      *b = x;
+      return true;
+    }
+  return false;
+}
+
 std::string ResolvePath(const std::string& base_file, const std::string& rel) {
   fs::path p(rel);
   if (p.is_absolute()) return p.string();
@@ -25,35 +43,13 @@ namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 
-ParameterInfo LogParam(const std::string& name, const std::string& unit, double v,
-                       const std::string& doc) {
-  ParameterInfo p;
-  p.name = name;
-  p.unit = unit;
-  p.default_value = v;
-  p.lower = v * 1e-3;
-  p.upper = v * 1e3;
-  p.scale = v;
-  p.param = Parametrisation::kLog;
-  p.has_null = false;
-  p.doc = doc;
-  return p;
+ParameterInfo LogParam(const std::string& name, const std::string& unit, double v, const std::string& doc) {
+  return LogEntry(name, unit, v, doc);
 }
 
-ParameterInfo LinearParam(const std::string& name, const std::string& unit, double v, double lo,
-                          double hi, double scale, const std::string& doc) {
-  ParameterInfo p;
-  p.name = name;
-  p.unit = unit;
-  p.default_value = v;
-  p.lower = std::min(lo, 10.0 * v);  // a large config value widens the bounds
-  p.upper = std::max(hi, 10.0 * v);  // instead of failing in ParameterRegistry::Add
-  p.scale = scale;
-  p.param = Parametrisation::kLinear;
-  p.has_null = true;
-  p.null_value = 0.0;
-  p.doc = doc;
-  return p;
+ParameterInfo LinearParam(const std::string& name, const std::string& unit, double v, double lo, double hi,
+                          double scale, const std::string& doc) {
+  return LinearEntry(name, unit, v, lo, hi, scale, doc);
 }
 
 // Sets a registry default from a config value, within the entry's bounds.
@@ -65,9 +61,11 @@ void SetDefault(ParameterRegistry* reg, int idx, double v, const JsonNode& node,
   info.default_value = v;
 }
 
-// Element law: an object, or a string naming a preset file (relative to the config).
-void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::string& base, Element* el,
-                     ParameterRegistry* reg, EngineModel* model) {
+// Element law: an object, or a string naming a preset file (relative to the config),
+// mapped onto the damper-law builders (model/extensions/damper_law.h).
+void ParseElementLaw(const JsonNode& ej, const std::string& file, int e, EngineModel* model) {
+  ParameterRegistry* reg = &model->registry;
+  const Element& el = model->elements[e];
   nlohmann::json preset;
   std::string lfile = file;
   const nlohmann::json* lj = &ej.json()["law"];
@@ -85,7 +83,9 @@ void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::str
     JsonNode xs = law.Child("deflection_deg"), ys = law.Child("torque");
     if (xs.ArraySize() != ys.ArraySize() || xs.ArraySize() < 2)
       law.Fail("torque", "as many torques as deflections (at least 2 knots)", std::to_string(ys.ArraySize()));
-    std::vector<double> x, y;
+    StagedLawSpec spec;
+    std::vector<double>& x = spec.deflection;
+    std::vector<double>& y = spec.torque;
     for (size_t i = 0; i < xs.ArraySize(); ++i) {
       if (!xs.json()[i].is_number()) xs.Fail("[" + std::to_string(i) + "]", "a number", Describe(xs.json()[i]));
       if (!ys.json()[i].is_number()) ys.Fail("[" + std::to_string(i) + "]", "a number", Describe(ys.json()[i]));
@@ -94,39 +94,29 @@ void ParseElementLaw(const JsonNode& ej, const std::string& file, const std::str
       if (i > 0 && !(x[i] > x[i - 1])) xs.Fail("[" + std::to_string(i) + "]", "increasing deflections", std::to_string(x[i] / kDeg));
       if (i > 0 && !(y[i] >= y[i - 1])) ys.Fail("[" + std::to_string(i) + "]", "non-decreasing torques (a monotone curve)", std::to_string(y[i]));
     }
-    StageCurve c;
-    c.Build(x, y, law.Number("linearise_at_torque", 0.0));
-    el->law = ElementLaw::kStaged;
-    el->curve = static_cast<int>(model->curves.size());
-    model->curves.push_back(c);
-    el->curve_gain = reg->Add(LinearParam(base + ".curve_gain", "-", 0.0, -0.9, 10.0, 0.01,
-                                          "relative change of the stage curve of " + el->name));
+    spec.linearise_at_torque = law.Number("linearise_at_torque", 0.0);
+    SetStagedLaw(model, e, spec);
     return;
   }
   law.ExpectObject({"type", "k1", "c1", "k2", "c2", "eps_angle", "eps_speed", "note"});
   if (type != "nonlinear_damper") law.Fail("type", "\"nonlinear_damper\" or \"staged\"", "\"" + type + "\"");
-  el->law = ElementLaw::kNonlinearDamper;
+  NonlinearDamperSpec spec;
   // A preset may set k1 and c1 (the linear part); they replace the element's values.
   if (law.Has("k1")) {
     const double k1 = law.NonNegative("k1", 0.0);
-    ParameterInfo& info = reg->mutable_info(el->stiffness);
-    if (k1 == 0.0 && info.param == Parametrisation::kLog) {
-      info.param = Parametrisation::kLinear;
-      info.has_null = true;
-      info.null_value = 0.0;
-      info.lower = 0.0;
-      info.scale = std::max(info.scale, 1e4);
-    }
-    SetDefault(reg, el->stiffness, k1, law, "k1");
+    if (k1 == 0.0) MakeStiffnessNullable(model, e);
+    SetDefault(reg, el.stiffness, k1, law, "k1");
+    spec.k1 = k1;
   }
-  if (law.Has("c1")) SetDefault(reg, el->damping, law.NonNegative("c1", 0.0), law, "c1");
-  const double k2 = law.NonNegative("k2", 0.0), c2 = law.NonNegative("c2", 0.0);
-  el->eps_angle = law.Has("eps_angle") ? law.Positive("eps_angle") : 1e-2;
-  el->eps_speed = law.Has("eps_speed") ? law.Positive("eps_speed") : 1e-1;
-  el->k2 = reg->Add(LinearParam(base + ".k2", "N m rad^-1/2", k2, 0.0, 1e7, std::max(k2, 1000.0),
-                                "square-root stiffness of " + el->name + " (eq. 4.1)"));
-  el->c2 = reg->Add(LinearParam(base + ".c2", "N m s^2/rad^2", c2, 0.0, 1e5, std::max(c2, 10.0),
-                                "quadratic damping of " + el->name + " (eq. 4.1)"));
+  if (law.Has("c1")) {
+    spec.c1 = law.NonNegative("c1", 0.0);
+    SetDefault(reg, el.damping, *spec.c1, law, "c1");
+  }
+  spec.k2 = law.NonNegative("k2", 0.0);
+  spec.c2 = law.NonNegative("c2", 0.0);
+  spec.eps_angle = law.Has("eps_angle") ? law.Positive("eps_angle") : 1e-2;
+  spec.eps_speed = law.Has("eps_speed") ? law.Positive("eps_speed") : 1e-1;
+  SetNonlinearDamperLaw(model, e, spec);
 }
 
 template <typename FindMass>
@@ -148,59 +138,53 @@ void ParseExtension(const JsonNode& xj, const FindMass& find_mass, EngineModel* 
               "rotating_mass " + std::to_string(mb) + " kg");
     if (!(ma > a * mr)) xj.Fail("rod_mass", "geometry.reciprocating_mass > cog_fraction * rod_mass (piston mass > 0)",
                                 "reciprocating_mass " + std::to_string(ma) + " kg");
-    const double dj = jr - mr * a * (1.0 - a) * l * l;
-    m->conrod.inertia_excess = reg.Add(LinearParam("conrod.inertia_excess", "kg m^2", dj, -1.0, 1.0, 0.01,
-        "rod inertia about its CG minus its two-point-mass value m a (1 - a) l^2 (dynamically equivalent rod)"));
+    AddDynamicConrod(m, ConrodSpec{ConrodInertiaExcess(mr, a, jr, l)});
   } else if (type == "aux_torque") {
     xj.ExpectObject({"type", "name", "mass", "order", "cos_amplitude", "sin_amplitude", "note"});
-    AuxTorque ax;
+    AuxTorqueSpec ax;
     ax.name = xj.String("name");
     ax.mass = find_mass(xj, "mass");
     ax.order = xj.Number("order");
     if (!(ax.order > 0.0) || std::abs(2.0 * ax.order - std::round(2.0 * ax.order)) > 1e-9)
       xj.Fail("order", "a positive multiple of 0.5 (the cycle is 720 deg)", std::to_string(ax.order));
-    const std::string base = "aux." + ax.name;
-    ax.cos_amp = reg.Add(LinearParam(base + ".cos", "N m", xj.Number("cos_amplitude", 0.0), -1e4, 1e4, 10.0,
-                                     "cosine part of auxiliary torque " + ax.name));
-    ax.sin_amp = reg.Add(LinearParam(base + ".sin", "N m", xj.Number("sin_amplitude", 0.0), -1e4, 1e4, 10.0,
-                                     "sine part of auxiliary torque " + ax.name));
-    m->aux_torques.push_back(ax);
+    ax.cos_amplitude = xj.Number("cos_amplitude", 0.0);
+    ax.sin_amplitude = xj.Number("sin_amplitude", 0.0);
+    AddAuxTorque(m, ax);
   } else if (type == "turbo_compound") {
     xj.ExpectObject({"type", "mass", "torque", "note"});
-    AuxTorque ax;
-    ax.name = "turbo_compound";
-    ax.mass = find_mass(xj, "mass");
-    ax.order = 0.0;
-    ax.cos_amp = reg.Add(LinearParam("turbo_compound.torque", "N m", xj.Number("torque", 0.0), -1e4, 1e4, 100.0,
-                                     "mean torque the turbo-compound returns to the crankshaft"));
-    m->aux_torques.push_back(ax);
+    TurboCompoundSpec tc;
+    tc.mass = find_mass(xj, "mass");
+    tc.torque = xj.Number("torque", 0.0);
+    AddTurboCompound(m, tc);
   } else if (type == "sensor_offset") {
     xj.ExpectObject({"type", "offset_deg", "note"});
-    m->sensor_offset = reg.Add(LinearParam("sensor.angle_offset", "rad", xj.Number("offset_deg", 0.0) * kDeg,
-                                           -30 * kDeg, 30 * kDeg, kDeg,
-                                           "angle of the speed sensor's zero after firing TDC of cylinder 1"));
+    AddSensorOffset(m, SensorOffsetSpec{xj.Number("offset_deg", 0.0) * kDeg});
   } else if (type == "friction") {
     xj.ExpectObject({"type", "coulomb", "quadratic", "piston_force", "piston_pressure_coefficient", "note"});
-    m->friction.coulomb = reg.Add(LinearParam("friction.coulomb", "N m", xj.Number("coulomb", 0.0), -1e3, 1e4, 10.0,
-                                              "speed-independent friction torque, distributed like absolute damping"));
-    m->friction.quadratic = reg.Add(LinearParam("friction.quadratic", "N m s^2/rad^2", xj.Number("quadratic", 0.0),
-                                                -1.0, 1.0, 1e-3, "friction growing with speed squared"));
+    FrictionSpec f;
+    f.coulomb = xj.Number("coulomb", 0.0);
+    f.quadratic = xj.Number("quadratic", 0.0);
     if (!m->cylinders.empty()) {
-      m->friction.piston_force = reg.Add(LinearParam("friction.piston_force", "N", xj.Number("piston_force", 0.0),
-                                                     -1e4, 1e4, 100.0, "piston-ring friction force per cylinder"));
-      m->friction.piston_pressure = reg.Add(LinearParam("friction.piston_pressure", "-",
-          xj.Number("piston_pressure_coefficient", 0.0), -0.5, 0.5, 0.01,
-          "piston-ring friction per unit gas force (angle-dependent friction)"));
+      f.piston_force = xj.Number("piston_force", 0.0);
+      f.piston_pressure = xj.Number("piston_pressure_coefficient", 0.0);
     }
+    AddFriction(m, f);
   } else if (type == "cylinder_deviation") {
     xj.ExpectObject({"type", "cylinder", "gain", "offset_bar", "shift_deg", "note"});
     const int c = xj.Integer("cylinder");
     if (c < 1 || c > static_cast<int>(m->cylinders.size()))
       xj.Fail("cylinder", "a cylinder number 1.." + std::to_string(m->cylinders.size()), std::to_string(c));
     const Cylinder& cy = m->cylinders[c - 1];
-    SetDefault(&reg, cy.pressure_gain, xj.Number("gain", 0.0), xj, "gain");
-    SetDefault(&reg, cy.pressure_offset, xj.Number("offset_bar", 0.0) * 1e5, xj, "offset_bar");
-    SetDefault(&reg, cy.pressure_shift, xj.Number("shift_deg", 0.0) * kDeg, xj, "shift_deg");
+    CylinderDeviationSpec d;
+    d.cylinder = c - 1;
+    d.gain = xj.Number("gain", 0.0);
+    d.offset = xj.Number("offset_bar", 0.0) * 1e5;
+    d.shift = xj.Number("shift_deg", 0.0) * kDeg;
+    // The bounds are checked here to name the key.
+    SetDefault(&reg, cy.pressure_gain, d.gain, xj, "gain");
+    SetDefault(&reg, cy.pressure_offset, d.offset, xj, "offset_bar");
+    SetDefault(&reg, cy.pressure_shift, d.shift, xj, "shift_deg");
+    SetCylinderDeviation(m, d);
   } else {
     xj.Fail("type", "one of conrod_dynamic, aux_torque, turbo_compound, sensor_offset, friction, cylinder_deviation",
             "\"" + type + "\"");
@@ -236,13 +220,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     const double J = mj.Number("inertia");
     if (!(J > 0.0)) mj.Fail("inertia", "a positive inertia [kg m^2]", Describe(mj.json()["inertia"]));
     const double ca = mj.NonNegative("absolute_damping", 0.0);
-    ms.inertia = reg.Add(LogParam("mass." + ms.name + ".inertia", "kg m^2", J,
-                                  "rotating inertia of mass " + ms.name));
-    ms.absolute_damping =
-        reg.Add(LinearParam("mass." + ms.name + ".absolute_damping", "N m s/rad", ca, 0.0, 1e4,
-                            std::max(ca, 0.1), "viscous damping of " + ms.name + " to ground"));
-    mass_index[ms.name] = static_cast<int>(i);
-    m.masses.push_back(ms);
+    mass_index[ms.name] = AddMass(&m, MassSpec{ms.name, J, ca});
   }
   auto find_mass = [&](const JsonNode& node, const std::string& key) {
     const std::string nmn = node.String(key);
@@ -257,7 +235,7 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   for (size_t i = 0; i < els.ArraySize(); ++i) {
     JsonNode ej = els.At(i);
     ej.ExpectObject({"name", "from", "to", "stiffness", "damping", "ratio", "frame", "law", "null", "note"});
-    Element el;
+    ElementSpec el;
     el.from = find_mass(ej, "from");
     el.to = find_mass(ej, "to");
     el.name = ej.String("name", m.masses[el.from].name + "-" + m.masses[el.to].name);
@@ -275,25 +253,16 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
       ej.Fail("frame", "\"from\" or \"to\": whose angle stiffness and damping are written in", "\"" + frame + "\"");
     el.frame_to = frame == "to";
     if (!(el.ratio > 0.0)) ej.Fail("ratio", "a positive speed ratio", Describe(ej.json()["ratio"]));
-    const std::string base = "element." + el.name;
-    if (k > 0)
-      el.stiffness = reg.Add(LogParam(base + ".stiffness", "N m/rad", k, "stiffness of " + el.name));
-    else
-      el.stiffness = reg.Add(LinearParam(base + ".stiffness", "N m/rad", 0.0, 0.0, 1e10, 1e4,
-                                         "stiffness of " + el.name + " (none: neutral relative angle)"));
-    el.damping = reg.Add(LinearParam(base + ".damping", "N m s/rad", c, 0.0, 1e6, std::max(c, 1.0),
-                                     "relative viscous damping of " + el.name));
+    el.stiffness = k;
+    el.damping = c;
     if (ej.Has("null")) {
       // A structural extension (driveline, sensor disc): its null is the rigid limit.
       const std::string nl = ej.String("null");
       if (nl != "rigid") ej.Fail("null", "\"rigid\" (the coupling's null is the rigid limit)", "\"" + nl + "\"");
-      ParameterInfo& info = reg.mutable_info(el.stiffness);
-      info.null_limit = "k -> infinity: the model with '" + m.masses[el.to].name + "' lumped onto '" +
-                        m.masses[el.from].name + "' (inertia reflected as J/g^2, g = " +
-                        std::to_string(el.ratio) + "); the difference falls as 1/k";
+      el.rigid_null = true;
     }
-    if (ej.Has("law")) ParseElementLaw(ej, file, base, &el, &reg, &m);
-    m.elements.push_back(el);
+    const int e = AddElement(&m, el);
+    if (ej.Has("law")) ParseElementLaw(ej, file, e, &m);
   }
 
   // Cylinders and geometry.
@@ -344,14 +313,8 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
       cy.name = cj.String("name", "cyl" + std::to_string(c + 1));
       cy.mass = find_mass(cj, "mass");
       cy.phase = slot[c] * interval * kDeg;
-      const std::string base = "cylinder." + std::to_string(c + 1);
-      cy.pressure_gain = reg.Add(LinearParam(base + ".pressure_gain", "-", 0.0, -0.5, 0.5, 0.01,
-                                             "relative pressure deviation of cylinder " + std::to_string(c + 1)));
-      cy.pressure_offset = reg.Add(LinearParam(base + ".pressure_offset", "Pa", 0.0, -50e5, 50e5, 1e5,
-                                               "pressure offset of cylinder " + std::to_string(c + 1)));
-      cy.pressure_shift = reg.Add(LinearParam(base + ".pressure_shift", "rad", 0.0, -10 * kDeg, 10 * kDeg,
-                                              kDeg, "crank-angle delay of cylinder " + std::to_string(c + 1)));
       m.cylinders.push_back(cy);
+      AddCylinderDeviationEntries(&m, static_cast<int>(c));
     }
   } else if (root.Has("geometry")) {
     root.Child("geometry").ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass",
@@ -544,10 +507,7 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
   op.mean_speed = root.Positive("speed_rpm") * M_PI / 30.0;
   op.load_torque = root.Number("load_torque");
   const std::string bal = root.String("balance", "friction");
-  if (bal == "friction") op.balance = Balance::kFriction;
-  else if (bal == "load") op.balance = Balance::kLoad;
-  else if (bal == "none") op.balance = Balance::kNone;
-  else root.Fail("balance", "\"friction\", \"load\" or \"none\"", "\"" + bal + "\"");
+  if (!ParseBalance(bal, &op.balance)) root.Fail("balance", "\"friction\", \"load\" or \"none\"", "\"" + bal + "\"");
   op.friction_scale = root.Has("friction_scale") ? root.Positive("friction_scale") : 1.0;
   if (nc > 0 && root.Has("pressure") && root.Child("pressure").Has("dataset")) {
     // Pressure from an angle-domain dataset (flywheel import / synth).

@@ -58,6 +58,11 @@ nlohmann::json EngineTemplate();
 nlohmann::json OperatingPointTemplate();
 nlohmann::json SolverTemplate();
 
+// The JSON vocabulary of Balance (an operating point's "balance", result files):
+// "friction", "load", "none". ParseBalance returns false for any other word.
+const char* BalanceName(Balance b);
+bool ParseBalance(const std::string& word, Balance* b);
+
 // Resolves `rel` against the folder of `base_file`.
 std::string ResolvePath(const std::string& base_file, const std::string& rel);
 

@@ -554,4 +554,39 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   return est;
 }
 
+nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note,
+                             const std::string& source) {
+  nlohmann::json j;
+  j["format"] = "flywheel-spacing/1";
+  j["note"] = note;
+  for (const auto& [inst, c] : correction)
+    j[inst] = {{"correction_rad", c}, {"marks_per_rev", c.size()}, {"source", source}};
+  return j;
+}
+
+void WriteSpacing(const std::string& file, const SpacingCorrection& correction, const std::string& note,
+                  const std::string& source) {
+  WriteFileAtomic(file, SpacingToJson(correction, note, source).dump(1) + "\n");
+}
+
+SpacingCorrection ReadSpacing(const std::string& f) {
+  const nlohmann::json j = ReadJsonFile(f);
+  JsonNode r(j, f, "");
+  r.ExpectObject({"format", "note", "s6", "rotec"});
+  SpacingCorrection out;
+  for (const char* inst : {"s6", "rotec"}) {
+    if (!r.Has(inst)) continue;
+    JsonNode c = r.Child(inst);
+    c.ExpectObject({"correction_rad", "marks_per_rev", "source"});
+    std::vector<double> v;
+    JsonNode arr = c.Child("correction_rad");
+    for (size_t i = 0; i < arr.ArraySize(); ++i) {
+      if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
+      v.push_back(arr.json()[i].get<double>());
+    }
+    out[inst] = v;
+  }
+  return out;
+}
+
 }  // namespace flywheel

@@ -133,4 +133,16 @@ struct SpacingEstimate {
 SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineConfig& engine,
                                            const SolverOptions& solver);
 
+// The spacing file (format "flywheel-spacing/1"): per instrument ("s6", "rotec") the
+// angle correction [rad] added to each mark's nominal angle (mark 0 at angle 0), with
+// the number of marks per revolution and the record it was estimated from; a note.
+using SpacingCorrection = std::map<std::string, std::vector<double>>;
+nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note,
+                             const std::string& source);
+// Writes it atomically.
+void WriteSpacing(const std::string& file, const SpacingCorrection& correction, const std::string& note,
+                  const std::string& source);
+// Reads it strictly (InputError naming the file and key).
+SpacingCorrection ReadSpacing(const std::string& file);
+
 }  // namespace flywheel

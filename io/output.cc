@@ -167,13 +167,12 @@ nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, co
   const auto& p = cfg.params;
   // The peer implements the simple model's equations (with gear frames); refuse rather
   // than export a model whose extensions it would silently drop.
+  // Every catalogued family but the structure itself (gear stages are the simple model's)
+  // and the cylinder deviations (the peer reads g_c, o_c, δ_c).
   std::string ext;
-  for (const Element& e : m.elements)
-    if (e.law != ElementLaw::kLinear) ext = "the nonlinear law of element '" + e.name + "'";
-  if (!m.aux_torques.empty()) ext = "auxiliary or turbo-compound torques";
-  if (m.conrod.inertia_excess >= 0) ext = "the dynamically equivalent rod";
-  if (m.sensor_offset >= 0) ext = "the sensor angle offset";
-  if (m.friction.coulomb >= 0 || m.friction.piston_force >= 0) ext = "non-viscous friction";
+  for (const FamilyInfo& f : Catalogue())
+    if (f.name != "structural_coupling" && f.name != "cylinder_deviation" && f.present(m))
+      ext = "the " + f.name + " extension";
   if (!ext.empty())
     throw InputError(cfg.file, "extensions", "a model the SciPy peer can reproduce (simple model, gear stages)",
                      ext + ", which --export-model does not export");

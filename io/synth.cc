@@ -294,12 +294,10 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       const EngineConfig sm = LoadEngineConfig(cfg.spacing_model);
       if (verbose) std::cerr << "synth: spacing errors from " << cfg.points[mi].name << " with " << sm.model.name << "\n";
       const SpacingEstimate est = EstimateSpacingFromMotored(ReadRawRecord(raw_paths[mi]), sm, cfg.options.solver);
-      nlohmann::json sj;
-      sj["format"] = "flywheel-spacing/1";
-      sj["note"] = "estimated by flywheel synth from the motored record " + cfg.points[mi].name + " modelled with " + sm.model.name;
-      for (const auto& [k, c] : est.correction)
-        sj[k] = {{"correction_rad", c}, {"marks_per_rev", c.size()}, {"source", "raw/" + cfg.points[mi].name + ".json"}};
-      WriteFileAtomic((stage / "spacing.json").string(), sj.dump(1) + "\n");
+      WriteSpacing((stage / "spacing.json").string(), est.correction,
+                   "estimated by flywheel synth from the motored record " + cfg.points[mi].name + " modelled with " +
+                       sm.model.name,
+                   "raw/" + cfg.points[mi].name + ".json");
       io.spacing = est.correction;
       campaign["spacing"] = "spacing.json";
     }

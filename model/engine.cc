@@ -65,19 +65,17 @@ std::vector<double> MeanInertias(const EngineModel& m, const std::vector<double>
   // Cycle mean of s'(φ)² by the trapezoidal rule on 360 points (spectrally accurate
   // for a smooth periodic integrand).
   const int ns = 360;
-  const double lam = r / l;
-  double mean_ds2 = 0.0, mean_b2 = 0.0;
+  double mean_ds2 = 0.0;
   for (int k = 0; k < ns; ++k) {
     const double phi = 2.0 * M_PI * k / ns;
     const auto v = SliderKinematics::Eval(phi, r, l);
     mean_ds2 += v.ds * v.ds;
-    // β'² of the dynamically equivalent rod (its ΔJ term).
-    mean_b2 += lam * lam * std::cos(phi) * std::cos(phi) / (1.0 - lam * lam * std::sin(phi) * std::sin(phi));
   }
   mean_ds2 /= ns;
-  mean_b2 /= ns;
-  const double dj = m.conrod.inertia_excess >= 0 ? p[m.conrod.inertia_excess] : 0.0;
-  for (const Cylinder& c : m.cylinders) J[c.mass] += mb * r * r + ma * mean_ds2 + dj * mean_b2;
+  // The families' mean inertia per throw (the dynamically equivalent rod's ΔJ β'²).
+  double extra = 0.0;
+  ForEachFamily(Families{}, [&]<typename F>() { extra += F::MeanCylinderInertia(m, p.data(), r, l); });
+  for (const Cylinder& c : m.cylinders) J[c.mass] += mb * r * r + ma * mean_ds2 + extra;
   return J;
 }
 
@@ -104,26 +102,41 @@ double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const d
   return e;
 }
 
-double ElementPotential(const EngineModel& m, const Element& el, double k, double k2, double gain,
-                        double d) {
-  double v = 0.5 * k * d * d;
-  if (el.law == ElementLaw::kStaged) v += (1.0 + gain) * m.curves[el.curve].Integral(d);
-  if (el.law == ElementLaw::kNonlinearDamper) {
-    const double e2 = el.eps_angle * el.eps_angle;
-    // ∫ k2 Δ (Δ² + ε²)^(-1/4) dΔ = (2/3) k2 [(Δ² + ε²)^(3/4) − ε^(3/2)]
-    v += (2.0 / 3.0) * k2 * (std::pow(d * d + e2, 0.75) - std::pow(e2, 0.75));
-  }
+double ElementPotential(const EngineModel& m, const std::vector<double>& p, int e, double d) {
+  double v = 0.5 * p[m.elements[e].stiffness] * d * d;
+  ForEachFamily(Families{}, [&]<typename F>() { v += F::ElementPotential(m, e, p.data(), d); });
   return v;
+}
+
+double ElementTangentStiffness(const EngineModel& m, const std::vector<double>& p, int e) {
+  double k = p[m.elements[e].stiffness];
+  ForEachFamily(Families{}, [&]<typename F>() { k += F::ElementTangent(m, e, p.data()); });
+  return k;
 }
 
 double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta) {
   double e = 0.0;
-  for (const Element& el : m.elements) {
+  for (size_t i = 0; i < m.elements.size(); ++i) {
+    const Element& el = m.elements[i];
     const double d = el.a() * theta[el.from] - el.b() * theta[el.to];
-    e += ElementPotential(m, el, p[el.stiffness], el.k2 >= 0 ? p[el.k2] : 0.0,
-                          el.curve_gain >= 0 ? p[el.curve_gain] : 0.0, d);
+    e += ElementPotential(m, p, static_cast<int>(i), d);
   }
   return e;
+}
+
+double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
+                      const double* theta, const double* omega) {
+  double pw = 0.0;
+  ForEachFamily(Families{}, [&]<typename F>() {
+    pw += F::Power(m, P, FamilyValues<F, double>(P.ext), in, theta, omega);
+  });
+  return pw;
+}
+
+bool HasNonlinearFamily(const EngineModel& m) {
+  bool nl = false;
+  ForEachFamily(Families{}, [&]<typename F>() { nl = nl || F::Nonlinear(m); });
+  return nl;
 }
 
 std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
@@ -192,91 +205,3 @@ bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const Oper
 
 }  // namespace flywheel
 
-namespace flywheel {
-
-void StageCurve::Build(std::vector<double> xs, std::vector<double> ys, double linearise_torque) {
-  const size_t n = xs.size();
-  if (n < 2 || ys.size() != n) throw std::invalid_argument("a stage curve needs at least 2 knots");
-  for (size_t i = 1; i < n; ++i) {
-    if (!(xs[i] > xs[i - 1])) throw std::invalid_argument("stage-curve deflections must increase");
-    if (!(ys[i] >= ys[i - 1])) throw std::invalid_argument("stage-curve torques must not decrease");
-  }
-  x = std::move(xs);
-  y = std::move(ys);
-  std::vector<double> h(n - 1), del(n - 1);
-  for (size_t i = 0; i + 1 < n; ++i) {
-    h[i] = x[i + 1] - x[i];
-    del[i] = (y[i + 1] - y[i]) / h[i];
-  }
-  d.assign(n, 0.0);
-  d[0] = del[0];
-  d[n - 1] = del[n - 2];
-  for (size_t i = 1; i + 1 < n; ++i) {
-    if (del[i - 1] * del[i] <= 0.0) {
-      d[i] = 0.0;
-    } else {
-      const double w1 = 2.0 * h[i] + h[i - 1], w2 = h[i] + 2.0 * h[i - 1];
-      d[i] = (w1 + w2) / (w1 / del[i - 1] + w2 / del[i]);
-    }
-  }
-  // Δ_lin: where F = linearise_torque (bisection on the monotone curve, extended linearly).
-  double lo = x.front() - 10.0, hi = x.back() + 10.0;
-  for (int it = 0; it < 200; ++it) {
-    const double mid = 0.5 * (lo + hi);
-    double v, s;
-    Eval(mid, &v, &s);
-    (v < linearise_torque ? lo : hi) = mid;
-  }
-  linearise_at = 0.5 * (lo + hi);
-}
-
-void StageCurve::Eval(double dl, double* value, double* slope) const {
-  const size_t n = x.size();
-  if (dl <= x.front()) {
-    *value = y.front() + d.front() * (dl - x.front());
-    *slope = d.front();
-    return;
-  }
-  if (dl >= x.back()) {
-    *value = y.back() + d.back() * (dl - x.back());
-    *slope = d.back();
-    return;
-  }
-  const size_t k = static_cast<size_t>(std::upper_bound(x.begin(), x.end(), dl) - x.begin()) - 1;
-  const double h = x[k + 1] - x[k], t = (dl - x[k]) / h;
-  const double t2 = t * t, t3 = t2 * t;
-  *value = (2 * t3 - 3 * t2 + 1) * y[k] + (t3 - 2 * t2 + t) * h * d[k] + (-2 * t3 + 3 * t2) * y[k + 1] +
-           (t3 - t2) * h * d[k + 1];
-  *slope = ((6 * t2 - 6 * t) * y[k] + (-6 * t2 + 6 * t) * y[k + 1]) / h + (3 * t2 - 4 * t + 1) * d[k] +
-           (3 * t2 - 2 * t) * d[k + 1];
-  (void)n;
-}
-
-double StageCurve::Integral(double delta) const {
-  // Composite Gauss–Legendre (exact for the cubic pieces and the linear ends when the
-  // panels align with knots; here fine panels keep it to rounding).
-  const double a = 0.0, b = delta;
-  if (a == b) return 0.0;
-  std::vector<double> pts{a, b};
-  for (double xk : x)
-    if ((xk - a) * (xk - b) < 0) pts.push_back(xk);
-  std::sort(pts.begin(), pts.end());
-  const double g = 0.5773502691896257;
-  double s = 0.0;
-  for (size_t i = 0; i + 1 < pts.size(); ++i) {
-    const double m = 0.5 * (pts[i] + pts[i + 1]), r = 0.5 * (pts[i + 1] - pts[i]);
-    double v1, v2, sl;
-    Eval(m - g * r, &v1, &sl);
-    Eval(m + g * r, &v2, &sl);
-    s += r * (v1 + v2);
-  }
-  return b > a ? s : -s;
-}
-
-double StageCurve::SlopeAtLinearisation() const {
-  double v, s;
-  Eval(linearise_at, &v, &s);
-  return s;
-}
-
-}  // namespace flywheel

@@ -24,11 +24,16 @@
 //   p_g = s·(1 + g_c)·p_ref(φ − δ − δ_c) + o + o_c − p_crankcase
 // s = pressure.scale, δ = pressure.shift, o = pressure.offset; g_c, δ_c, o_c the
 // cylinder's deviations (null 0).
+//
+// Every extension of the simple model is an effect family in model/extensions/ (its
+// structure in EngineModel::ext_data, its values in Resolved::ext, its terms in the
+// stages of Torques): see model/extensions/catalogue.h.
 #pragma once
 
 #include <string>
 #include <vector>
 
+#include "model/extensions/catalogue.h"
 #include "model/kinematics.h"
 #include "model/parameters.h"
 #include "model/pressure.h"
@@ -41,29 +46,7 @@ struct Mass {
   int absolute_damping = -1;  // registry index of c_abs [N m s/rad]
 };
 
-// Element laws. kLinear: T = kΔ + cΔ̇. kNonlinearDamper (thesis eq. 4.1, made odd and
-// smooth): T = k1 Δ + c1 Δ̇ + k2 Δ (Δ² + ε²)^(-1/4) + c2 Δ̇ √(Δ̇² + ε_v²), with k1, c1
-// the element's stiffness and damping; for |Δ| ≫ ε the k2 term is k2·sgn(Δ)√|Δ| and
-// for |Δ̇| ≫ ε_v the c2 term is c2·sgn(Δ̇)Δ̇². Its tangent stiffness at Δ = 0 is
-// k1 + k2/√ε, which is what modal analysis and the chord matrix use; the c2 term
-// has zero slope at Δ̇ = 0, so they use c1. Null: k2 = c2 = 0 (the linear element).
-// kStaged (a clutch damper's stiffness stages): T = (1 + g)·F(Δ) + kΔ + cΔ̇, F a monotone
-// C¹ cubic Hermite through the curve's knots (Δ_j, T_j), continued linearly beyond the
-// end knots; g the curve gain (null 0), k an optional parallel linear spring. Modal
-// analysis and the chord matrix use (1 + g)·F'(Δ_lin) + k, Δ_lin where F = T_lin (the
-// operating torque the curve is linearised at, e.g. full load).
-enum class ElementLaw { kLinear, kNonlinearDamper, kStaged };
-
-// A monotone torque–deflection curve (Fritsch–Carlson slopes; linear beyond the ends).
-struct StageCurve {
-  std::vector<double> x, y, d;   // knots [rad], [N m], slopes [N m/rad]
-  double linearise_at = 0.0;     // deflection Δ_lin [rad] of the stated linearisation torque
-  void Build(std::vector<double> x, std::vector<double> y, double linearise_torque);
-  void Eval(double delta, double* value, double* slope) const;
-  double Integral(double delta) const;   // ∫_0^Δ F [J]
-  double SlopeAtLinearisation() const;
-};
-
+// Element laws (kLinear: T = kΔ + cΔ̇; the others: model/extensions/damper_law.h).
 struct Element {
   std::string name;
   int from = -1, to = -1;     // mass indices
@@ -86,31 +69,6 @@ struct Element {
   // Δ = a·θ_from − b·θ_to in the element's frame: (a, b) = (1, g) or (1/g, 1).
   double a() const { return frame_to ? 1.0 / ratio : 1.0; }
   double b() const { return frame_to ? 1.0 : ratio; }
-};
-
-// An auxiliary torque on a mass at one order n of the crank angle (camshaft,
-// accessories; order 0 is a constant torque, e.g. turbo-compound):
-//   T = a cos(n θ) + b sin(n θ),  θ the true crank angle (θ_mass/ρ − sensor offset)
-// a and b are linear registry parameters [N m] with null 0, so the effect can be
-// differentiated where it vanishes (amplitude and phase could not).
-struct AuxTorque {
-  std::string name;
-  int mass = -1;
-  double order = 0.0;
-  int cos_amp = -1;
-  int sin_amp = -1;         // unused (−1) for order 0
-};
-
-// Friction beyond viscous absolute damping (all null 0). Distributed over the masses
-// in proportion to their absolute-damping weights w_i (Σ w normalised to 1):
-//   T_i = −w_i (T_c tanh(ω_i/ω_s) + c_q ω_i |ω_i|)
-// and per cylinder a piston-ring force F = F_0 + μ_p A_p p_g opposing the piston:
-//   T = −F · |s'|_ε · tanh(ω/ω_s),  |x|_ε = √(x² + ε²) − ε, ε = 1e-4 m/rad, ω_s = 1 rad/s.
-struct FrictionParams {
-  int coulomb = -1;          // T_c [N m]
-  int quadratic = -1;        // c_q [N m s²/rad²]
-  int piston_force = -1;     // F_0 [N]
-  int piston_pressure = -1;  // μ_p [-]
 };
 
 struct Cylinder {
@@ -137,18 +95,6 @@ struct PressureParams {
   int shift = -1;   // δ [rad]
 };
 
-// Dynamically equivalent connecting rod (thesis 4.2, A.1; derived here from the rod's
-// kinetic energy, see README): with rod mass m, centre of gravity a fraction a of l
-// from the big end and moment of inertia J_rod about it, the crank-slider's inertia
-// about the crank axis is
-//   I(φ) = m_A s'² + m_B r² + ΔJ β'(φ)²,   ΔJ = J_rod − m a (1 − a) l²,
-// β the rod's angle (sin β = λ sin φ), β' = λ cos φ / √(1 − λ² sin² φ); so its
-// torque adds  J(θ) += ΔJ β'²  and  τ −= ΔJ β' β'' ω². m_A = m_piston + a m and
-// m_B = (1 − a) m are the statically equivalent masses; ΔJ = 0 is that model exactly.
-struct ConrodParams {
-  int inertia_excess = -1;   // ΔJ [kg m²], null 0
-};
-
 class EngineModel {
  public:
   std::string name;
@@ -159,14 +105,9 @@ class EngineModel {
   std::vector<Cylinder> cylinders;
   GeometryParams geometry;
   PressureParams pressure;
-  ConrodParams conrod;
-  FrictionParams friction;
-  std::vector<AuxTorque> aux_torques;
   std::vector<StageCurve> curves;   // staged element laws
-  // Angle between the speed sensor's zero and firing TDC of cylinder 1 [rad], null 0:
-  // the model's angles are the sensor's; cylinder and auxiliary forcing see
-  // θ − offset (the phase shifts the thesis saw in 4.4.2 and 4.5.2).
-  int sensor_offset = -1;
+  // Each effect family's structure (model/extensions/), by FamilyData<F>(model).
+  Families::DataTuple ext_data;
   int load_mass = -1;
   int encoder_mass = -1;
 
@@ -208,20 +149,17 @@ struct OperatingInputs {
   double friction_scale = 1.0;            // multiplies every absolute damping
 };
 
-// Parameter values pulled out of a value vector once per evaluation point.
+// Parameter values pulled out of a value vector once per evaluation point: the
+// simple model's, the common inputs families may set, and each family's own values.
 template <typename T>
 struct Resolved {
   std::vector<T> J, c_abs, k, c;           // per mass / per element
-  std::vector<T> k2, c2;                   // per element (nonlinear law; 0 otherwise)
-  std::vector<T> curve_gain;               // per element (staged law; 0 otherwise)
-  std::vector<T> w_fric;                   // friction distribution weights (Σ = 1)
   T r, l, area, m_a, m_b;                  // geometry
   T p_scale, p_offset, p_shift;            // pressure
-  std::vector<T> g_c, o_c, d_c;            // per cylinder
-  std::vector<T> aux_a, aux_b;             // per auxiliary torque
-  T rod_dj, sensor_offset;
-  T coulomb, quadratic, piston_force, piston_pressure;
+  std::vector<T> g_c, o_c, d_c;            // per cylinder (cylinder_deviation)
+  T angle_offset;                          // forcing sees θ − angle_offset (sensor_offset)
   T load, friction_scale;
+  Families::ValuesTuple<T> ext;            // per family (FamilyValues<F>)
 };
 
 template <typename T>
@@ -264,12 +202,19 @@ double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const
 std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
                                     const OperatingInputs& in, double w, int samples = 2880);
 
-// Element torque for the element's law, and its potential energy.
-template <typename T>
-T ElementTorque(const EngineModel& m, const Element& el, const T& k, const T& c, const T& k2,
-                const T& c2, const T& gain, const T& d, const T& dd);
-double ElementPotential(const EngineModel& m, const Element& el, double k, double k2, double gain,
-                        double d);
+// Torque of element e at deflection d and rate dd (kΔ + cΔ̇ and every family's term);
+// T may be another scalar than P's (orbit tangents: Jets of doubles). Its potential
+// energy, and its tangent stiffness for the linear model.
+template <typename T, typename S>
+T ElementTorque(const EngineModel& m, const Resolved<S>& P, int e, const T& d, const T& dd);
+double ElementPotential(const EngineModel& m, const std::vector<double>& p, int e, double d);
+double ElementTangentStiffness(const EngineModel& m, const std::vector<double>& p, int e);
+
+// Σ of every family's power [W] at (θ, ω) (the energy balance's extension work).
+double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
+                      const double* theta, const double* omega);
+// Whether any family makes the model nonlinear in (θ, ω).
+bool HasNonlinearFamily(const EngineModel& m);
 
 // Counts right-hand-side evaluations (double, per thread) for benchmarks.
 long long& RhsEvaluationCounter();

@@ -200,8 +200,7 @@ std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vecto
       const Eigen::VectorXd y = states.row(k).transpose();
       Unpack(m, grid[k], y.data(), th.data(), om.data());
       J1 d(a * th[el.from] - b * th[el.to], 0), dd(a * om[el.from] - b * om[el.to], 1);
-      const J1 t = ElementTorque(m, el, J1(P.k[e]), J1(P.c[e]), J1(P.k2[e]), J1(P.c2[e]),
-                                 J1(P.curve_gain[e]), d, dd);
+      const J1 t = ElementTorque(m, P, static_cast<int>(e), d, dd);
       ks += t.v[0];
       cs += t.v[1];
     }
@@ -221,19 +220,14 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
   L.C = Eigen::MatrixXd::Zero(n, n);
   L.C_abs = Eigen::MatrixXd::Zero(n, n);
   for (const Element& e : m.elements) {
-    const double g = e.ratio;
-    double k = p[e.stiffness], c = p[e.damping];
-    // Nonlinear damper law: tangent stiffness at Δ = 0 (k1 + k2/√ε); c2 term has zero slope.
-    if (e.law == ElementLaw::kNonlinearDamper && e.k2 >= 0) k += p[e.k2] / std::sqrt(e.eps_angle);
-    // Staged law: the curve's slope at its stated linearisation torque.
-    if (e.law == ElementLaw::kStaged)
-      k += (1.0 + (e.curve_gain >= 0 ? p[e.curve_gain] : 0.0)) * m.curves[e.curve].SlopeAtLinearisation();
+    const int ei = static_cast<int>(&e - m.elements.data());
+    // The element's tangent stiffness (the families' terms: a nonlinear damper's
+    // k1 + k2/√ε at Δ = 0, a staged curve's slope at its linearisation torque).
+    double k = ElementTangentStiffness(m, p, ei), c = p[e.damping];
     if (eff) {
-      const size_t ei = &e - m.elements.data();
       k = (*eff)[ei].stiffness;
       c = (*eff)[ei].damping;
     }
-    (void)g;
     const int a = e.from, b = e.to;
     // Δ = α θ_a − β θ_b: K block [[α²k, −αβk], [−αβk, β²k]] (from V = ½kΔ²).
     const double al = e.a(), be = e.b();
@@ -249,15 +243,6 @@ Eigen::VectorXd RigidState(const EngineModel& m, double w) {
   Eigen::VectorXd y = Eigen::VectorXd::Zero(m.num_states());
   for (int i = 0; i < m.num_masses(); ++i) y[m.omega_index(i)] = m.rho(i) * w;
   return y;
-}
-
-const char* BalanceName(Balance b) {
-  switch (b) {
-    case Balance::kFriction: return "friction";
-    case Balance::kLoad: return "load";
-    case Balance::kNone: return "none";
-  }
-  return "?";
 }
 
 namespace {
@@ -362,98 +347,153 @@ TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
 }
 
 // ---------------------------------------------------------------------------
-// Periodic steady state
+// Periodic steady state, in named stages: balance (the rigid-rotation energy balance),
+// start (the first orbit guess and the output grids), chord iteration, energy
+// bookkeeping, output.
 // ---------------------------------------------------------------------------
-PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
-                             const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator, const std::vector<double>* extra_angles,
-                             const PeriodicStart* start) {
-  PeriodicResult R;
-  std::unique_ptr<CycleIntegrator> own;
-  if (!integrator) {
-    own = std::make_unique<CycleIntegrator>(m, opt);
-    integrator = own.get();
-  }
-  const int n = m.num_masses();
-  const int nz = 2 * n - 1;
-  const bool has_u = op.balance != Balance::kNone;
-  OperatingInputs in;
-  in.pressure = &op.pressure;
-  in.load_torque = op.load_torque;
-  in.friction_scale = op.friction_scale;
+namespace {
 
-  // Rigid-rotation energy balance: Σ ρ_i τ̄_gas,i = ρ_L T_L + s Σ c_i ρ_i² ω̄.
-  const auto tg = MeanRigidTorque(m, p, in, op.mean_speed);
+// What the stages share.
+struct PeriodicProblem {
+  const EngineModel& m;
+  const std::vector<double>& p;
+  const OperatingPoint& op;
+  const SolverOptions& opt;
+  int n = 0, nz = 0, nu = 0;  // masses, section states, unknowns (section + balance)
+  bool has_u = false;         // the balance unknown u (friction scale or load) is solved
+  OperatingInputs in;         // the current inputs (u included)
+  OperatingInputs in_rigid;   // the rigid estimate's inputs (the harmonic start's)
+  double w = 0.0;             // mean speed [rad/s]
+  double u = 0.0, u_rigid = 0.0;
+  Eigen::VectorXd sx;         // unknowns' scales (tolerances; u's set by the chord)
+  Eigen::VectorXd z, harmonic;
+  // Grids: the internal cycle grid (no coarser than 0.25°, for the bookkeeping), every
+  // sub-th point of it the output; merged with the caller's extra angles.
+  int sub = 1;
+  std::vector<double> grid, merged;
+  std::vector<int> grid_pos, extra_pos;
+  bool has_extra = false;
+
+  PeriodicProblem(const EngineModel& model, const std::vector<double>& params, const OperatingPoint& point,
+                  const SolverOptions& o)
+      : m(model), p(params), op(point), opt(o) {
+    n = m.num_masses();
+    nz = 2 * n - 1;
+    has_u = op.balance != Balance::kNone;
+    nu = nz + (has_u ? 1 : 0);
+    in.pressure = &op.pressure;
+    in.load_torque = op.load_torque;
+    in.friction_scale = op.friction_scale;
+  }
+};
+
+// Stage "balance": rigid-rotation energy balance Σ ρ_i τ̄_i = ρ_L T_L + s Σ c_i ρ_i² ω̄
+// (τ̄ the cycle-mean torques of gas and every family): the balance unknown's first
+// estimate (friction scale or load), or the mean speed (balance none).
+SimStatus RigidBalance(PeriodicProblem* P) {
+  const EngineModel& m = P->m;
+  const OperatingPoint& op = P->op;
+  const auto tg = MeanRigidTorque(m, P->p, P->in, op.mean_speed);
   double gas_power = 0.0, cabs = 0.0;
-  for (int i = 0; i < n; ++i) {
+  for (int i = 0; i < P->n; ++i) {
     gas_power += m.rho(i) * tg[i];
-    cabs += p[m.masses[i].absolute_damping] * m.rho(i) * m.rho(i);
+    cabs += P->p[m.masses[i].absolute_damping] * m.rho(i) * m.rho(i);
   }
   const double rl = m.rho(m.load_mass);
-  double w = op.mean_speed;
+  P->w = op.mean_speed;
+  const double w = P->w;
   if (op.balance == Balance::kFriction) {
     const double excess = gas_power - rl * op.load_torque;
-    if (!(cabs > 0.0)) {
-      R.status = {false, 0, 0.0, "energy balance needs absolute damping on at least one mass"};
-      return R;
-    }
-    if (!(excess > 0.0)) {
-      R.status = {false, 0, 0.0,
-                  "energy balance: indicated torque " + std::to_string(gas_power) +
-                      " N m does not exceed the load " + std::to_string(rl * op.load_torque) +
-                      " N m, friction would be zero or negative"};
-      return R;
-    }
-    in.friction_scale = excess / (cabs * w);
+    if (!(cabs > 0.0)) return {false, 0, 0.0, "energy balance needs absolute damping on at least one mass"};
+    if (!(excess > 0.0))
+      return {false, 0, 0.0,
+              "energy balance: indicated torque " + std::to_string(gas_power) + " N m does not exceed the load " +
+                  std::to_string(rl * op.load_torque) + " N m, friction would be zero or negative"};
+    P->in.friction_scale = excess / (cabs * w);
   } else if (op.balance == Balance::kLoad) {
-    in.load_torque = (gas_power - in.friction_scale * cabs * w) / rl;
+    P->in.load_torque = (gas_power - P->in.friction_scale * cabs * w) / rl;
   } else {
-    if (!(cabs * in.friction_scale > 0.0)) {
-      R.status = {false, 0, 0.0, "no absolute damping: the mean speed is undetermined"};
-      return R;
-    }
-    w = (gas_power - rl * op.load_torque) / (cabs * in.friction_scale);
-    if (!(w > 0.0)) {
-      R.status = {false, 0, 0.0, "load exceeds indicated torque: no positive mean speed"};
-      return R;
-    }
+    if (!(cabs * P->in.friction_scale > 0.0))
+      return {false, 0, 0.0, "no absolute damping: the mean speed is undetermined"};
+    P->w = (gas_power - rl * op.load_torque) / (cabs * P->in.friction_scale);
+    if (!(P->w > 0.0)) return {false, 0, 0.0, "load exceeds indicated torque: no positive mean speed"};
   }
-  // Chord matrix from the mean-inertia linear model. Nonlinear element laws enter with
-  // their tangent at rest first, then with their tangent averaged over the last cycle
-  // (an orbit-averaged linearisation), rebuilt after each cycle.
-  const int nu = nz + (has_u ? 1 : 0);
-  const double T = kCycle / w;
-  Eigen::VectorXd sx(nu);
-  for (int i = 0; i < n; ++i) {
-    if (m.q_index(i) >= 0) sx[m.q_index(i)] = opt.pss_tol_angle;
-    sx[m.omega_index(i)] = opt.pss_tol_speed;
+  return SimStatus{};
+}
+
+// Stage "start": the unknowns' scales, the balance unknown (from an earlier solution,
+// rescaled by the rigid estimates, where given), the first orbit (the linear model's
+// harmonic response, or an earlier orbit plus its change: the harmonic response follows
+// the parameters exactly to first order in the linear model; the nonlinear part of the
+// orbit, start->z − start->harmonic, changes slowly) and the grids.
+SimStatus StartOrbit(PeriodicProblem* P, const PeriodicStart* start, const std::vector<double>* extra_angles) {
+  const EngineModel& m = P->m;
+  const OperatingPoint& op = P->op;
+  P->sx.resize(P->nu);
+  for (int i = 0; i < P->n; ++i) {
+    if (m.q_index(i) >= 0) P->sx[m.q_index(i)] = P->opt.pss_tol_angle;
+    P->sx[m.omega_index(i)] = P->opt.pss_tol_speed;
   }
-  double u = 0.0;
-  if (has_u) u = (op.balance == Balance::kFriction) ? in.friction_scale : in.load_torque;
-  const double u_rigid = u;
-  const OperatingInputs in_rigid = in;   // the harmonic start is always taken at the rigid estimate
-  const bool warm = start && start->valid() && start->z.size() == nz;
-  if (warm && has_u) {
+  if (P->has_u) P->u = (op.balance == Balance::kFriction) ? P->in.friction_scale : P->in.load_torque;
+  P->u_rigid = P->u;
+  P->in_rigid = P->in;  // the harmonic start is always taken at the rigid estimate
+  const bool warm = start && start->valid() && start->z.size() == P->nz;
+  if (warm && P->has_u) {
     if (op.balance == Balance::kFriction && start->u > 0.0 && start->u_rigid > 0.0) {
-      u = start->u * (u_rigid / start->u_rigid);
-      in.friction_scale = u;
+      P->u = start->u * (P->u_rigid / start->u_rigid);
+      P->in.friction_scale = P->u;
     } else if (op.balance == Balance::kLoad) {
-      u = start->u + (u_rigid - start->u_rigid);
-      in.load_torque = u;
+      P->u = start->u + (P->u_rigid - start->u_rigid);
+      P->in.load_torque = P->u;
     }
   }
-  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> chord;
-  auto build_chord = [&](const std::vector<ElementTangent>* eff) {
-    const LinearModel L = Linearise(m, p, in.friction_scale, eff);
+  P->harmonic = HarmonicStart(m, P->p, P->in_rigid, P->w);
+  P->z = P->harmonic;
+  if (warm && start->harmonic.size() == P->nz) P->z = start->z + (P->harmonic - start->harmonic);
+  const SolverOptions& opt = P->opt;
+  P->sub = std::max(1, static_cast<int>(std::ceil(opt.output_step / (0.25 * M_PI / 180.0) - 1e-9)));
+  P->grid = CycleGrid(opt.output_step / P->sub);
+  // Extra output angles merged into the grid (dense output: the steps do not change).
+  P->merged = P->grid;
+  P->grid_pos.assign(P->grid.size(), 0);
+  P->has_extra = extra_angles && !extra_angles->empty();
+  if (P->has_extra) {
+    for (double a : *extra_angles) {
+      if (!(a >= 0.0 && a <= kCycle)) return {false, 0, 0.0, "extra output angle outside [0, 720] deg"};
+      P->merged.push_back(a);
+    }
+    std::vector<double>& mg = P->merged;
+    std::sort(mg.begin(), mg.end());
+    mg.erase(std::unique(mg.begin(), mg.end()), mg.end());
+    auto pos = [&](double a) { return static_cast<int>(std::lower_bound(mg.begin(), mg.end(), a) - mg.begin()); };
+    for (size_t k = 0; k < P->grid.size(); ++k) P->grid_pos[k] = pos(P->grid[k]);
+    for (double a : *extra_angles) P->extra_pos.push_back(pos(a));
+  }
+  return SimStatus{};
+}
+
+// The chord matrix: the monodromy of the mean-inertia linear model over one cycle
+// (nonlinear families enter with their tangent at rest first, then with their tangent
+// averaged over the last cycle), augmented by the balance unknown and the mean-speed
+// condition, scaled by the unknowns' tolerances and factorised by COD.
+class Chord {
+ public:
+  explicit Chord(PeriodicProblem* P) : P_(*P) {}
+  void Build(const std::vector<ElementTangent>* eff) {
+    const EngineModel& m = P_.m;
+    const int n = P_.n, nz = P_.nz, nu = P_.nu;
+    const bool has_u = P_.has_u;
+    const double w = P_.w, T = kCycle / w;
+    const LinearModel L = Linearise(m, P_.p, P_.in.friction_scale, eff);
     Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n + 1, 2 * n + 1);
     Ac.block(0, n, n, n).setIdentity();
     const Eigen::VectorXd Jinv = L.J.cwiseInverse();
     Ac.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
     Ac.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
     Eigen::VectorXd b = Eigen::VectorXd::Zero(n);
-    if (op.balance == Balance::kFriction)
+    if (P_.op.balance == Balance::kFriction)
       for (int i = 0; i < n; ++i) b[i] = -L.C_abs(i, i) * m.rho(i) * w;
-    else if (op.balance == Balance::kLoad)
+    else if (P_.op.balance == Balance::kLoad)
       b[m.load_mass] = -1.0;
     Ac.block(n, 2 * n, n, 1) = Jinv.asDiagonal() * b;
     const Eigen::MatrixXd Phi = (Ac * T).exp();
@@ -475,50 +515,44 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     if (has_u) Pr(nz, e) = 1.0 / T;
     Eigen::MatrixXd A = Pr * Phi * E;
     A.topLeftCorner(nz, nz) -= Eigen::MatrixXd::Identity(nz, nz);
+    Eigen::VectorXd& sx = P_.sx;
     if (has_u) {
       // Unit of u: the change that moves the mean speed by one speed tolerance.
       const double dwdu = std::abs(A(nz, nz));
-      sx[nz] = dwdu > 0 ? opt.pss_tol_speed / dwdu : 1.0;
+      sx[nz] = dwdu > 0 ? P_.opt.pss_tol_speed / dwdu : 1.0;
     }
     const Eigen::MatrixXd As = sx.cwiseInverse().asDiagonal() * A * sx.asDiagonal();
     // The threshold must be set before compute(): the rank is fixed there.
-    chord.setThreshold(1e-10);
-    chord.compute(As);
-  };
-  build_chord(nullptr);
-  bool nonlinear = false;
-  for (const Element& el : m.elements) nonlinear |= el.law != ElementLaw::kLinear;
-
-  // From an earlier solution: its orbit plus the change of the linear model's harmonic
-  // response between its parameters and these (the harmonic response follows the
-  // parameters exactly to first order in the linear model; the nonlinear part of the
-  // orbit, start->z − start->harmonic, changes slowly).
-  const Eigen::VectorXd harmonic = HarmonicStart(m, p, in_rigid, w);
-  Eigen::VectorXd z = harmonic;
-  if (warm && start->harmonic.size() == nz) z = start->z + (harmonic - start->harmonic);
-  // Internal grid no coarser than 0.25° (energy bookkeeping), subsampled for output.
-  const int sub = std::max(1, static_cast<int>(std::ceil(opt.output_step / (0.25 * M_PI / 180.0) - 1e-9)));
-  const std::vector<double> grid = CycleGrid(opt.output_step / sub);
-  // Extra output angles merged into the grid (dense output: the steps do not change).
-  std::vector<double> merged = grid;
-  std::vector<int> grid_pos(grid.size()), extra_pos;
-  const bool has_extra = extra_angles && !extra_angles->empty();
-  if (has_extra) {
-    for (double a : *extra_angles) {
-      if (!(a >= 0.0 && a <= kCycle)) {
-        R.status = {false, 0, 0.0, "extra output angle outside [0, 720] deg"};
-        return R;
-      }
-      merged.push_back(a);
-    }
-    std::sort(merged.begin(), merged.end());
-    merged.erase(std::unique(merged.begin(), merged.end()), merged.end());
-    auto pos = [&](double a) {
-      return static_cast<int>(std::lower_bound(merged.begin(), merged.end(), a) - merged.begin());
-    };
-    for (size_t k = 0; k < grid.size(); ++k) grid_pos[k] = pos(grid[k]);
-    for (double a : *extra_angles) extra_pos.push_back(pos(a));
+    cod_.setThreshold(1e-10);
+    cod_.compute(As);
   }
+  // The step toward the fixed point for residual res.
+  Eigen::VectorXd Step(const Eigen::VectorXd& res) const {
+    return P_.sx.asDiagonal() * cod_.solve(P_.sx.cwiseInverse().asDiagonal() * res);
+  }
+
+ private:
+  PeriodicProblem& P_;
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod_;
+};
+
+// Stage "chord iteration": one cycle per iteration from z (and u), the residual of the
+// cycle map and the mean-speed condition, the chord step. The chord step estimates the
+// distance to the fixed point (the residual alone understates it by the slow modes'
+// 1/(1 − μ)): converged when both the residual and the step are within tolerance. Fills
+// R's converged cycle (or the failure) and returns the fine-grid cycle.
+CycleTrace ChordIteration(PeriodicProblem* P, CycleIntegrator* integrator, PeriodicResult* R) {
+  const EngineModel& m = P->m;
+  const OperatingPoint& op = P->op;
+  const SolverOptions& opt = P->opt;
+  const int n = P->n, nz = P->nz, nu = P->nu;
+  const bool has_u = P->has_u, has_extra = P->has_extra;
+  Chord chord(P);
+  chord.Build(nullptr);
+  const bool nonlinear = HasNonlinearFamily(m);
+  Eigen::VectorXd& z = P->z;
+  double& u = P->u;
+  OperatingInputs& in = P->in;
   Eigen::VectorXd y0(2 * n), y_end;
   Eigen::MatrixXd out, out_merged;
   CycleTrace fine;
@@ -527,16 +561,16 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     if (op.balance == Balance::kLoad) in.load_torque = u;
     y0.head(nz) = z;
     y0[m.time_index()] = 0.0;
-    SimStatus st = integrator->Integrate(p, in, y0, 0.0, kCycle, has_extra ? &merged : &grid,
+    SimStatus st = integrator->Integrate(P->p, in, y0, 0.0, kCycle, has_extra ? &P->merged : &P->grid,
                                          has_extra ? &out_merged : &out, &y_end);
     if (st.ok && has_extra) {
-      out.resize(grid.size(), out_merged.cols());
-      for (size_t k = 0; k < grid.size(); ++k) out.row(k) = out_merged.row(grid_pos[k]);
+      out.resize(P->grid.size(), out_merged.cols());
+      for (size_t k = 0; k < P->grid.size(); ++k) out.row(k) = out_merged.row(P->grid_pos[k]);
     }
-    R.iterations = it + 1;
+    R->iterations = it + 1;
     if (!st.ok) {
-      R.status = st;
-      R.status.message = "periodic solve, cycle " + std::to_string(it + 1) + ": " + st.message;
+      R->status = st;
+      R->status.message = "periodic solve, cycle " + std::to_string(it + 1) + ": " + st.message;
       break;
     }
     Eigen::VectorXd res(nu);
@@ -549,15 +583,12 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       rmax_speed = std::max(rmax_speed, std::abs(res[m.omega_index(i)]));
     }
     if (has_u) rmax_speed = std::max(rmax_speed, std::abs(res[nz]));
-    R.residual_history.push_back(rmax_speed);
-    // The chord step estimates the distance to the fixed point (the residual alone
-    // understates it by the slow modes' 1/(1 − μ)): converged when both the residual
-    // and the step are within tolerance.
+    R->residual_history.push_back(rmax_speed);
     if (nonlinear) {
-      std::vector<ElementTangent> eff = OrbitTangents(m, p, in, grid, out);
-      build_chord(&eff);
+      std::vector<ElementTangent> eff = OrbitTangents(m, P->p, in, P->grid, out);
+      chord.Build(&eff);
     }
-    Eigen::VectorXd du = sx.asDiagonal() * chord.solve(sx.cwiseInverse().asDiagonal() * res);
+    Eigen::VectorXd du = chord.Step(res);
     double step_speed = 0.0, step_angle = 0.0;
     for (int i = 0; i < n; ++i) {
       if (m.q_index(i) >= 0) step_angle = std::max(step_angle, std::abs(du[m.q_index(i)]));
@@ -566,62 +597,59 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     const bool converged = rmax_speed <= opt.pss_tol_speed && rmax_angle <= opt.pss_tol_angle &&
                            step_speed <= 10.0 * opt.pss_tol_speed && step_angle <= 10.0 * opt.pss_tol_angle;
     if (converged || it + 1 == opt.pss_max_iterations) {
-      R.y0 = y0;
-      R.trace.theta = grid;
-      R.trace.y = out;
-      R.trace.y_end = y_end;
-      fine.theta = grid;
+      R->y0 = y0;
+      R->trace.theta = P->grid;
+      R->trace.y = out;
+      R->trace.y_end = y_end;
+      fine.theta = P->grid;
       fine.y = out;
-      R.cycle_time = tc;
-      R.mean_speed = kCycle / tc;
+      R->cycle_time = tc;
+      R->mean_speed = kCycle / tc;
       if (has_extra) {
-        R.extra_states.resize(extra_pos.size(), out_merged.cols());
-        for (size_t j = 0; j < extra_pos.size(); ++j) R.extra_states.row(j) = out_merged.row(extra_pos[j]);
+        R->extra_states.resize(P->extra_pos.size(), out_merged.cols());
+        for (size_t j = 0; j < P->extra_pos.size(); ++j) R->extra_states.row(j) = out_merged.row(P->extra_pos[j]);
       }
-      R.friction_scale = in.friction_scale;
-      R.load_torque = in.load_torque;
-      R.as_start.z = z;
-      R.as_start.u = u;
-      R.as_start.u_rigid = u_rigid;
-      R.as_start.harmonic = harmonic;
+      R->friction_scale = in.friction_scale;
+      R->load_torque = in.load_torque;
+      R->as_start.z = z;
+      R->as_start.u = u;
+      R->as_start.u_rigid = P->u_rigid;
+      R->as_start.harmonic = P->harmonic;
       if (!converged) {
-        R.status = {false, 0, kCycle,
-                    "periodic solve did not converge in " + std::to_string(R.iterations) +
-                        " cycles (max speed residual " + std::to_string(rmax_speed) + " rad/s)"};
+        R->status = {false, 0, kCycle,
+                     "periodic solve did not converge in " + std::to_string(R->iterations) +
+                         " cycles (max speed residual " + std::to_string(rmax_speed) + " rad/s)"};
       }
       break;
     }
     z -= du.head(nz);
     if (has_u) u -= du[nz];
     if (op.balance == Balance::kFriction && !(u > 0.0)) {
-      R.status = {false, 0, 0.0, "energy balance drove the friction scale to zero or below"};
+      R->status = {false, 0, 0.0, "energy balance drove the friction scale to zero or below"};
       break;
     }
   }
-  R.stats = integrator->stats();
-  R.cycle_equivalents = R.iterations;
-  if (!R.status.ok) return R;
-  // Energy bookkeeping over the converged cycle (trapezoid in time on the fine grid).
-  const TraceSignals s = ComputeSignals(m, p, in, fine);
-  const Resolved<double> P = Resolve(m, p.data(), in);
+  return fine;
+}
+
+// Stage "energy bookkeeping": the work per cycle of absolute and relative dampers, the
+// load, the gas and the families (each family's power as it reports it), by the
+// trapezoidal rule in time on the fine grid of the converged cycle.
+void EnergyBookkeeping(const PeriodicProblem& Pb, const CycleTrace& fine, PeriodicResult* R) {
+  const EngineModel& m = Pb.m;
+  const OperatingInputs& in = Pb.in;
+  const int n = Pb.n;
+  const TraceSignals s = ComputeSignals(m, Pb.p, in, fine);
+  const Resolved<double> P = Resolve(m, Pb.p.data(), in);
   const int np = static_cast<int>(fine.theta.size());
-  // Extensions' power: the torque they add (aux torques, non-viscous friction, the
-  // nonlinear damper's c2 term) times speed, from the same Torques() with them zeroed.
-  Resolved<double> P0 = P;
-  std::fill(P0.aux_a.begin(), P0.aux_a.end(), 0.0);
-  std::fill(P0.aux_b.begin(), P0.aux_b.end(), 0.0);
-  std::fill(P0.c2.begin(), P0.c2.end(), 0.0);
-  P0.coulomb = P0.quadratic = P0.piston_force = P0.piston_pressure = 0.0;
-  // Powers at every grid point (absolute, relative, load, gas, extensions), then the
-  // trapezoidal rule in time.
-  std::vector<double> tq1(n), tq0(n), jdd(n), thv(n), omv(n);
+  std::vector<double> thv(n), omv(n);
   Eigen::MatrixXd pw(np, 5);
   for (int k = 0; k < np; ++k) {
     for (int i = 0; i < n; ++i) {
       thv[i] = s.theta(k, i);
       omv[i] = s.omega(k, i);
     }
-    double pa = 0, pr = 0, pgas = 0, pext = 0;
+    double pa = 0, pr = 0, pgas = 0;
     for (int i = 0; i < n; ++i) pa += P.friction_scale * P.c_abs[i] * omv[i] * omv[i];
     for (size_t ei = 0; ei < m.elements.size(); ++ei) {
       const Element& el = m.elements[ei];
@@ -630,38 +658,63 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     }
     for (size_t c = 0; c < m.cylinders.size(); ++c) {
       const Cylinder& cy = m.cylinders[c];
-      const double phi = thv[cy.mass] - cy.phase - P.sensor_offset;
+      const double phi = thv[cy.mass] - cy.phase - P.angle_offset;
       const auto kin = SliderKinematics::Eval(phi, P.r, P.l);
       const PeriodicHermite& tr = in.pressure->Trace(c, thv[cy.mass] / m.rho(cy.mass), cy.phase);
       pgas += P.area * kin.ds * GasPressure(P, *in.pressure, tr, static_cast<int>(c), phi) * omv[cy.mass];
     }
-    Torques(m, P, in, thv.data(), omv.data(), tq1.data(), jdd.data());
-    Torques(m, P0, in, thv.data(), omv.data(), tq0.data(), jdd.data());
-    for (int i = 0; i < n; ++i) pext += (tq1[i] - tq0[i]) * omv[i];
+    const double pext = ExtensionPower(m, P, in, thv.data(), omv.data());
     pw.row(k) << pa, pr, P.load * omv[m.load_mass], pgas, pext;
   }
   Eigen::Vector<double, 5> work = Eigen::Vector<double, 5>::Zero();
   for (int k = 0; k < np; ++k) {
-    const double t1 = (k + 1 < np) ? s.time[k + 1] : R.cycle_time;
+    const double t1 = (k + 1 < np) ? s.time[k + 1] : R->cycle_time;
     work += 0.5 * (pw.row(k) + pw.row((k + 1) % np)).transpose() * (t1 - s.time[k]);
   }
-  const double ea = work[0], er = work[1], el = work[2], eg = work[3], ex = work[4];
-  R.extension_work = ex;
-  // Output grid: every sub-th point of the fine grid.
-  if (sub > 1) {
-    const int no = np / sub;
-    R.trace.theta.resize(no);
-    Eigen::MatrixXd yo(no, fine.y.cols());
-    for (int k = 0; k < no; ++k) {
-      R.trace.theta[k] = fine.theta[k * sub];
-      yo.row(k) = fine.y.row(k * sub);
-    }
-    R.trace.y = yo;
+  R->dissipated_absolute = work[0];
+  R->dissipated_relative = work[1];
+  R->load_work = work[2];
+  R->gas_work = work[3];
+  R->extension_work = work[4];
+}
+
+// Stage "output": the trace on the output grid (every sub-th point of the fine grid).
+void FillOutput(const PeriodicProblem& P, const CycleTrace& fine, PeriodicResult* R) {
+  if (P.sub <= 1) return;
+  const int np = static_cast<int>(fine.theta.size());
+  const int no = np / P.sub;
+  R->trace.theta.resize(no);
+  Eigen::MatrixXd yo(no, fine.y.cols());
+  for (int k = 0; k < no; ++k) {
+    R->trace.theta[k] = fine.theta[k * P.sub];
+    yo.row(k) = fine.y.row(k * P.sub);
   }
-  R.dissipated_absolute = ea;
-  R.dissipated_relative = er;
-  R.load_work = el;
-  R.gas_work = eg;
+  R->trace.y = yo;
+}
+
+}  // namespace
+
+PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
+                             const OperatingPoint& op, const SolverOptions& opt,
+                             CycleIntegrator* integrator, const std::vector<double>* extra_angles,
+                             const PeriodicStart* start) {
+  PeriodicResult R;
+  std::unique_ptr<CycleIntegrator> own;
+  if (!integrator) {
+    own = std::make_unique<CycleIntegrator>(m, opt);
+    integrator = own.get();
+  }
+  PeriodicProblem P(m, p, op, opt);
+  R.status = RigidBalance(&P);
+  if (!R.status.ok) return R;
+  R.status = StartOrbit(&P, start, extra_angles);
+  if (!R.status.ok) return R;
+  const CycleTrace fine = ChordIteration(&P, integrator, &R);
+  R.stats = integrator->stats();
+  R.cycle_equivalents = R.iterations;
+  if (!R.status.ok) return R;
+  EnergyBookkeeping(P, fine, &R);
+  FillOutput(P, fine, &R);
   return R;
 }
 

@@ -216,6 +216,4 @@ std::vector<ElementTangent> OrbitTangents(const EngineModel& model, const std::v
                                           const OperatingInputs& in, const std::vector<double>& grid,
                                           const Eigen::MatrixXd& states);
 
-const char* BalanceName(Balance b);
-
 }  // namespace flywheel

@@ -15,45 +15,19 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "tests/test_utilities.h"
+
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
-std::string Q(const std::string& s) { return "'" + s + "'"; }  // paths here hold no quotes
-
-struct Result {
-  int code = -1;
-  std::string out;  // stdout
-  std::string err;  // stderr
-};
+using flywheel_test::Src;
+using flywheel_test::Q;
+using Result = flywheel_test::CliResult;
 
 // Runs `flywheel ARGS` from the source root; returns exit code, stdout and stderr.
-Result Flywheel(const std::string& args) {
-  static int counter = 0;
-  const std::string errfile =
-      (fs::temp_directory_path() /
-       ("flywheel_cli_stderr_" + std::to_string(::getpid()) + "_" + std::to_string(counter++)))
-          .string();
-  const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args +
-                          " 2>" + Q(errfile);
-  Result r;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return r;
-  char buf[8192];
-  size_t n;
-  while ((n = fread(buf, 1, sizeof buf, p)) > 0) r.out.append(buf, n);
-  const int st = pclose(p);
-  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  std::ifstream e(errfile);
-  std::stringstream ss;
-  ss << e.rdbuf();
-  r.err = ss.str();
-  std::error_code ec;
-  fs::remove(errfile, ec);
-  return r;
-}
+Result Flywheel(const std::string& args) { return flywheel_test::RunFlywheel(args); }
 
 std::set<std::string> Listing(const fs::path& dir) {
   std::set<std::string> s;

@@ -15,13 +15,14 @@
 #include "io/config.h"
 #include "io/errors.h"
 #include "io/json_reader.h"
+#include "tests/test_utilities.h"
 
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+using flywheel_test::Src;
 
 json Golden(const std::string& name) { return flywheel::ReadJsonFile(Src("tests/golden/" + name)); }
 

@@ -18,6 +18,7 @@
 #include "io/config.h"
 #include "io/errors.h"
 #include "io/json_reader.h"
+#include "tests/test_utilities.h"
 
 namespace {
 
@@ -28,7 +29,7 @@ using flywheel::SolverOptions;
 
 constexpr double kDeg = M_PI / 180.0;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+using flywheel_test::Src;
 std::string Norm(const std::string& p) { return fs::path(p).lexically_normal().string(); }
 
 double Param(const EngineConfig& c, const std::string& name) {

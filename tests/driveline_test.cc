@@ -24,13 +24,14 @@
 #include "model/engine.h"
 #include "model/modal.h"
 #include "model/simulator.h"
+#include "tests/test_utilities.h"
 
 namespace flywheel {
 namespace {
 
 constexpr double kRpm = 30.0 / M_PI;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+using flywheel_test::Src;
 
 nlohmann::json ReadJson(const std::string& path) {
   std::ifstream f(path);

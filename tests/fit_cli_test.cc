@@ -9,7 +9,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
-#include "tests/cli_util.h"
+#include "tests/test_utilities.h"
 
 namespace {
 

@@ -25,6 +25,7 @@
 #include "io/errors.h"
 #include "io/json_reader.h"
 #include "measure/campaign.h"
+#include "tests/test_utilities.h"
 
 namespace flywheel {
 namespace {
@@ -35,7 +36,7 @@ using nlohmann::json;
 constexpr double kRpm = M_PI / 30.0;
 constexpr double kDeg = M_PI / 180.0;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+using flywheel_test::Src;
 std::string Q(const std::string& s) { return "'" + s + "'"; }
 std::string Slurp(const std::string& path) {
   std::ifstream f(path);
@@ -231,31 +232,8 @@ TEST(RotecScaler, ExtrapolatedPulsesErrScalesWithAcceleration) {
 // 7. Bad raw records.
 // =====================================================================================
 
-struct Result {
-  int code = -1;
-  std::string out, err;
-};
-
-Result Flywheel(const std::string& args) {
-  static int counter = 0;
-  const std::string errfile =
-      (fs::temp_directory_path() /
-       ("flywheel_import_stderr_" + std::to_string(::getpid()) + "_" + std::to_string(counter++)))
-          .string();
-  const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " 2>" + Q(errfile);
-  Result r;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return r;
-  char buf[8192];
-  size_t k;
-  while ((k = fread(buf, 1, sizeof buf, p)) > 0) r.out.append(buf, k);
-  const int st = pclose(p);
-  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  r.err = Slurp(errfile);
-  std::error_code ec;
-  fs::remove(errfile, ec);
-  return r;
-}
+using Result = flywheel_test::CliResult;
+Result Flywheel(const std::string& args) { return flywheel_test::RunFlywheel(args); }
 
 // A copy of a bundled raw record (metadata, DAT header, binaries) in a temp folder,
 // corrupted channel by channel through ReadDat/WriteDat.

@@ -23,13 +23,14 @@
 #include <nlohmann/json.hpp>
 
 #include "io/diadem.h"
+#include "tests/test_utilities.h"
 
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+using flywheel_test::Src;
 std::string Q(const std::string& s) { return "'" + s + "'"; }
 std::string Slurp(const std::string& path) {
   std::ifstream f(path);
