@@ -160,6 +160,7 @@ struct Resolved {
   T angle_offset;                          // forcing sees θ − angle_offset (sensor_offset)
   T load, friction_scale;
   Families::ValuesTuple<T> ext;            // per family (FamilyValues<F>)
+  bool ext_active = false;                 // some family has terms in Torques' stages
 };
 
 template <typename T>

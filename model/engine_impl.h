@@ -8,9 +8,8 @@ namespace flywheel {
 template <typename T, typename S>
 T ElementTorque(const EngineModel& m, const Resolved<S>& P, int e, const T& d, const T& dd) {
   T t = T(P.k[e]) * d + T(P.c[e]) * dd;
-  ForEachFamily(Families{}, [&]<typename F>() {
-    F::ElementTorque(m, e, P, FamilyValues<F, S>(P.ext), d, dd, &t);
-  });
+  if (P.ext_active)
+    ForEachFamily(Families{}, [&]<typename F>() { F::ElementTorque(m, e, P, FamilyValues<F, S>(P.ext), d, dd, &t); });
   return t;
 }
 
@@ -62,6 +61,7 @@ Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in)
   // The families' values (and the common inputs they set: angle_offset, g_c, o_c, d_c).
   ForEachFamily(Families{}, [&]<typename F>() {
     F::Resolve(m, p, &P, &std::get<FamilyIndex<F, Families>::value>(P.ext));
+    P.ext_active = P.ext_active || F::Active(m);
   });
   return P;
 }
@@ -78,9 +78,9 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
     tau[i] = -P.friction_scale * P.c_abs[i] * omega[i];
     jd[i] = P.J[i];
   }
-  ForEachFamily(Families{}, [&]<typename F>() {
-    F::MassTorques(m, P, FamilyValues<F, T>(P.ext), omega, tau);
-  });
+  const bool ext = P.ext_active;
+  if (ext)
+    ForEachFamily(Families{}, [&]<typename F>() { F::MassTorques(m, P, FamilyValues<F, T>(P.ext), omega, tau); });
   tau[m.load_mass] -= P.load;
   // Elements: Δ = a θ_from − b θ_to with (a, b) = (1, g) in from's frame or (1/g, 1) in
   // to's frame; T = law(Δ, Δ̇) acts −a T on from and +b T on to.
@@ -96,9 +96,8 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
     tau[el.to] += T(b) * te;
     if (element_torque) element_torque[e] = te;
   }
-  ForEachFamily(Families{}, [&]<typename F>() {
-    F::Torques(m, P, FamilyValues<F, T>(P.ext), theta, omega, tau);
-  });
+  if (ext)
+    ForEachFamily(Families{}, [&]<typename F>() { F::Torques(m, P, FamilyValues<F, T>(P.ext), theta, omega, tau); });
   // Cylinders: gas torque, crank-slider mass torque, varying inertia, then the families'.
   const int nc = static_cast<int>(m.cylinders.size());
   if (nc > 0) {
@@ -115,9 +114,10 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
       cs.w2 = omega[i] * omega[i];
       tau[i] += P.area * cs.kin.ds * cs.pg - P.m_a * cs.kin.ds * cs.kin.d2s * cs.w2;
       jd[i] += mbr2 + P.m_a * cs.kin.ds * cs.kin.ds;
-      ForEachFamily(Families{}, [&]<typename F>() {
-        F::CylinderTorque(m, c, P, FamilyValues<F, T>(P.ext), cs, tau, jd);
-      });
+      if (ext)
+        ForEachFamily(Families{}, [&]<typename F>() {
+          F::CylinderTorque(m, c, P, FamilyValues<F, T>(P.ext), cs, tau, jd);
+        });
     }
   }
 }

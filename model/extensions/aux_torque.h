@@ -33,6 +33,10 @@ struct AuxTorque {
 
 struct AuxTorqueFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return !FamilyData<AuxTorqueFamily>(m).torques.empty();
+  }
   struct Data {
     std::vector<AuxTorque> torques;
   };

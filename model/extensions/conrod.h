@@ -29,6 +29,10 @@ void AddDynamicConrod(EngineModel* m, const ConrodSpec& spec);
 
 struct ConrodFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return FamilyData<ConrodFamily>(m).inertia_excess >= 0;
+  }
   struct Data {
     int inertia_excess = -1;   // registry index of ΔJ, −1 without the family
   };

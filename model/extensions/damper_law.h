@@ -76,6 +76,10 @@ ceres::Jet<double, N> CurveValue(const StageCurve& c, const ceres::Jet<double, N
 
 struct NonlinearDamperFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return Nonlinear(m);
+  }
   template <typename T>
   struct Values {
     std::vector<T> k2, c2;   // per element (0 where the law is another)
@@ -133,6 +137,10 @@ struct NonlinearDamperFamily : FamilyBase {
 
 struct StagedLawFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return Nonlinear(m);
+  }
   template <typename T>
   struct Values {
     std::vector<T> gain;   // per element (0 where the law is another)

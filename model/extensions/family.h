@@ -105,6 +105,12 @@ struct FamilyBase {
   // rebuilds its chord matrix from orbit-averaged tangents).
   template <typename M>
   static bool Nonlinear(const M&) { return false; }
+  // Whether the model has terms of the family in the stages of Torques (MassTorques,
+  // ElementTorque, Torques, CylinderTorque). A family with any of those hooks must say
+  // when it is there: Torques skips every family's stage hooks where none is active
+  // (the simple model's right-hand side then costs what it did before families).
+  template <typename M>
+  static bool Active(const M&) { return false; }
 };
 
 // The family list and its index arithmetic.

@@ -25,6 +25,11 @@ void AddFriction(EngineModel* m, const FrictionSpec& spec);
 
 struct FrictionFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    const Data& d = FamilyData<FrictionFamily>(m);
+    return d.nonviscous() || d.ring();
+  }
   struct Data {
     int coulomb = -1, quadratic = -1, piston_force = -1, piston_pressure = -1;   // registry indices
     bool nonviscous() const { return coulomb >= 0 || quadratic >= 0; }

@@ -22,6 +22,10 @@ int AddParallelSpring(EngineModel* m, const ParallelSpringSpec& spec);
 
 struct ParallelSpringFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return !FamilyData<ParallelSpringFamily>(m).element.empty();
+  }
   struct Data {
     std::vector<int> element, stiffness;   // per spring: element index, registry index
   };

@@ -17,6 +17,10 @@ void AddTurboCompound(EngineModel* m, const TurboCompoundSpec& spec);
 
 struct TurboCompoundFamily : FamilyBase {
   static FamilyInfo Info();
+  template <typename M>
+  static bool Active(const M& m) {
+    return FamilyData<TurboCompoundFamily>(m).torque >= 0;
+  }
   struct Data {
     int mass = -1;
     int torque = -1;   // registry index of T_tc, −1 without the family
