@@ -201,7 +201,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       L.push_back(e);
     }
   // Sensor angle offset (one encoder zero for the forcing).
-  if (m.sensor_offset < 0 && !st.added.count("sensor_offset")) {
+  if (FamilyData<SensorOffsetFamily>(m).offset < 0 && !st.added.count("sensor_offset")) {
     Entry e;
     e.name = "sensor_offset";
     e.cls = "sensor_offset";
@@ -252,7 +252,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
   }
   // Dynamically equivalent connecting rod at ΔJ = 0 (a rod whose inertia equals its
   // two-point-mass value, the statically equivalent split kept).
-  if (nc > 0 && m.conrod.inertia_excess < 0 && !st.added.count("conrod")) {
+  if (nc > 0 && FamilyData<ConrodFamily>(m).inertia_excess < 0 && !st.added.count("conrod")) {
     const double mb = value("geometry.rotating_mass"), ma = value("geometry.reciprocating_mass");
     const double l = value("geometry.conrod_length");
     for (double a : {0.3, 0.2, 0.1}) {
@@ -271,7 +271,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     }
   }
   // Friction beyond viscous, and a turbo-compound torque.
-  if (m.friction.coulomb < 0 && !st.added.count("friction.coulomb") && !st.added.count("friction.quadratic") &&
+  if (FamilyData<FrictionFamily>(m).coulomb < 0 && !st.added.count("friction.coulomb") && !st.added.count("friction.quadratic") &&
       !st.added.count("friction.piston")) {
     const json ov = {{"extensions", json::array({{{"type", "friction"}}})}};
     for (const auto& [nm, ps] : std::vector<std::pair<std::string, std::vector<std::string>>>{
@@ -289,8 +289,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       L.push_back(e);
     }
   }
-  bool has_tc = false;
-  for (const AuxTorque& a : m.aux_torques) has_tc |= a.name == "turbo_compound";
+  const bool has_tc = FamilyData<TurboCompoundFamily>(m).torque >= 0;
   if (!has_tc && !st.added.count("turbo_compound")) {
     Entry e;
     e.name = "turbo_compound";
