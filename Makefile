@@ -19,7 +19,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis datasets clean
 
 all: build
 
@@ -86,6 +86,11 @@ bench-fit: build
 # STARTS fits from log-uniform random starts within the registry bounds (benchmarks/RESULTS.md).
 bench-starts: build
 	./benchmarks/run_random_starts.sh $(BUILD) $(STARTS)
+# Blind diagnosis suite (issue 11): synthesise the withheld-effect campaigns of
+# benchmarks/diagnosis/cases.json into $(BUILD)/bench-diagnosis/, diagnose each with the simple model,
+# fit each truth for its own chi2, and write $(BUILD)/bench-diagnosis/summary.md. Needs flywheel diagnose.
+bench-diagnosis: build
+	BUILD=$(BUILD) ./benchmarks/diagnosis/run.sh
 
 clean:
 	rm -rf $(BUILD) $(SAN_BUILD)

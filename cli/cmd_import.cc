@@ -95,30 +95,7 @@ int RunImport(int argc, char** argv) {
   if (a.Has("spacing")) {
     const std::string f = a.Get("spacing");
     opt.spacing_file = f;
-    const nlohmann::json j = ReadJsonFile(f);
-    JsonNode r(j, f, "");
-    r.ExpectObject({"format", "note", "s6", "rotec"});
-    const std::string fmt = r.String("format");
-    if (fmt != "flywheel-spacing/1") r.Fail("format", "\"flywheel-spacing/1\" (a file from flywheel spacing)", "\"" + fmt + "\"");
-    for (const char* inst : {"s6", "rotec"}) {
-      if (!r.Has(inst)) continue;
-      JsonNode c = r.Child(inst);
-      c.ExpectObject({"correction_rad", "marks_per_rev", "source"});
-      std::vector<double> v;
-      JsonNode arr = c.Child("correction_rad");
-      for (size_t i = 0; i < arr.ArraySize(); ++i) {
-        if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
-        v.push_back(arr.json()[i].get<double>());
-        if (!(std::abs(v.back()) < 0.1))
-          arr.Fail("[" + std::to_string(i) + "]", "a correction below 0.1 rad in magnitude", Describe(arr.json()[i]));
-      }
-      if (v.empty()) arr.Fail("", "one correction per mark", "an empty array");
-      if (c.Integer("marks_per_rev", static_cast<int>(v.size())) != static_cast<int>(v.size()))
-        c.Fail("marks_per_rev", "the length of correction_rad (" + std::to_string(v.size()) + ")",
-               Describe(c.json()["marks_per_rev"]));
-      opt.spacing[inst] = v;
-    }
-    if (opt.spacing.empty()) r.Fail("", "corrections for s6 and/or rotec", "neither");
+    for (const auto& [inst, v] : ReadSpacing(f)) opt.spacing[inst] = v;
   }
   const RawRecord raw = ReadRawRecord(a.positional[0]);
   for (const auto& [inst, v] : opt.spacing)

@@ -201,7 +201,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       L.push_back(e);
     }
   // Sensor angle offset (one encoder zero for the forcing).
-  if (m.sensor_offset < 0 && !st.added.count("sensor_offset")) {
+  if (FamilyData<SensorOffsetFamily>(m).offset < 0 && !st.added.count("sensor_offset")) {
     Entry e;
     e.name = "sensor_offset";
     e.cls = "sensor_offset";
@@ -252,7 +252,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
   }
   // Dynamically equivalent connecting rod at ΔJ = 0 (a rod whose inertia equals its
   // two-point-mass value, the statically equivalent split kept).
-  if (nc > 0 && m.conrod.inertia_excess < 0 && !st.added.count("conrod")) {
+  if (nc > 0 && FamilyData<ConrodFamily>(m).inertia_excess < 0 && !st.added.count("conrod")) {
     const double mb = value("geometry.rotating_mass"), ma = value("geometry.reciprocating_mass");
     const double l = value("geometry.conrod_length");
     for (double a : {0.3, 0.2, 0.1}) {
@@ -271,7 +271,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     }
   }
   // Friction beyond viscous, and a turbo-compound torque.
-  if (m.friction.coulomb < 0 && !st.added.count("friction.coulomb") && !st.added.count("friction.quadratic") &&
+  if (FamilyData<FrictionFamily>(m).coulomb < 0 && !st.added.count("friction.coulomb") && !st.added.count("friction.quadratic") &&
       !st.added.count("friction.piston")) {
     const json ov = {{"extensions", json::array({{{"type", "friction"}}})}};
     for (const auto& [nm, ps] : std::vector<std::pair<std::string, std::vector<std::string>>>{
@@ -289,8 +289,7 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       L.push_back(e);
     }
   }
-  bool has_tc = false;
-  for (const AuxTorque& a : m.aux_torques) has_tc |= a.name == "turbo_compound";
+  const bool has_tc = FamilyData<TurboCompoundFamily>(m).torque >= 0;
   if (!has_tc && !st.added.count("turbo_compound")) {
     Entry e;
     e.name = "turbo_compound";
@@ -547,9 +546,24 @@ Evaluated EvaluateAt(const FitSpec& S, const FitProblem& P, const State& st,
   const Eigen::VectorXd& s = svd.singularValues();
   int r = 0;
   while (r < s.size() && s[r] > 1e-9 * s[0]) ++r;
-  E.U = svd.matrixU().leftCols(r);
   const Eigen::MatrixXd V = svd.matrixV().leftCols(r);
   E.Sigma = V * s.head(r).cwiseInverse().cwiseAbs2().asDiagonal() * V.transpose();
+  // The fitted span: the coordinates' columns and, per fitted block, its mean speed. A block
+  // holds the time mean of its own samples, so the residual has lost that direction too:
+  // a uniform speed offset, in σ units and whitened (a nuisance of every block).
+  int nfb = 0;
+  for (const auto& d : E.blocks) nfb += !d.holdout;
+  Eigen::MatrixXd Jm = Eigen::MatrixXd::Zero(E.J.rows(), r + nfb);
+  Jm.leftCols(r) = svd.matrixU().leftCols(r);
+  int col = r;
+  for (const auto& d : E.blocks) {
+    if (d.holdout) continue;
+    const SpeedSamples& smp = d.block->samples();
+    Eigen::VectorXd u(d.size);
+    for (int k = 0; k < d.size; ++k) u[k] = 1.0 / smp.sigma[k];
+    Jm.block(d.offset, col++, d.size, 1) = d.block->Whiten(u);
+  }
+  E.U = RangeBasis(Normalised(Jm), 1e-6);
   E.ok = true;
   return E;
 }
@@ -958,13 +972,20 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       out.message = std::string("the candidates could not be added to the model: ") + e.what();
       return out;
     }
+    // One direction per registry parameter, shared by the entries that use it.
     std::vector<ParameterDirection> extra;
     std::vector<std::vector<int>> cols(lib.size());
+    std::map<int, int> column_of;
     for (size_t c = 0; c < lib.size(); ++c) {
       if (lib[c].method != "score") continue;
       for (const std::string& n : lib[c].params) {
-        cols[c].push_back(static_cast<int>(extra.size()));
-        extra.push_back(UnitDirection(*aug, aug->engine.model.registry.Index(n)));
+        const int idx = aug->engine.model.registry.Index(n);
+        auto it = column_of.find(idx);
+        if (it == column_of.end()) {
+          it = column_of.emplace(idx, static_cast<int>(extra.size())).first;
+          extra.push_back(UnitDirection(*aug, idx));
+        }
+        cols[c].push_back(it->second);
       }
     }
     const FitProblem P(*aug);
@@ -1129,7 +1150,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     auto tr = std::chrono::steady_clock::now();
     std::vector<size_t> pick;
     std::set<std::string> classes;
-    for (size_t i = 0; i < sc.size(); ++i) {
+    // Nothing to explain (no significant cell and no significant score): no refits.
+    const bool anything = S.gap.significant > 0 || n_sig > 0;
+    for (size_t i = 0; anything && i < sc.size(); ++i) {
       if (classes.count(sc[i].res.cls)) continue;
       if (static_cast<int>(classes.size()) >= D.refit_classes) break;
       classes.insert(sc[i].res.cls);
@@ -1163,6 +1186,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         continue;
       }
       say("step " + std::to_string(step) + ": refit with " + cr.name + " (" + cr.cls + ")");
+      rs->max_iterations = std::min(rs->max_iterations, 20);
       const FitResult rr = RunFit(*rs);
       cr.refitted = true;
       cr.refit_ok = rr.ran;
@@ -1215,8 +1239,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     if (win < 0) {
       bool any_sig = false;
       for (size_t i : pick) any_sig |= sc[i].res.refit_ok && sc[i].res.lr_p_adjusted < D.alpha;
-      S.stop_reason = any_sig ? "the significant refits make the held-out points worse"
-                              : "no refitted candidate is significant at family-wise alpha " + Fmt("%g", D.alpha);
+      S.stop_reason = !anything ? "no significant gap cell and no significant candidate score"
+                      : any_sig ? "the significant refits make the held-out points worse"
+                                : "no refitted candidate is significant at family-wise alpha " + Fmt("%g", D.alpha);
       out.steps.push_back(std::move(S));
       break;
     }

@@ -15,45 +15,19 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "tests/test_utilities.h"
+
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
-std::string Q(const std::string& s) { return "'" + s + "'"; }  // paths here hold no quotes
-
-struct Result {
-  int code = -1;
-  std::string out;  // stdout
-  std::string err;  // stderr
-};
+using flywheel_test::Src;
+using flywheel_test::Q;
+using Result = flywheel_test::CliResult;
 
 // Runs `flywheel ARGS` from the source root; returns exit code, stdout and stderr.
-Result Flywheel(const std::string& args) {
-  static int counter = 0;
-  const std::string errfile =
-      (fs::temp_directory_path() /
-       ("flywheel_cli_stderr_" + std::to_string(::getpid()) + "_" + std::to_string(counter++)))
-          .string();
-  const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args +
-                          " 2>" + Q(errfile);
-  Result r;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return r;
-  char buf[8192];
-  size_t n;
-  while ((n = fread(buf, 1, sizeof buf, p)) > 0) r.out.append(buf, n);
-  const int st = pclose(p);
-  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  std::ifstream e(errfile);
-  std::stringstream ss;
-  ss << e.rdbuf();
-  r.err = ss.str();
-  std::error_code ec;
-  fs::remove(errfile, ec);
-  return r;
-}
+Result Flywheel(const std::string& args) { return flywheel_test::RunFlywheel(args); }
 
 std::set<std::string> Listing(const fs::path& dir) {
   std::set<std::string> s;
@@ -206,7 +180,22 @@ TEST_F(Cli, SimulateJson) {
   EXPECT_EQ(j["engine"], "d12_simple");
   EXPECT_NEAR(j["operating_point"]["speed_rpm"].get<double>(), 1500.0, 1e-9);
   EXPECT_EQ(j["operating_point"]["balance"], "friction");
-  for (const auto& v : j["trace"]["speed_rpm"]) EXPECT_NEAR(v.get<double>(), 1500.0, 100.0);
+  // The trace itself: its time mean over the cycle, 720° / Σ Δθ/ω (the trapezoid rule on
+  // the 10° grid is spectrally exact for a periodic trace whose orders stay below 36), is
+  // the operating point's 1500 rpm within 0.05 rpm; and its peak-to-peak is that of a
+  // six-cylinder's 3rd order at full load on a ~3.5 kg m² line: amplitude T₃/(J·3ω̄) with
+  // T₃ ≈ 1–3 kN m gives 6–17 rpm, so 5–60 rpm peak to peak.
+  double inv = 0, lo = 1e9, hi = -1e9;
+  for (const auto& v : j["trace"]["speed_rpm"]) {
+    const double w = v.get<double>();
+    ASSERT_GT(w, 0.0);
+    inv += 10.0 / w;
+    lo = std::min(lo, w);
+    hi = std::max(hi, w);
+  }
+  EXPECT_NEAR(720.0 / inv, 1500.0, 0.05);
+  EXPECT_GT(hi - lo, 5.0);
+  EXPECT_LT(hi - lo, 60.0);
 }
 
 TEST_F(Cli, SimulateOutWritesJsonAndCsvOnly) {
