@@ -8,7 +8,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "cli_util.h"
+#include "test_utilities.h"
 
 namespace {
 

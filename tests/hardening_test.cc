@@ -14,7 +14,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "cli_util.h"
+#include "test_utilities.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
 #include "io/json_reader.h"
