@@ -74,6 +74,7 @@ struct Entry {
   std::map<std::string, double> values;     // registry values the overlay starts at (refit start)
   std::vector<GridPoint> grid;              // structural: effect shapes for the sup-score
   std::map<std::string, std::string> bodies;   // instrument → body (encoder mount)
+  std::string error;                           // method "not_evaluated": why
 };
 
 // The current model of the selection: what has been added to the baseline.
@@ -958,42 +959,113 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
           }
       lib = keep;
     }
-    json aug_overlay = json::object();
-    std::map<std::string, double> aug_values;
-    for (const Entry& e : lib)
-      if (e.method == "score") {
-        aug_overlay = MergeOverlay(aug_overlay, e.overlay);
-        for (const auto& [n, v] : e.values) aug_values[n] = v;
+    // One augmented evaluation: the current model with the given score entries added at
+    // their nulls, one extra direction per registry parameter they use (shared by the
+    // entries that use it). cols[c] are entry c's columns of E.Z.
+    struct Augmented {
+      std::unique_ptr<FitSpec> spec;
+      std::unique_ptr<FitProblem> problem;   // E's blocks point into it
+      Evaluated E;
+      std::vector<std::vector<int>> cols;
+      std::string error;
+    };
+    auto augment = [&](const std::vector<size_t>& members) {
+      Augmented A;
+      A.cols.resize(lib.size());
+      json ov = json::object();
+      std::map<std::string, double> vals;
+      for (size_t c : members) {
+        ov = MergeOverlay(ov, lib[c].overlay);
+        for (const auto& [n, v] : lib[c].values) vals[n] = v;
       }
-    std::unique_ptr<FitSpec> aug;
-    try {
-      aug = MakeSpec(D, st, aug_overlay, aug_values, {}, {});
-    } catch (const InputError& e) {
-      out.message = std::string("the candidates could not be added to the model: ") + e.what();
-      return out;
-    }
-    // One direction per registry parameter, shared by the entries that use it.
-    std::vector<ParameterDirection> extra;
-    std::vector<std::vector<int>> cols(lib.size());
-    std::map<int, int> column_of;
-    for (size_t c = 0; c < lib.size(); ++c) {
-      if (lib[c].method != "score") continue;
-      for (const std::string& n : lib[c].params) {
-        const int idx = aug->engine.model.registry.Index(n);
-        auto it = column_of.find(idx);
-        if (it == column_of.end()) {
-          it = column_of.emplace(idx, static_cast<int>(extra.size())).first;
-          extra.push_back(UnitDirection(*aug, idx));
+      try {
+        A.spec = MakeSpec(D, st, ov, vals, {}, {});
+      } catch (const std::exception& e) {
+        A.error = std::string("the candidate could not be added to the model: ") + e.what();
+        return A;
+      }
+      std::vector<ParameterDirection> extra;
+      std::map<int, int> column_of;
+      for (size_t c : members)
+        for (const std::string& n : lib[c].params) {
+          const int idx = A.spec->engine.model.registry.Index(n);
+          auto it = column_of.find(idx);
+          if (it == column_of.end()) {
+            it = column_of.emplace(idx, static_cast<int>(extra.size())).first;
+            extra.push_back(UnitDirection(*A.spec, idx));
+          }
+          A.cols[c].push_back(it->second);
         }
-        cols[c].push_back(it->second);
+      A.problem = std::make_unique<FitProblem>(*A.spec);
+      A.E = EvaluateAt(*A.spec, *A.problem, st, extra, D.fit.threads);
+      if (!A.E.ok) A.error = A.E.error;
+      return A;
+    };
+    std::vector<size_t> score_entries;
+    for (size_t c = 0; c < lib.size(); ++c)
+      if (lib[c].method == "score") score_entries.push_back(c);
+    Augmented all = augment(score_entries);
+    if (!all.E.ok) {
+      // Some candidate, added at its null, makes the current model fail to evaluate (or
+      // evaluate differently). Evaluate the current model with the candidates that need no
+      // new terms, then the others family by family, and one by one within a family that
+      // fails; a candidate that cannot be evaluated is reported as such and not scored.
+      say("step " + std::to_string(step) + ": the joint augmented evaluation failed (" + all.error +
+          "); evaluating the candidates family by family");
+      std::vector<size_t> plain;
+      std::map<std::string, std::vector<size_t>> families;
+      for (size_t c : score_entries) {
+        if (lib[c].overlay.empty()) plain.push_back(c);
+        else families[lib[c].cls].push_back(c);
       }
+      Augmented base_eval = augment(plain);
+      if (!base_eval.E.ok) {
+        out.message = "the augmented sensitivity evaluation failed at step " + std::to_string(step) + ": " +
+                      base_eval.error;
+        return out;
+      }
+      const Eigen::VectorXd r0 = base_eval.E.r;
+      const double r0n = r0.head(base_eval.E.block_rows).norm();
+      auto append = [&](Augmented& g, const std::vector<size_t>& members) {
+        Evaluated& B = base_eval.E;
+        const double dr = (g.E.r.head(B.block_rows) - r0.head(B.block_rows)).norm();
+        if (dr > 1e-3 * r0n + 1e-6)
+          out.warnings.push_back("step " + std::to_string(step) + ": with " + lib[members[0]].cls +
+                                 " candidates added at their null the residual moves by " + Fmt("%.3g", dr) +
+                                 " (of " + Fmt("%.3g", r0n) + "): the null is not the current model");
+        const int off = static_cast<int>(B.Z.cols()), ne = static_cast<int>(g.E.Z.cols());
+        Eigen::MatrixXd Z(B.Z.rows(), off + ne), Zh(B.Zh.rows(), off + ne);
+        Z << B.Z, g.E.Z;
+        Zh << B.Zh, g.E.Zh;
+        B.Z = Z;
+        B.Zh = Zh;
+        for (size_t c : members)
+          for (int k : g.cols[c]) base_eval.cols[c].push_back(off + k);
+      };
+      for (auto& [cls, members] : families) {
+        Augmented g = augment(members);
+        if (g.E.ok) {
+          append(g, members);
+          continue;
+        }
+        for (size_t c : members) {
+          Augmented one = augment({c});
+          if (one.E.ok) {
+            append(one, {c});
+          } else {
+            lib[c].method = "not_evaluated";
+            lib[c].error = one.error;
+            out.warnings.push_back("step " + std::to_string(step) + ": candidate " + lib[c].name +
+                                   " could not be evaluated at its null and is not scored: " + one.error);
+          }
+        }
+      }
+      all = std::move(base_eval);
     }
-    const FitProblem P(*aug);
-    const Evaluated E = EvaluateAt(*aug, P, st, extra, D.fit.threads);
-    if (!E.ok) {
-      out.message = "the augmented sensitivity evaluation failed at step " + std::to_string(step) + ": " + E.error;
-      return out;
-    }
+    std::unique_ptr<FitSpec> aug = std::move(all.spec);
+    const std::unique_ptr<FitProblem> aug_problem = std::move(all.problem);
+    const Evaluated E = std::move(all.E);
+    const std::vector<std::vector<int>> cols = std::move(all.cols);
     const double t_eval = Seconds(t0);
     auto tg = std::chrono::steady_clock::now();
     S.gap = ComputeGap(*aug, E, D.alpha);
@@ -1015,7 +1087,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       cr.applies = lib[c].applies;
       cr.method = lib[c].method;
       cr.params = lib[c].params;
-      if (lib[c].method == "score") {
+      if (lib[c].method == "not_evaluated") {
+        cr.refit_message = lib[c].error;
+      } else if (lib[c].method == "score") {
         Eigen::MatrixXd Zf(E.Z.rows(), cols[c].size()), Zh(E.Zh.rows(), cols[c].size());
         for (size_t k = 0; k < cols[c].size(); ++k) {
           Zf.col(k) = E.Z.col(cols[c][k]);
@@ -1153,7 +1227,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     // Nothing to explain (no significant cell and no significant score): no refits.
     const bool anything = S.gap.significant > 0 || n_sig > 0;
     for (size_t i = 0; anything && i < sc.size(); ++i) {
-      if (classes.count(sc[i].res.cls)) continue;
+      if (sc[i].res.method == "not_evaluated" || classes.count(sc[i].res.cls)) continue;
       if (static_cast<int>(classes.size()) >= D.refit_classes) break;
       classes.insert(sc[i].res.cls);
       pick.push_back(i);

@@ -74,7 +74,7 @@ struct GapMap {
 };
 
 struct CandidateResult {
-  std::string name, cls, applies, method;    // method: "score" | "sup_score_grid"
+  std::string name, cls, applies, method;    // method: "score" | "sup_score_grid" | "not_evaluated" (why: refit_message)
   std::vector<std::string> params;
   int dof = 0;
   double score = 0.0, p = 1.0, p_adjusted = 1.0;

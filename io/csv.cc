@@ -6,12 +6,13 @@
 #include <sstream>
 
 #include "io/errors.h"
+#include "io/limits.h"
+#include "io/paths.h"
 
 namespace flywheel {
 
 AngleSignal ReadAngleSignalCsv(const std::string& file, const std::string& col, const std::string& acol) {
-  std::ifstream f(file);
-  if (!f) throw InputError(file, "", "a readable CSV file", "no such file");
+  std::istringstream f(ReadInputFile(file, "a readable CSV file", kMaxTextFileBytes));
   std::string line;
   if (!std::getline(f, line)) throw InputError(file, "line 1", "a header line", "an empty file");
   std::vector<std::string> hdr;

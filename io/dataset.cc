@@ -735,6 +735,9 @@ SpacingCorrection ReadSpacing(const std::string& f) {
   const nlohmann::json j = ReadJsonFile(f);
   JsonNode r(j, f, "");
   r.ExpectObject({"format", "note", "s6", "rotec"});
+  const std::string fmt = r.String("format");
+  if (fmt != "flywheel-spacing/1")
+    r.Fail("format", "\"flywheel-spacing/1\" (a file from flywheel spacing)", "\"" + fmt + "\"");
   SpacingCorrection out;
   for (const char* inst : {"s6", "rotec"}) {
     if (!r.Has(inst)) continue;
@@ -745,9 +748,17 @@ SpacingCorrection ReadSpacing(const std::string& f) {
     for (size_t i = 0; i < arr.ArraySize(); ++i) {
       if (!arr.json()[i].is_number()) arr.Fail("[" + std::to_string(i) + "]", "a number", Describe(arr.json()[i]));
       v.push_back(arr.json()[i].get<double>());
+      // A mark misplaced by 0.1 rad (5.7 degrees) is not a spacing error but a wrong file.
+      if (!(std::abs(v.back()) < 0.1))
+        arr.Fail("[" + std::to_string(i) + "]", "a correction below 0.1 rad in magnitude", Describe(arr.json()[i]));
     }
+    if (v.empty()) arr.Fail("", "one correction per mark", "an empty array");
+    if (c.Integer("marks_per_rev", static_cast<int>(v.size())) != static_cast<int>(v.size()))
+      c.Fail("marks_per_rev", "the length of correction_rad (" + std::to_string(v.size()) + ")",
+             Describe(c.json()["marks_per_rev"]));
     out[inst] = v;
   }
+  if (out.empty()) r.Fail("", "corrections for s6 and/or rotec", "neither");
   return out;
 }
 

@@ -556,6 +556,7 @@ CycleTrace ChordIteration(PeriodicProblem* P, CycleIntegrator* integrator, Perio
   Eigen::VectorXd y0(2 * n), y_end;
   Eigen::MatrixXd out, out_merged;
   CycleTrace fine;
+  int friction_clamps = 0;
   for (int it = 0; it < opt.pss_max_iterations; ++it) {
     if (op.balance == Balance::kFriction) in.friction_scale = u;
     if (op.balance == Balance::kLoad) in.load_torque = u;
@@ -622,12 +623,21 @@ CycleTrace ChordIteration(PeriodicProblem* P, CycleIntegrator* integrator, Perio
       }
       break;
     }
-    z -= du.head(nz);
-    if (has_u) u -= du[nz];
-    if (op.balance == Balance::kFriction && !(u > 0.0)) {
-      R->status = {false, 0, 0.0, "energy balance drove the friction scale to zero or below"};
-      break;
+    // A friction scale is positive: a chord step (its Jacobian is the first cycle's) that
+    // would take it to zero or below is shortened to halve it instead. Only a scale that
+    // keeps being pushed there, the gas work not covering the load, is a failure.
+    double alpha = 1.0;
+    if (has_u && op.balance == Balance::kFriction && !(u - du[nz] > 0.0)) {
+      if (++friction_clamps > 8 || !(u > 0.0)) {
+        R->status = {false, 0, 0.0,
+                     "energy balance drove the friction scale to zero or below (the gas work does not cover the load "
+                     "and the damping at this operating point)"};
+        break;
+      }
+      alpha = 0.5 * u / du[nz];
     }
+    z -= alpha * du.head(nz);
+    if (has_u) u -= alpha * du[nz];
   }
   return fine;
 }

@@ -211,6 +211,20 @@ TEST_F(Hardening, SpacingFilesAreCheckedAndRecorded) {
   bad["s6"].erase("marks_per_rev");
   WriteText(dir_ / "bad_spacing.json", bad.dump());
   Refused(args + " --spacing " + Q(P("bad_spacing.json")), 2, {P("bad_spacing.json"), "s6.correction_rad"});
+  // The reader's own checks: the format tag, a correction too large to be a spacing error,
+  // a mark count that disagrees with the corrections.
+  json wrong_format = sp;
+  wrong_format["format"] = "flywheel-raw/1";
+  WriteText(dir_ / "wrong_format.json", wrong_format.dump());
+  Refused(args + " --spacing " + Q(P("wrong_format.json")), 2, {P("wrong_format.json"), "format", "flywheel-spacing/1"});
+  json too_large = sp;
+  too_large["s6"]["correction_rad"][3] = 0.5;
+  WriteText(dir_ / "too_large.json", too_large.dump());
+  Refused(args + " --spacing " + Q(P("too_large.json")), 2, {P("too_large.json"), "s6.correction_rad[3]", "0.1 rad"});
+  json wrong_count = sp;
+  wrong_count["s6"]["marks_per_rev"] = wrong_count["s6"]["correction_rad"].size() + 1;
+  WriteText(dir_ / "wrong_count.json", wrong_count.dump());
+  Refused(args + " --spacing " + Q(P("wrong_count.json")), 2, {P("wrong_count.json"), "s6.marks_per_rev"});
   // A good one leaves its trace in the provenance.
   WriteText(dir_ / "spacing.json", sp.dump());
   const CliResult ok = RunFlywheel(args + " --spacing " + Q(P("spacing.json")));
