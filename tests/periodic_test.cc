@@ -352,5 +352,56 @@ TEST(Periodic, IntegratorFailureIsReportedWithFlagAndAngle) {
   EXPECT_LE(T.status.theta, 10.0 * M_PI / 180.0 * (1 + 1e-9));
 }
 
+
+// The energy balance's friction scale must stay positive. A load that the rigid estimate
+// still covers but that leaves nothing once the relative dampers' work on the vibrating
+// orbit is counted: the chord steps keep pushing the scale to zero, and the solve fails
+// saying so (it neither crashes nor returns a negative friction).
+TEST(Periodic, FrictionBalanceThatNeedsNegativeFrictionFailsClearly) {
+  const D12 d;
+  const PeriodicResult first = SolvePeriodic(d.cfg.model, d.cfg.params, d.op, SolverOptions());
+  ASSERT_TRUE(first.status.ok) << first.status.message;
+  ASSERT_GT(first.dissipated_relative, 0.0);
+  OperatingPoint op = d.op;
+  op.load_torque += (first.dissipated_absolute + 0.5 * first.dissipated_relative) / (4.0 * M_PI);
+  const PeriodicResult R = SolvePeriodic(d.cfg.model, d.cfg.params, op, SolverOptions());
+  EXPECT_FALSE(R.status.ok);
+  EXPECT_NE(R.status.message.find("friction scale to zero"), std::string::npos) << R.status.message;
+  // A load that leaves a tenth of the absolute dampers' work still solves, with the
+  // friction scale the balance gives: gas = load + absolute + relative.
+  OperatingPoint op2 = d.op;
+  op2.load_torque += 0.9 * first.dissipated_absolute / (4.0 * M_PI);
+  const PeriodicResult R2 = SolvePeriodic(d.cfg.model, d.cfg.params, op2, SolverOptions());
+  ASSERT_TRUE(R2.status.ok) << R2.status.message;
+  EXPECT_GT(R2.friction_scale, 0.0);
+  EXPECT_NEAR(R2.gas_work + R2.extension_work, R2.load_work + R2.dissipated_absolute + R2.dissipated_relative,
+              1e-4 * R2.gas_work);
+  EXPECT_NEAR(R2.friction_scale, 0.1 * first.friction_scale, 0.02 * first.friction_scale);
+}
+
+// Near the limit (a load that leaves the friction a twentieth of its value), solves from
+// stale starts whose friction scale is 1, 3 and 20 times the original (20 to 400 times
+// the answer) reach the same friction scale: the chord's first steps must not leave the
+// positive scales (a step that would is shortened).
+TEST(Periodic, StaleStartsNearTheFrictionLimitReachTheSameScale) {
+  const D12 d;
+  const SolverOptions opt;
+  const PeriodicResult first = SolvePeriodic(d.cfg.model, d.cfg.params, d.op, opt);
+  ASSERT_TRUE(first.status.ok) << first.status.message;
+  OperatingPoint op = d.op;
+  op.load_torque += 0.95 * first.dissipated_absolute / (4.0 * M_PI);
+  const PeriodicResult cold = SolvePeriodic(d.cfg.model, d.cfg.params, op, opt);
+  ASSERT_TRUE(cold.status.ok) << cold.status.message;
+  EXPECT_NEAR(cold.friction_scale, 0.05 * first.friction_scale, 0.01 * first.friction_scale);
+  for (double f : {1.0, 3.0, 20.0}) {
+    PeriodicStart s = first.as_start;
+    s.u *= f;
+    const PeriodicResult warm = SolvePeriodic(d.cfg.model, d.cfg.params, op, opt, nullptr, nullptr, &s);
+    ASSERT_TRUE(warm.status.ok) << "factor " << f << ": " << warm.status.message;
+    EXPECT_NEAR(warm.friction_scale, cold.friction_scale, 1e-3 * cold.friction_scale) << "factor " << f;
+    EXPECT_NEAR(warm.mean_speed, cold.mean_speed, 10 * opt.pss_tol_speed) << "factor " << f;
+  }
+}
+
 }  // namespace
 }  // namespace flywheel
