@@ -86,6 +86,7 @@ add_library(flywheel_estimator
   estimator/fit_config.cc
   estimator/report.cc
   estimator/sensitivity_report.cc
+  estimator/sensitivity_spec.cc
 )
 target_link_libraries(flywheel_estimator PUBLIC flywheel_io)
 target_compile_options(flywheel_estimator PRIVATE -Wall -Wextra)

@@ -900,8 +900,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   Diagnosis out;
   const auto t_all = std::chrono::steady_clock::now();
   auto say = [&](const std::string& s) {
-    if (D.on_progress) D.on_progress(s);
-    else if (D.progress) std::fprintf(stderr, "diagnose: %s\n", s.c_str());
+    ReportProgress(D.on_progress, D.progress, "diagnose", s);
   };
   double t_base = 0, t_gap = 0, t_score = 0, t_refit = 0;
   // Stage 1: the baseline.

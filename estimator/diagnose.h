@@ -33,6 +33,7 @@
 #include <nlohmann/json.hpp>
 
 #include "estimator/fit.h"
+#include "estimator/progress.h"
 
 namespace flywheel {
 
@@ -44,7 +45,7 @@ struct DiagnoseSpec {
   int max_effects = 3;
   int refit_classes = 3;                     // classes refitted per step (at least 3)
   bool progress = true;
-  std::function<void(const std::string&)> on_progress;   // one line per stage / refit
+  ProgressCallback on_progress;   // one line per stage / refit
 };
 
 // Loads a flywheel-diagnose/1 config. `campaign` (if not empty) replaces the fit config's

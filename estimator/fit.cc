@@ -321,18 +321,20 @@ class PriorCost : public ceres::CostFunction {
 
 class Progress : public ceres::IterationCallback {
  public:
-  explicit Progress(bool on) : on_(on) {}
+  Progress(bool on, const ProgressCallback& cb) : on_(on), cb_(cb) {}
   ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
-    if (on_)
-      std::fprintf(stderr, "fit: iter %3d  cost %.6e  change %+.3e  |step| %.3e  |grad| %.3e  radius %.2e  %s  %.1f s\n",
-                   s.iteration, s.cost, -s.cost_change, s.step_norm, s.gradient_max_norm,
-                   s.trust_region_radius, s.step_is_successful ? "accepted" : "rejected",
-                   s.cumulative_time_in_seconds);
+    if (!on_ && !cb_) return ceres::SOLVER_CONTINUE;
+    char b[200];
+    std::snprintf(b, sizeof b, "iter %3d  cost %.6e  change %+.3e  |step| %.3e  |grad| %.3e  radius %.2e  %s  %.1f s",
+                  s.iteration, s.cost, -s.cost_change, s.step_norm, s.gradient_max_norm, s.trust_region_radius,
+                  s.step_is_successful ? "accepted" : "rejected", s.cumulative_time_in_seconds);
+    ReportProgress(cb_, on_, "fit", b);
     return ceres::SOLVER_CONTINUE;
   }
 
  private:
   bool on_;
+  ProgressCallback cb_;
 };
 
 BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w, bool ok, const std::string& err) {
@@ -506,7 +508,7 @@ FitResult RunFit(const FitSpec& spec) {
   so.parameter_tolerance = spec.parameter_tolerance;
   so.logging_type = ceres::SILENT;
   so.minimizer_progress_to_stdout = false;
-  Progress progress(spec.progress);
+  Progress progress(spec.progress, spec.on_progress);
   so.callbacks.push_back(&progress);
   ceres::Solver::Summary sum;
   ceres::Solve(so, &problem, &sum);

@@ -27,6 +27,7 @@
 
 #include "io/config.h"
 #include "io/errors.h"
+#include "estimator/progress.h"
 #include "model/sensitivity.h"
 
 namespace flywheel {
@@ -93,7 +94,8 @@ struct FitSpec {
   int threads = 2;
   int max_iterations = 50;
   double function_tolerance = 1e-5, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
-  bool progress = true;                   // one line per iteration on stderr
+  bool progress = true;                   // one line per iteration on stderr (without on_progress)
+  ProgressCallback on_progress;           // one line per iteration (estimator/progress.h)
   // Each block starts its periodic solve from its previous solution instead of the
   // harmonic start (options.warm_start; the result agrees within the periodic tolerances).
   bool warm_start = true;

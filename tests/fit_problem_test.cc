@@ -83,8 +83,19 @@ TEST(FitProblem, FitResultKeepsResidualJacobianRowsAndSvd) {
   S.params[2].has_prior = true;    // one prior row after the blocks' rows
   S.params[2].prior_value = 0.0;
   S.params[2].prior_sigma = 2.0;
+  // Progress through the callback (estimator/progress.h): one line per Ceres iteration,
+  // the initial evaluation included, and nothing on stderr.
+  std::vector<std::string> lines;
+  S.progress = true;
+  S.on_progress = [&](const std::string& l) { lines.push_back(l); };
+  testing::internal::CaptureStderr();
   const FitResult R = RunFit(S);
+  const std::string err = testing::internal::GetCapturedStderr();
   ASSERT_TRUE(R.ran) << R.message;
+  EXPECT_EQ(static_cast<int>(lines.size()), R.iterations + 1);
+  ASSERT_FALSE(lines.empty());
+  EXPECT_EQ(lines.front().rfind("iter   0  cost", 0), 0u) << lines.front();
+  EXPECT_EQ(err.find("fit: iter"), std::string::npos) << err;
   const FitProblem P(S);
   int block_rows = 0;
   for (const auto& b : P.blocks()) block_rows += b->num_residuals();
