@@ -33,31 +33,8 @@ std::string Fmt(const char* f, double v) {
   return b;
 }
 
-// Arrays masses/elements/extensions are appended, an entry whose name matches is updated;
-// other keys replaced: the same rule as an engine config's "base".
-json MergeOverlay(json a, const json& b) {
-  if (!a.is_object()) a = json::object();
-  for (auto it = b.begin(); it != b.end(); ++it) {
-    const std::string& k = it.key();
-    if ((k == "masses" || k == "elements" || k == "extensions") && it.value().is_array()) {
-      if (!a.contains(k)) a[k] = json::array();
-      for (const auto& v : it.value()) {
-        bool updated = false;
-        for (const auto& e : a[k]) updated |= e == v;   // the same entry twice: once
-        if (!updated && v.is_object() && v.contains("name"))
-          for (auto& e : a[k])
-            if (e.is_object() && e.contains("name") && e["name"] == v["name"]) {
-              for (auto kv = v.begin(); kv != v.end(); ++kv) e[kv.key()] = kv.value();
-              updated = true;
-            }
-        if (!updated) a[k].push_back(v);
-      }
-    } else {
-      a[k] = it.value();
-    }
-  }
-  return a;
-}
+// The engine config's layer rule (io/config.h), an entry added twice kept once.
+json MergeOverlay(const json& a, const json& b) { return MergeConfigLayer(a, b, true); }
 
 // ---------------------------------------------------------------------------
 // The candidate library

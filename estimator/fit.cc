@@ -503,6 +503,7 @@ FitResult RunFit(const FitSpec& spec) {
   // step's projection onto the bounds is enough here.
   so.max_num_line_search_step_size_iterations = 0;
   so.max_num_iterations = spec.max_iterations;
+  if (spec.max_seconds > 0) so.max_solver_time_in_seconds = spec.max_seconds;
   so.function_tolerance = spec.function_tolerance;
   so.gradient_tolerance = spec.gradient_tolerance;
   so.parameter_tolerance = spec.parameter_tolerance;
@@ -525,6 +526,13 @@ FitResult RunFit(const FitSpec& spec) {
   R.termination = ceres::TerminationTypeToString(sum.termination_type);
   R.message = sum.message;
   R.converged = sum.termination_type == ceres::CONVERGENCE;
+  if (spec.max_seconds > 0 && !R.converged && sum.total_time_in_seconds >= spec.max_seconds) {
+    char b[160];
+    std::snprintf(b, sizeof b, "the time limit of %g s (options.max_seconds) was reached after %d iteration(s)",
+                  spec.max_seconds, static_cast<int>(sum.iterations.size()) - 1);
+    R.message = b;
+    R.warnings.push_back(b);
+  }
   if (!R.ran) {
     R.message = "the fit could not run: " + sum.message + (sh.last_failure.empty() ? "" : " (" + sh.last_failure + ")");
     R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -93,6 +93,9 @@ struct FitSpec {
   bool whiten = true;
   int threads = 2;
   int max_iterations = 50;
+  // Wall-clock limit of the optimiser [s] (options.max_seconds; 0: none). Checked between
+  // iterations: a fit that reaches it stops unconverged and says so.
+  double max_seconds = 0.0;
   double function_tolerance = 1e-5, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
   bool progress = true;                   // one line per iteration on stderr (without on_progress)
   ProgressCallback on_progress;           // one line per iteration (estimator/progress.h)

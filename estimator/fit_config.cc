@@ -307,7 +307,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   if (root.Has("options")) {
     JsonNode o = root.Child("options");
     o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",
-                    "whiten", "progress", "warm_start", "note"});
+                    "whiten", "progress", "warm_start", "max_seconds", "note"});
     S.max_iterations = o.Integer("max_iterations", S.max_iterations);
     if (S.max_iterations < 1) o.Fail("max_iterations", "at least 1", std::to_string(S.max_iterations));
     S.threads = o.Integer("threads", S.threads);
@@ -324,6 +324,11 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     S.whiten = o.Bool("whiten", S.whiten);
     S.progress = o.Bool("progress", S.progress);
     S.warm_start = o.Bool("warm_start", S.warm_start);
+    if (o.Has("max_seconds")) {
+      S.max_seconds = o.Number("max_seconds");
+      if (!(S.max_seconds > 0 && S.max_seconds <= 1e6))
+        o.Fail("max_seconds", "a time limit in (0, 1e6] seconds", Describe(o.json()["max_seconds"]));
+    }
   }
   return S;
 }

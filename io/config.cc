@@ -363,16 +363,25 @@ static nlohmann::json MergeBase(const nlohmann::json& j, const std::string& path
   if (merged.contains("default_operating_point") && merged["default_operating_point"].is_string())
     merged["default_operating_point"] =
         fs::absolute(ResolvePath(bpath, merged["default_operating_point"].get<std::string>())).lexically_normal().string();
-  for (auto it = j.begin(); it != j.end(); ++it) {
-    if (it.key() == "base") continue;
+  nlohmann::json layer = j;
+  layer.erase("base");
+  return MergeConfigLayer(std::move(merged), layer);
+}
+
+nlohmann::json MergeConfigLayer(nlohmann::json merged, const nlohmann::json& layer, bool skip_identical) {
+  if (!merged.is_object()) merged = nlohmann::json::object();
+  for (auto it = layer.begin(); it != layer.end(); ++it) {
     const bool append = (it.key() == "masses" || it.key() == "elements" || it.key() == "cylinders" ||
                          it.key() == "extensions");
-    if (append && merged.contains(it.key()) && merged[it.key()].is_array() && it.value().is_array()) {
+    if (append && it.value().is_array() && (!merged.contains(it.key()) || merged[it.key()].is_array())) {
+      if (!merged.contains(it.key())) merged[it.key()] = nlohmann::json::array();
       // An entry whose "name" matches one of the base's updates that entry (keys merged);
-      // any other entry is appended.
+      // any other entry is appended (an identical one skipped, if asked).
       for (const auto& v : it.value()) {
         bool updated = false;
-        if (v.is_object() && v.contains("name"))
+        if (skip_identical)
+          for (const auto& b : merged[it.key()]) updated |= b == v;
+        if (!updated && v.is_object() && v.contains("name"))
           for (auto& b : merged[it.key()])
             if (b.is_object() && b.contains("name") && b["name"] == v["name"]) {
               for (auto kv = v.begin(); kv != v.end(); ++kv) b[kv.key()] = kv.value();

@@ -28,6 +28,11 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
 // `path` would be (arrays appended, entries with a matching name updated, other keys
 // replaced): how code adds masses, elements, laws and extensions to a loaded engine.
 EngineConfig LoadEngineConfigWith(const std::string& path, nlohmann::json overlay);
+// The merge rule of "base" and LoadEngineConfigWith, on JSON: `layer`'s masses, elements,
+// cylinders and extensions are appended to `merged`'s, an entry whose "name" matches an
+// existing one updates it (keys merged); other keys replace. skip_identical: an entry
+// equal to one already there is not appended again (layers that may repeat an entry).
+nlohmann::json MergeConfigLayer(nlohmann::json merged, const nlohmann::json& layer, bool skip_identical = false);
 
 // num_cylinders: the engine's, to check per-cylinder entries.
 OperatingPoint LoadOperatingPoint(const std::string& path, int num_cylinders);

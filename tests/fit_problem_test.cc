@@ -142,5 +142,20 @@ TEST(FitProblem, FitResultKeepsResidualJacobianRowsAndSvd) {
   EXPECT_LT((R.jacobian.transpose() * R.residual).norm(), 1e-2 * jscale * R.residual.norm());
 }
 
+// options.max_seconds: the optimiser stops at the limit (checked between iterations),
+// unconverged, and the result says why.
+TEST(FitProblem, TimeLimitStopsTheFitAndSaysSo) {
+  FitSpec S = Spec(false, false);
+  S.max_seconds = 1e-3;
+  const FitResult R = RunFit(S);
+  ASSERT_TRUE(R.ran) << R.message;
+  EXPECT_FALSE(R.converged);
+  EXPECT_LE(R.iterations, 1);
+  EXPECT_NE(R.message.find("options.max_seconds"), std::string::npos) << R.message;
+  bool warned = false;
+  for (const auto& w : R.warnings) warned |= w.find("time limit") != std::string::npos;
+  EXPECT_TRUE(warned);
+}
+
 }  // namespace
 }  // namespace flywheel
