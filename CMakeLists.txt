@@ -86,6 +86,7 @@ add_library(flywheel_estimator
   estimator/fit_config.cc
   estimator/report.cc
   estimator/sensitivity_report.cc
+  estimator/cylinders.cc
 )
 target_link_libraries(flywheel_estimator PUBLIC flywheel_io)
 target_compile_options(flywheel_estimator PRIVATE -Wall -Wextra)
@@ -106,6 +107,7 @@ add_executable(flywheel
   cli/cmd_sensitivity.cc
   cli/cmd_diagnose.cc
   cli/cmd_check_diagnosis.cc
+  cli/cmd_cylinders.cc
 )
 target_link_libraries(flywheel PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
@@ -146,3 +148,7 @@ target_compile_definitions(flywheel_bench PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_S
 add_executable(flywheel_bench_fit benchmarks/bench_fit.cc)
 target_link_libraries(flywheel_bench_fit PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel_bench_fit PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+# Cylinder-imbalance fast path: cost per estimate (issue 15)
+add_executable(flywheel_bench_cylinders benchmarks/bench_cylinders.cc)
+target_link_libraries(flywheel_bench_cylinders PRIVATE flywheel_estimator)
+target_compile_definitions(flywheel_bench_cylinders PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -1,0 +1,216 @@
+// flywheel cylinders (issue 15): the bundled table 3.2 offset point p3m1 and its balanced
+// neighbour, the fast linear path against the nonlinear solve, the split engine against
+// the original model, and bad configs.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <set>
+
+#include <nlohmann/json.hpp>
+
+#include "estimator/cylinders.h"
+#include "estimator/fit_config.h"
+#include "estimator/fit_problem.h"
+#include "io/dataset.h"
+#include "test_utilities.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+using flywheel_test::Q;
+using flywheel_test::ReadText;
+using flywheel_test::RunFlywheel;
+using flywheel_test::Src;
+
+class CylindersTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / ("flywheel_cylinders_" + std::to_string(::getpid()) + "_" +
+                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  json Base(const std::vector<std::string>& points) const {
+    return {{"format", "flywheel-cylinders/1"},
+            {"name", "t"},
+            {"engine", Src("configs/d12_testbed.json")},
+            {"data", {{"campaign", Src("datasets/d12_testbed/campaign.json")}, {"points", points}}},
+            {"instruments", {"s6"}},
+            {"options", {{"threads", 2}, {"progress", false}}}};
+  }
+  std::string Write(const json& j, const std::string& name = "cyl.json") const {
+    const std::string p = (dir_ / name).string();
+    std::ofstream(p) << j.dump(1);
+    return p;
+  }
+  fs::path dir_;
+};
+
+// The truth's fuel offsets [mg] of a campaign point (relative to its median cylinder).
+std::vector<double> TruthOffsets(const std::string& point) {
+  const json t = json::parse(ReadText(Src("datasets/d12_testbed/truth/" + point + ".json")));
+  std::vector<double> f = t.at("fuel_mg").get<std::vector<double>>(), s = f;
+  std::sort(s.begin(), s.end());
+  const double med = 0.5 * (s[s.size() / 2 - 1] + s[s.size() / 2]);
+  for (double& v : f) v -= med;
+  return f;
+}
+
+const json& PointOf(const json& r, const std::string& name) {
+  for (const json& p : r.at("points"))
+    if (p.at("point") == name) return p;
+  throw std::runtime_error("no point " + name);
+}
+
+// Table 3.2's (+3 −1) point names cylinder 3 (+) and cylinder 1 (−) first, the balanced
+// half-load point beside it raises no alarm, and the fast path agrees with the nonlinear
+// solve within the bound the README states (0.002 + 0.2 max_c |g_c| for every cylinder, for
+// offsets up to ±50 mg where the reference cylinder is balanced).
+TEST_F(CylindersTest, P3m1NamesCylinders3And1AndBalancedPointRaisesNoAlarm) {
+  const std::string cfg = Write(Base({"1500rpm_50pct_p3m1", "1500rpm_50pct"}));
+  const std::string out = (dir_ / "out").string();
+  const auto r = RunFlywheel("cylinders " + Q(cfg) + " --json --quiet --out " + Q(out));
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json j = json::parse(r.out);
+  const std::vector<double> truth = TruthOffsets("1500rpm_50pct_p3m1");
+  ASSERT_NEAR(truth[2], 50.0, 1e-9);
+  ASSERT_NEAR(truth[0], -50.0, 1e-9);
+
+  const json& p = PointOf(j, "1500rpm_50pct_p3m1");
+  ASSERT_TRUE(p.at("ok").get<bool>());
+  EXPECT_EQ(p.at("measured_cylinder").get<int>(), 5);
+  EXPECT_LT(p.at("chi2").get<double>() / p.at("num_residuals").get<double>(), 2.0);
+  const json& d = p.at("decision");
+  ASSERT_TRUE(d.at("imbalanced").get<bool>());
+  ASSERT_GE(d.at("named").size(), 2u);
+  // The two named first (largest share of the chi2) are cylinders 1 and 3, in any order.
+  std::map<int, json> named;
+  for (size_t k = 0; k < 2; ++k) named[d.at("named")[k].at("cylinder").get<int>()] = d.at("named")[k];
+  ASSERT_EQ(named.count(1), 1u) << d.dump(1);
+  ASSERT_EQ(named.count(3), 1u) << d.dump(1);
+  EXPECT_LT(named[1].at("work_pct").get<double>(), 0.0);
+  EXPECT_GT(named[3].at("work_pct").get<double>(), 0.0);
+  EXPECT_FALSE(named[1].at("misfire").get<bool>());
+  // Cylinder 1: −50 mg within its 95 % interval of the fuel equivalent.
+  const auto f1 = named[1].at("fuel_mg_ci95").get<std::vector<double>>();
+  EXPECT_LE(f1[0], truth[0]);
+  EXPECT_GE(f1[1], truth[0]);
+  // Cylinder 3: the known short-fall of the integer orders' pair sums (README "Cylinder
+  // imbalance", validation): within 25 % of +50 mg, not within its interval.
+  EXPECT_NEAR(named[3].at("fuel_mg").get<double>(), truth[2], 0.25 * truth[2]);
+  // The balanced cylinders' fuel equivalent is the point's injected fuel (the combustion
+  // model's fuel for the work the speed implies): 119.4 mg within 3 %.
+  EXPECT_NEAR(d.at("balanced_fuel_mg").get<double>(), 119.42, 0.03 * 119.42);
+
+  // The balanced neighbour: no alarm, every contrast within ±2 % of work.
+  const json& b = PointOf(j, "1500rpm_50pct");
+  ASSERT_TRUE(b.at("ok").get<bool>());
+  EXPECT_FALSE(b.at("decision").at("imbalanced").get<bool>()) << b.at("decision").dump(1);
+  EXPECT_TRUE(b.at("decision").at("named").empty());
+  for (const json& c : b.at("cylinders")) EXPECT_LT(std::abs(c.at("contrast").get<double>()), 0.02);
+  EXPECT_FALSE(b.at("fast_path").at("decision").at("imbalanced").get<bool>());
+
+  // Fast path against the nonlinear solve, per cylinder, on both points.
+  for (const json* q : {&p, &b}) {
+    const json& fp = q->at("fast_path");
+    double gmax = 0.0;
+    for (int c = 0; c < 6; ++c) gmax = std::max(gmax, std::abs(q->at("cylinders")[c].at("gain").get<double>()));
+    for (int c = 0; c < 6; ++c) {
+      const double g = q->at("cylinders")[c].at("gain").get<double>();
+      const double gf = fp.at("gains")[c].get<double>();
+      EXPECT_LE(std::abs(gf - g), 0.002 + 0.2 * gmax) << q->at("point") << " cylinder " << c + 1;
+    }
+  }
+  // The fast path names the same two cylinders first.
+  const json& fd = p.at("fast_path").at("decision");
+  ASSERT_GE(fd.at("named").size(), 2u);
+  std::set<int> fn = {fd.at("named")[0].at("cylinder").get<int>(), fd.at("named")[1].at("cylinder").get<int>()};
+  EXPECT_EQ(fn, (std::set<int>{1, 3}));
+
+  // The files: all three, the JSON equal to stdout's.
+  EXPECT_EQ(json::parse(ReadText(out + "/cylinders.json")), j);
+  EXPECT_NE(ReadText(out + "/cylinders_decisions.csv").find("1500rpm_50pct_p3m1,nonlinear,1,"), std::string::npos);
+  EXPECT_NE(ReadText(out + "/cylinders_estimates.csv").find("1500rpm_50pct,6,"), std::string::npos);
+}
+
+// The split engine (each cylinder twice on its throw with half the crank-slider masses,
+// the pressure split into two parts that sum to the trace) is the original model: at zero
+// gains its simulated speeds equal the unsplit engine's to the periodic tolerance.
+TEST_F(CylindersTest, SplitEngineAtNullIsTheOriginalModel) {
+  const flywheel::CylindersSpec spec = flywheel::LoadCylindersSpec(Write(Base({"1500rpm_50pct"})));
+  ASSERT_EQ(spec.cylinders, 6);
+  ASSERT_EQ(spec.fit.engine.model.cylinders.size(), 12u);
+  // The original: the same point through the plain fit machinery.
+  json fj = {{"format", "flywheel-fit/1"},
+             {"name", "o"},
+             {"engine", Src("configs/d12_testbed.json")},
+             {"data", {{"campaign", Src("datasets/d12_testbed/campaign.json")}, {"points", {"1500rpm_50pct"}}}},
+             {"parameters", {{{"name", "pressure.scale"}}}},
+             {"pressure_uncertainty", "off"}};
+  const flywheel::FitSpec orig = flywheel::ParseFitSpec(fj, Write(fj, "fit.json"));
+  flywheel::FitSpec split = spec.fit;
+  split.points[0].op.pressure = flywheel::SplitPressure(split.points[0].op.pressure, 6, nullptr);
+  flywheel::FitProblem po(orig), ps(split);
+  const auto eo = po.Evaluate(po.InitialX(), false), es = ps.Evaluate(ps.InitialX(), false);
+  ASSERT_TRUE(eo.ok && es.ok) << eo.error << es.error;
+  const Eigen::VectorXd so = eo.block[0]->simulated(), ss = es.block[0]->simulated();
+  ASSERT_EQ(so.size(), ss.size());
+  // 1e-4 rpm: the fit's periodic tolerance (pss_tol_rpm 1e-4).
+  EXPECT_LT((so - ss).cwiseAbs().maxCoeff() * 30.0 / M_PI, 1e-3);
+}
+
+// Bad configs: exit 2, the message names the file and the key, nothing is written.
+TEST_F(CylindersTest, BadConfigsExitTwoNamingFileAndKey) {
+  struct Case {
+    std::string what, key;
+    std::function<void(json&)> edit;
+  };
+  const std::vector<Case> cases = {
+      {"format", "format", [](json& j) { j["format"] = "flywheel-fit/1"; }},
+      {"unknown key", "colour", [](json& j) { j["colour"] = 1; }},
+      {"engine and fit", "engine", [](json& j) { j["fit"] = "x.json"; }},
+      {"neither engine nor fit", "engine", [](json& j) { j.erase("engine"); }},
+      {"alpha", "alpha", [](json& j) { j["alpha"] = 0.7; }},
+      {"estimate", "estimate", [](json& j) { j["estimate"] = {"pressure_offset"}; }},
+      {"gauge", "gauge", [](json& j) { j["gauge"] = "first"; }},
+      {"shape", "shape", [](json& j) { j["shape"] = "square"; }},
+      {"spread", "spread_pct", [](json& j) { j["spread_pct"] = -1; }},
+      {"misfire fraction", "misfire_work_fraction", [](json& j) { j["misfire_work_fraction"] = 1.5; }},
+      {"fast path order", "max_order", [](json& j) { j["fast_path"] = {{"max_order", 6.3}}; }},
+      {"holdout", "holdout", [](json& j) { j["data"]["holdout"] = {"1500rpm_50pct"}; }},
+      {"unknown point", "points", [](json& j) { j["data"]["points"] = {"1500rpm_50pct_p7"}; }},
+      {"reference file", "reference", [](json& j) { j["reference"] = {{"point", "/nonexistent/p.json"}}; }},
+      {"reference word", "reference", [](json& j) { j["reference"] = "balanced"; }},
+      {"threads", "threads", [](json& j) { j["options"]["threads"] = 0; }},
+  };
+  for (const Case& c : cases) {
+    json j = Base({"1500rpm_50pct"});
+    c.edit(j);
+    const std::string cfg = Write(j);
+    const std::string out = (dir_ / "out").string();
+    const auto r = RunFlywheel("cylinders " + Q(cfg) + " --quiet --out " + Q(out));
+    EXPECT_EQ(r.code, 2) << c.what << ": " << r.err;
+    EXPECT_NE(r.err.find(c.key), std::string::npos) << c.what << ": " << r.err;
+    if (c.key != "reference") EXPECT_NE(r.err.find("cyl.json"), std::string::npos) << c.what << ": " << r.err;
+    EXPECT_FALSE(fs::exists(out)) << c.what;
+  }
+  // A fit.json that is not one.
+  json j = Base({"1500rpm_50pct"});
+  j.erase("engine");
+  j["fit"] = Write(json{{"format", "flywheel-check/1"}}, "fit.json");
+  const auto r = RunFlywheel("cylinders " + Q(Write(j)) + " --quiet");
+  EXPECT_EQ(r.code, 2) << r.err;
+  EXPECT_NE(r.err.find("fit.json"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("flywheel-fit-result/1"), std::string::npos) << r.err;
+  // No configuration, two configurations.
+  EXPECT_EQ(RunFlywheel("cylinders").code, 2);
+  EXPECT_EQ(RunFlywheel("cylinders a.json b.json").code, 2);
+}
+
+}  // namespace
