@@ -70,6 +70,7 @@ fuzz: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 # Regenerates every bundled data set (deterministic from the configs' seeds).
 datasets: build
 	./$(BUILD)/flywheel synth configs/synth/d12_testbed_table32.json --out datasets/d12_testbed --quiet
+	./$(BUILD)/flywheel synth configs/synth/d12_testbed_misfire.json --out datasets/d12_testbed_misfire --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_truck_mike_table33.json --out datasets/d12_truck_mike --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_truck_moa_table33.json --out datasets/d12_truck_moa --quiet
 	./$(BUILD)/flywheel synth configs/synth/d12_simple_truth.json --out datasets/d12_simple_truth --quiet
