@@ -235,10 +235,12 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
     if (idx < 0)
       throw InputError(fit_json_file, "estimates (" + name + ")",
                        "a parameter of engine '" + S.fit.engine.model.name + "'", "\"" + name + "\"");
-    if (name.rfind("cylinder.", 0) == 0 || name == "pressure.scale" || name == "pressure.shift") {
+    if (name.rfind("cylinder.", 0) == 0) {
       S.calibrated.push_back("not applied: " + name + " (estimated per point here)");
       continue;
     }
+    // pressure.scale (and pressure.shift) are fitted per point too: the fit's value is
+    // their start and the centre of their prior.
     S.fit.engine.params[idx] = value;
     char b[200];
     std::snprintf(b, sizeof b, "%s = %.6g", name.c_str(), value);
