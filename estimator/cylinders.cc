@@ -774,14 +774,18 @@ CylindersResult RunCylinders(const CylindersSpec& spec) {
   const FitSpec& base = spec.fit;
   const EngineModel& m = base.engine.model;
   const int nc = spec.cylinders;
-  out.constraints.push_back("every parameter but the cylinder gains" + std::string(spec.estimate_shift ? " and shifts" : "") +
-                            ", the pressure scale" + (spec.estimate_shift ? " and shift" : "") +
-                            " fixed at the calibrated engine's values (" + spec.engine_source + ")");
-  out.constraints.push_back("each cylinder's pressure = its motored part (the reference's compression mirrored over the "
-                            "expansion stroke) + (1 + g_c) x its combustion part (the rest): g_c scales the combustion "
-                            "work only, as a fuel offset does (registry: the split engine's cylinder.<n+" +
-                            std::to_string(nc) + ">.pressure_gain)");
-  out.constraints.push_back("a common gain of all cylinders is nearly the pressure scale (p_c depends on s(1 + g_c) only)" +
+  out.constraints.push_back("fixed at the calibrated engine's values (" + spec.engine_source +
+                            "): every parameter but the cylinder gains" + std::string(spec.estimate_shift ? " and shifts" : "") +
+                            " and the pressure scale" + (spec.estimate_shift ? " and shift" : ""));
+  out.constraints.push_back(
+      "each cylinder's pressure = p_ref - D + (1 + g_c) D, D " +
+      std::string(spec.shape == "fuel"
+                      ? "the combustion model's pressure increment of a fuel change at the point's speed and load, "
+                        "scaled to the reference's work (the trace's own combustion part where no load fraction is stated)"
+                      : "the trace's combustion part (the trace minus its compression mirrored over the expansion stroke)") +
+      ": g_c scales what a fuel offset moves, not the compression (registry: the split engine's cylinder.<n+" +
+      std::to_string(nc) + ">.pressure_gain)");
+  out.constraints.push_back("a common gain of all cylinders is nearly the pressure scale (exactly so for a gain on the whole trace, s(1 + g_c) p_ref)" +
                             std::string(spec.estimate_shift ? "; a common shift is the pressure shift" : "") +
                             ": the scale" + (spec.estimate_shift ? " and shift are" : " is") + " fitted with the gains");
   if (spec.gauge == "measured_cylinder")
