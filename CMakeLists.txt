@@ -81,6 +81,7 @@ target_compile_options(flywheel_io PRIVATE -Wall -Wextra)
 add_library(flywheel_estimator
   estimator/fit.cc
   estimator/fit_problem.cc
+  estimator/block_server.cc
   estimator/stats.cc
   estimator/diagnose.cc
   estimator/fit_config.cc
@@ -89,6 +90,21 @@ add_library(flywheel_estimator
 )
 target_link_libraries(flywheel_estimator PUBLIC flywheel_io)
 target_compile_options(flywheel_estimator PRIVATE -Wall -Wextra)
+
+# ---- parallel/: batch and distributed fit over MPI (issue 14) ------------------------
+# MPI is optional: without it `flywheel batch` runs its jobs serially and `fit --distributed`
+# runs the single-process fit. `make deps` installs Open MPI, so the default build has it.
+find_package(MPI COMPONENTS CXX)
+add_library(flywheel_parallel parallel/mpi_env.cc parallel/batch.cc parallel/distributed_fit.cc)
+target_link_libraries(flywheel_parallel PUBLIC flywheel_estimator)
+target_compile_options(flywheel_parallel PRIVATE -Wall -Wextra)
+if(MPI_CXX_FOUND)
+  target_link_libraries(flywheel_parallel PRIVATE MPI::MPI_CXX)
+  target_compile_definitions(flywheel_parallel PRIVATE FLYWHEEL_HAVE_MPI=1)
+  message(STATUS "flywheel: MPI found (${MPIEXEC_EXECUTABLE}): batch and fit --distributed run over ranks")
+else()
+  message(STATUS "flywheel: MPI not found: batch runs serially, fit --distributed as one process")
+endif()
 
 # ---- CLI --------------------------------------------------------------------
 add_executable(flywheel
@@ -106,8 +122,9 @@ add_executable(flywheel
   cli/cmd_sensitivity.cc
   cli/cmd_diagnose.cc
   cli/cmd_check_diagnosis.cc
+  cli/cmd_batch.cc
 )
-target_link_libraries(flywheel PRIVATE flywheel_estimator)
+target_link_libraries(flywheel PRIVATE flywheel_estimator flywheel_parallel)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
 # ---- fuzzing (make fuzz) -------------------------------------------------------
@@ -126,10 +143,14 @@ endif()
 enable_testing()
 file(GLOB FLYWHEEL_TEST_SOURCES ${CMAKE_SOURCE_DIR}/tests/*_test.cc)
 add_executable(flywheel_tests ${FLYWHEEL_TEST_SOURCES})
-target_link_libraries(flywheel_tests PRIVATE flywheel_estimator GTest::gtest_main)
+target_link_libraries(flywheel_tests PRIVATE flywheel_estimator flywheel_parallel GTest::gtest_main)
 target_compile_definitions(flywheel_tests PRIVATE
   FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   FLYWHEEL_CLI="$<TARGET_FILE:flywheel>")
+# The MPI tests (tests/mpi_test.cc) run build/flywheel under mpirun; empty without MPI.
+if(MPI_CXX_FOUND)
+  target_compile_definitions(flywheel_tests PRIVATE FLYWHEEL_MPIEXEC="${MPIEXEC_EXECUTABLE}")
+endif()
 add_dependencies(flywheel_tests flywheel)
 include(GoogleTest)
 gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}

@@ -10,7 +10,8 @@
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
-         libgtest-dev libbenchmark-dev python3-scipy python3-numpy
+         libgtest-dev libbenchmark-dev python3-scipy python3-numpy \
+         libopenmpi-dev openmpi-bin
 # Only for `make sanitize` and `make fuzz`: clang and its libFuzzer.
 FUZZ_DEBS := clang libfuzzer-14-dev
 # One clang build with ASan + UBSan serves both (the libraries also carry the fuzzer's
@@ -19,7 +20,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi datasets clean
 
 all: build
 
@@ -91,6 +92,9 @@ bench-starts: build
 # fit each truth for its own chi2, and write $(BUILD)/bench-diagnosis/summary.md. Needs flywheel diagnose.
 bench-diagnosis: build
 	BUILD=$(BUILD) ./benchmarks/diagnosis/run.sh
+# Issue 14: batch throughput and fit --distributed at 1, 2 and 3 ranks (benchmarks/RESULTS.md).
+bench-mpi: build
+	./benchmarks/run_mpi_benchmarks.sh $(BUILD)
 
 clean:
 	rm -rf $(BUILD) $(SAN_BUILD)

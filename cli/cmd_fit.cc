@@ -1,11 +1,15 @@
 // flywheel fit: calibrate model parameters to measured flywheel speed.
+#include <algorithm>
+#include <cstdio>
 #include <iostream>
+#include <optional>
 
 #include <glog/logging.h>
 
 #include "cli/common.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
+#include "parallel/distributed_fit.h"
 
 namespace flywheel::cli {
 
@@ -37,6 +41,10 @@ options:
   --quiet        no progress lines
   --json         print fit.json on stdout instead of the table
   --force        replace an existing folder DIR that flywheel fit did not write
+  --distributed  under mpirun / srun: the residual blocks spread over the ranks
+                 (block i on rank i mod N); rank 0 runs Ceres and writes the
+                 outputs, bit-identical to the one-process fit. Without a launcher
+                 (or a build without MPI) the one-process fit
   --help         this text
 
 DIR must be new, empty, or a folder flywheel fit wrote; it is replaced as a whole
@@ -48,7 +56,7 @@ exit codes: 0 the fit ran (see its termination), 2 bad input, 3 the fit could no
 
 int RunFit(int argc, char** argv) {
   Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout"},
-                     {"json", "quiet", "help", "force"});
+                     {"json", "quiet", "help", "force", "distributed"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -56,14 +64,50 @@ int RunFit(int argc, char** argv) {
   // Ceres logs a failed start through glog as well; the command reports it itself.
   FLAGS_minloglevel = google::GLOG_FATAL;
   if (a.positional.size() != 1) throw UsageError("expected one fit configuration");
+  // --distributed (issue 14): MPI starts before anything is read, so that every rank loads
+  // the same config; the spec (declared after the session) is gone, and the workers told
+  // to stop, before MPI is finalised.
+  std::optional<mpi::Session> session;
+  if (a.Has("distributed")) session.emplace();
+  const bool over_ranks = session && session->active() && session->size() > 1;
   FitSpec spec = LoadFitSpecWithData(a.positional[0], a.Get("campaign"), a.Get("points"), a.Get("holdout"));
   spec.threads = static_cast<int>(a.GetInt("threads", spec.threads, 1, 256));
   spec.max_iterations = static_cast<int>(a.GetInt("max-iterations", spec.max_iterations, 1, 10000));
   if (a.Has("quiet")) spec.progress = false;
+  std::shared_ptr<MpiBlockService> service;
+  if (over_ranks && session->rank() > 0) {
+    try {
+      ServeFitBlocks(spec, *session);
+    } catch (const std::exception& e) {
+      std::cerr << "flywheel fit --distributed: rank " << session->rank() << ": " << e.what() << "\n";
+      session->Abort(kNumerical);
+    }
+    return kOk;
+  }
+  if (over_ranks) {
+    service = std::make_shared<MpiBlockService>(spec, *session);
+    spec.block_service = service;
+  } else if (a.Has("distributed") && !a.Has("quiet")) {
+    std::cerr << "fit --distributed: one process (" << (mpi::Built() ? "not started by mpirun or srun" : "built without MPI")
+              << "): the one-process fit\n";
+  }
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
   plan.Check();
   FitResult r = RunFit(spec);
+  if (service) {
+    service->Stop();
+    const FitTraffic& t = service->traffic();
+    if (!a.Has("quiet"))
+      std::fprintf(stderr,
+                   "fit --distributed: %d ranks, %d blocks, %ld evaluations (%ld with Jacobians); received %.0f bytes "
+                   "(%.0f per evaluation), sent %.0f; per evaluation: round %.4f s, slowest rank's blocks %.4f s, "
+                   "mean rank %.4f s; fit %.3f s\n",
+                   session->size(), service->num_blocks(), t.evaluations, t.jacobian_evaluations, t.bytes_received,
+                   t.evaluations ? t.bytes_received / t.evaluations : 0.0, t.bytes_sent,
+                   t.seconds_round / std::max(1L, t.evaluations), t.seconds_slowest_rank / std::max(1L, t.evaluations),
+                   t.seconds_mean_rank / std::max(1L, t.evaluations), r.wall_seconds);
+  }
   r.warnings.insert(r.warnings.begin(), spec.load_warnings.begin(), spec.load_warnings.end());
   if (!r.ran) {
     std::cerr << "flywheel fit: " << r.message << "\n";

@@ -8,7 +8,7 @@
 namespace flywheel::cli {
 
 namespace {
-const char* kHelp = R"(usage: flywheel synth SYNTH.json --out DIR [--quiet]
+const char* kHelp = R"(usage: flywheel synth SYNTH.json --out DIR [--seed N] [--quiet]
 
 Makes a synthetic campaign, deterministically from the config's seed: for every point
 of the operating map, pressure synthesised per cylinder and cycle (single zone, double
@@ -21,19 +21,22 @@ has been written. DIR must be new, empty, or a campaign folder flywheel synth wr
 (its marker .flywheel-output.json, or a campaign.json it generated); --force
 replaces any other folder (never one holding an input, nor the current folder).
 
+--seed N replaces the config's seed (a seed study from one config, e.g. in a batch).
+
 The bundled sets: configs/synth/*.json; `make datasets` regenerates them.
 )";
 }  // namespace
 
 int RunSynth(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out"}, {"help", "quiet", "force"});
+  Args a = ParseArgs(argc, argv, {"out", "seed"}, {"help", "quiet", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
   }
   if (a.positional.size() != 1) throw UsageError("expected one synthesis config");
   if (!a.Has("out")) throw UsageError("--out DIR is required");
-  const SynthConfig cfg = LoadSynthConfig(a.positional[0]);
+  SynthConfig cfg = LoadSynthConfig(a.positional[0]);
+  if (a.Has("seed")) cfg.options.seed = static_cast<std::uint64_t>(a.GetInt("seed", 0, 0, 2147483647));
   // The engines it reads, so that the output check knows every input.
   LoadEngineConfig(cfg.truth_engine);
   if (!cfg.spacing_model.empty()) LoadEngineConfig(cfg.spacing_model);

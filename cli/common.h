@@ -64,6 +64,7 @@ int RunFit(int argc, char** argv);
 int RunCheck(int argc, char** argv);
 int RunSensitivity(int argc, char** argv);
 int RunDiagnose(int argc, char** argv);
+int RunBatch(int argc, char** argv);
 // flywheel check on a flywheel-diagnose/1 config (cli/cmd_check_diagnosis.cc).
 bool IsDiagnosisCheck(const nlohmann::json& j);
 int RunDiagnosisCheck(const std::string& path, const nlohmann::json& j, const std::string& junit, bool quiet);

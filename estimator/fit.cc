@@ -12,6 +12,7 @@
 
 #include <ceres/ceres.h>
 #include <ceres/covariance.h>
+#include <ceres/evaluation_callback.h>
 
 #include "estimator/stats.h"
 #include "model/orders.h"
@@ -239,10 +240,33 @@ struct Shared {
   std::string last_failure;
 };
 
+// spec.block_service (issue 14): before every evaluation Ceres asks for, the service
+// evaluates all blocks at the point (Ceres has put it in the parameter blocks' memory);
+// the cost functions then hand out its outcomes.
+class RemoteBlocks : public ceres::EvaluationCallback {
+ public:
+  RemoteBlocks(BlockService* svc, const std::vector<double>* xs, const std::vector<double>* xpp)
+      : svc_(svc), xs_(xs), xpp_(xpp) {}
+  void PrepareForEvaluation(bool jacobians, bool) override {
+    x.assign(xs_->begin(), xs_->end());
+    x.insert(x.end(), xpp_->begin(), xpp_->end());
+    jac = jacobians;
+    out = svc_->EvaluateBlocks(x, jacobians, false);
+  }
+  std::vector<double> x;
+  bool jac = false;
+  std::vector<BlockOutcome> out;
+
+ private:
+  BlockService* svc_;
+  const std::vector<double>*xs_, *xpp_;
+};
+
 class BlockCost : public ceres::CostFunction {
  public:
-  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh)
-      : fp_(fp), L_(fp.layout()), block_(block), slot_(slot), sh_(sh) {
+  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh, const RemoteBlocks* remote = nullptr,
+            int index = -1)
+      : fp_(fp), L_(fp.layout()), block_(block), slot_(slot), sh_(sh), remote_(remote), index_(index) {
     set_num_residuals(block->num_residuals());
     if (!L_.shared.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L_.shared.size()));
     if (!L_.per_point.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L_.per_point.size()));
@@ -264,11 +288,35 @@ class BlockCost : public ceres::CostFunction {
     }
     std::vector<ParameterDirection> dirs;
     const bool want = jacobians && ((ns && jacobians[0]) || (npp && jacobians[ns ? 1 : 0]));
-    if (want) dirs = fp_.Directions(block_->point(), p);
     Eigen::VectorXd r;
     Eigen::MatrixXd J;
     std::string err;
-    if (!block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err)) {
+    bool ok = false;
+    if (remote_) {
+      // The outcome evaluated for this point (checked: the same coordinates, a Jacobian
+      // if one is wanted), as the block's own evaluation below would have given it.
+      bool same = index_ < static_cast<int>(remote_->out.size()) && (!want || remote_->jac);
+      for (int i = 0; same && i < ns + npp; ++i) {
+        const int c = i < ns ? i : ns + slot_ * npp + (i - ns);
+        same = remote_->x[c] == x[c];
+      }
+      if (!same) {
+        std::lock_guard<std::mutex> lk(sh_->mu);
+        sh_->last_failure = "distributed evaluation out of step with the solver";
+        ++sh_->failed;
+        return false;
+      }
+      const BlockOutcome& o = remote_->out[index_];
+      if (!o.evaluated) return false;
+      ok = o.ok && (!want || o.jacobian.rows() == o.residual.size());
+      r = o.residual;
+      J = o.jacobian;
+      err = o.ok ? "no Jacobian in the distributed outcome" : o.error;
+    } else {
+      if (want) dirs = fp_.Directions(block_->point(), p);
+      ok = block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err);
+    }
+    if (!ok) {
       ++sh_->failed;
       std::lock_guard<std::mutex> lk(sh_->mu);
       sh_->last_failure = fp_.spec().points[block_->point()].name + "/" + block_->samples().instrument + ": " + err;
@@ -297,6 +345,8 @@ class BlockCost : public ceres::CostFunction {
   SpeedBlock* block_;
   int slot_;
   Shared* sh_;
+  const RemoteBlocks* remote_;
+  int index_;
 };
 
 class PriorCost : public ceres::CostFunction {
@@ -335,7 +385,8 @@ class Progress : public ceres::IterationCallback {
   bool on_;
 };
 
-BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w, bool ok, const std::string& err) {
+BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w, bool ok, const std::string& err,
+                   const Eigen::VectorXd& sim, double friction_scale) {
   BlockReport R;
   const FitPoint& fp = spec.points[b.point()];
   R.point = fp.name;
@@ -347,10 +398,11 @@ BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w,
   R.samples = b.num_residuals();
   R.mean_speed_rpm = b.mean_speed() * kRpm;
   if (!ok) return R;
-  R.friction_scale = b.last_periodic().friction_scale;
+  R.friction_scale = friction_scale;
   R.chi2 = w.squaredNorm();
   R.rms_whitened = std::sqrt(R.chi2 / std::max(1, R.samples));
-  const Eigen::VectorXd e = b.RawResidual() * kRpm;
+  Eigen::VectorXd e(R.samples);
+  for (int k = 0; k < R.samples; ++k) e[k] = (b.samples().speed[k] - sim[k]) * kRpm;
   R.rms_rpm = std::sqrt(e.squaredNorm() / std::max(1, R.samples));
   R.max_abs_rpm = e.cwiseAbs().maxCoeff();
   const auto& s = b.samples();
@@ -379,7 +431,7 @@ BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w,
   for (int k = 0; k < R.samples; ++k) {
     R.theta_deg.push_back(s.angle[k] * 180.0 / M_PI);
     R.measured_rpm.push_back(s.speed[k] * kRpm);
-    R.simulated_rpm.push_back(b.simulated()[k] * kRpm);
+    R.simulated_rpm.push_back(sim[k] * kRpm);
     R.sigma_rpm.push_back(s.sigma[k] * kRpm);
     R.residual_rpm.push_back(e[k]);
   }
@@ -451,6 +503,11 @@ FitResult RunFit(const FitSpec& spec) {
     std::copy(x0.begin() + ns, x0.end(), xpp.begin());
   }
   ceres::Problem::Options po;
+  std::unique_ptr<RemoteBlocks> remote;
+  if (spec.block_service) {
+    remote = std::make_unique<RemoteBlocks>(spec.block_service.get(), &xs, &xpp);
+    po.evaluation_callback = remote.get();
+  }
   ceres::Problem problem(po);
   Shared sh;
   std::vector<double*> pblocks;
@@ -460,7 +517,7 @@ FitResult RunFit(const FitSpec& spec) {
     std::vector<double*> pb;
     if (ns) pb.push_back(xs.data());
     if (npp) pb.push_back(xpp.data() + slot * npp);
-    problem.AddResidualBlock(new BlockCost(fp, b.get(), slot, &sh), nullptr, pb);
+    problem.AddResidualBlock(new BlockCost(fp, b.get(), slot, &sh, remote.get(), &b - &blocks[0]), nullptr, pb);
   }
   if (npp)
     for (size_t k = 0; k < L.fit_points.size(); ++k) pblocks.push_back(xpp.data() + k * npp);
@@ -517,6 +574,12 @@ FitResult RunFit(const FitSpec& spec) {
     R.residual_solves += b->residual_solves();
     R.jacobian_solves += b->jacobian_solves();
   }
+  if (remote)
+    for (const BlockOutcome& o : remote->out) {
+      R.cycle_equivalents += o.total_cycle_equivalents;
+      R.residual_solves += o.residual_solves;
+      R.jacobian_solves += o.jacobian_solves;
+    }
   R.iterations = static_cast<int>(sum.iterations.size()) - 1;
   R.initial_cost = sum.initial_cost;
   R.final_cost = sum.final_cost;
@@ -681,13 +744,20 @@ FitResult RunFit(const FitSpec& spec) {
   }
   // Block reports at the solution: fitted, then held out (per-point parameters of a
   // held-out point at their initial values).
+  std::vector<BlockOutcome> reported;
+  if (remote) reported = spec.block_service->EvaluateBlocks(R.x, false, true);
   for (const auto* list : {&blocks, &held})
     for (const auto& b : *list) {
+      if (remote) {
+        const BlockOutcome& o = reported.at(R.blocks.size());
+        R.blocks.push_back(Report(spec, *b, o.residual, o.ok, o.error, o.simulated, o.friction_scale));
+        continue;
+      }
       const std::vector<double> p = ValuesAt(spec, L, R.x, b->point());
       Eigen::VectorXd w;
       std::string err;
       const bool ok = b->Evaluate(p, nullptr, &w, nullptr, &err);
-      R.blocks.push_back(Report(spec, *b, w, ok, err));
+      R.blocks.push_back(Report(spec, *b, w, ok, err, b->simulated(), b->last_periodic().friction_scale));
     }
   // Misfit: χ² beyond its 99.9 % quantile, overall (dof = m − n) or in a fitted block
   // (dof = its samples; the block's share of the parameters is not known), says the model

@@ -69,6 +69,27 @@ struct FitPoint {
   bool holdout = false;
 };
 
+// Evaluation of the fit's blocks somewhere else (issue 14: `fit --distributed`, the blocks
+// spread over MPI ranks; estimator/block_server.h does the evaluating). One outcome per
+// block, in FitProblem order: the fitted blocks, then (report) the held-out ones.
+struct BlockOutcome {
+  bool evaluated = false;       // false: a coordinate was not finite, the block was not run
+  bool ok = false;
+  std::string error;
+  Eigen::VectorXd residual, simulated;   // whitened; simulated interval means [rad/s]
+  Eigen::MatrixXd jacobian;              // columns: the block's coordinates (empty without)
+  double friction_scale = 0.0;
+  double total_cycle_equivalents = 0.0;  // the block's totals after this evaluation
+  long residual_solves = 0, jacobian_solves = 0;
+};
+class BlockService {
+ public:
+  virtual ~BlockService() = default;
+  // The fitted blocks at coordinates x (with their Jacobians when asked); with `report`
+  // the fitted and then the held-out blocks, residuals only, as RunFit's report does.
+  virtual std::vector<BlockOutcome> EvaluateBlocks(const std::vector<double>& x, bool jacobian, bool report) = 0;
+};
+
 struct FitSpec {
   std::string name, file, description;
   EngineConfig engine;
@@ -107,6 +128,9 @@ struct FitSpec {
   // with max_steps = 1 per output interval, so the integrator genuinely fails (CV_TOO_MUCH_WORK) as a
   // hard case would.
   std::function<bool(int point, long evaluation, bool jacobian)> inject_failure;
+  // When set, RunFit's blocks are evaluated by this service (every evaluation Ceres asks
+  // for, through a ceres::EvaluationCallback) instead of in this process.
+  std::shared_ptr<BlockService> block_service;
 };
 
 // Coordinates of the fit: shared parameters first, then per-point parameters for each

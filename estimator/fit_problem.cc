@@ -43,18 +43,23 @@ std::vector<double> FitProblem::Values(const std::vector<double>& x, int point) 
   return ValuesAt(spec_, layout_, x, point);
 }
 
-std::vector<ParameterDirection> FitProblem::Directions(int point, const std::vector<double>& p) const {
+std::vector<ParameterDirection> DirectionsAt(const FitSpec& spec, const FitLayout& layout, int point,
+                                             const std::vector<double>& p) {
   std::vector<ParameterDirection> dirs;
-  for (int i : layout_.shared) {
-    const FreeParameter& f = spec_.params[i];
+  for (int i : layout.shared) {
+    const FreeParameter& f = spec.params[i];
     dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
   }
-  if (Slot(point) >= 0)
-    for (int j : layout_.per_point) {
-      const FreeParameter& f = spec_.params[j];
+  if (std::find(layout.fit_points.begin(), layout.fit_points.end(), point) != layout.fit_points.end())
+    for (int j : layout.per_point) {
+      const FreeParameter& f = spec.params[j];
       dirs.push_back({{{f.index, f.DValueDX(p[f.index])}}});
     }
   return dirs;
+}
+
+std::vector<ParameterDirection> FitProblem::Directions(int point, const std::vector<double>& p) const {
+  return DirectionsAt(spec_, layout_, point, p);
 }
 
 FitProblem::Evaluation FitProblem::Evaluate(const std::vector<double>& x, bool want_jacobian,

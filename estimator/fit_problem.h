@@ -21,6 +21,11 @@
 
 namespace flywheel {
 
+// Sensitivity directions ∂p/∂x of the coordinates acting on `point` (shared ones, then
+// the point's per-point ones), at registry values p (FitProblem::Directions).
+std::vector<ParameterDirection> DirectionsAt(const FitSpec& spec, const FitLayout& layout, int point,
+                                             const std::vector<double>& p);
+
 class FitProblem {
  public:
   // Builds every block (throws InputError where a signal's body is not a mass).

@@ -12,7 +12,7 @@ lists=$(sed -e ':a' -e '/\\$/N; s/\\\n//; ta' "$mk" | awk -F':=' '/^(DEBS|FUZZ_D
 declare -A deb=(
   [Eigen3]=libeigen3-dev [Ceres]=libceres-dev [SUNDIALS]=libsundials-dev
   [nlohmann_json]=nlohmann-json3-dev [GTest]=libgtest-dev [benchmark]=libbenchmark-dev
-  [clang]=clang [clang++]=clang [python3]=python3-numpy
+  [clang]=clang [clang++]=clang [python3]=python3-numpy [MPI]=libopenmpi-dev
 )
 fail=0
 names=$(cat "$root"/CMakeLists.txt $(find "$root" -name '*.cmake' -not -path '*/build*' 2>/dev/null) |
