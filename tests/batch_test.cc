@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "estimator/block_server.h"
+#include "parallel/batch.h"
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
 #include "tests/test_utilities.h"
@@ -190,6 +191,30 @@ TEST(DistributedFit, BlockServicePathIsBitIdenticalToTheFit) {
     EXPECT_EQ(a.blocks[i].chi2, b.blocks[i].chi2) << i;
     EXPECT_EQ(a.blocks[i].simulated_rpm, b.blocks[i].simulated_rpm) << i;
     EXPECT_EQ(a.blocks[i].friction_scale, b.blocks[i].friction_scale) << i;
+  }
+}
+
+}  // namespace
+
+namespace {
+
+// The README's example: a seed study of the bundled truth campaign, synth then fit per seed.
+TEST(BatchConfig, SeedStudyExampleExpandsToSynthAndFitPerSeed) {
+  const std::string dir = "/tmp/seeds_out";
+  const flywheel::BatchSpec S = flywheel::LoadBatchSpec(Src("configs/batch/d12_simple_truth_seeds.json"), dir);
+  ASSERT_EQ(S.jobs.size(), 16u);
+  for (int k = 1; k <= 8; ++k) {
+    const flywheel::BatchJob& syn = S.jobs[k - 1];
+    const flywheel::BatchJob& fit = S.jobs[7 + k];
+    EXPECT_EQ(syn.name, "truth_s" + std::to_string(k));
+    EXPECT_EQ(syn.command, "synth");
+    EXPECT_EQ(fs::path(syn.config), fs::path(Src("configs/synth/d12_simple_truth.json")).lexically_normal());
+    EXPECT_NE(std::find(syn.options.begin(), syn.options.end(), std::to_string(k)), syn.options.end());
+    EXPECT_EQ(fit.name, "fit_s" + std::to_string(k));
+    EXPECT_EQ(fit.after, std::vector<std::string>{syn.name});
+    EXPECT_NE(std::find(fit.options.begin(), fit.options.end(), dir + "/truth_s" + std::to_string(k) + "/campaign.json"),
+              fit.options.end());
+    EXPECT_GT(fit.expected_s, syn.expected_s);
   }
 }
 
