@@ -78,6 +78,9 @@ int RunFit(int argc, char** argv) {
   if (over_ranks && session->rank() > 0) {
     try {
       ServeFitBlocks(spec, *session);
+    } catch (const InputError& e) {
+      std::cerr << "flywheel: error: " << e.what() << "\n";
+      session->Abort(kBadInput);
     } catch (const std::exception& e) {
       std::cerr << "flywheel fit --distributed: rank " << session->rank() << ": " << e.what() << "\n";
       session->Abort(kNumerical);
@@ -88,8 +91,10 @@ int RunFit(int argc, char** argv) {
     service = std::make_shared<MpiBlockService>(spec, *session);
     spec.block_service = service;
   } else if (a.Has("distributed") && !a.Has("quiet")) {
-    std::cerr << "fit --distributed: one process (" << (mpi::Built() ? "not started by mpirun or srun" : "built without MPI")
-              << "): the one-process fit\n";
+    const char* why = !mpi::Built() ? "built without MPI"
+                      : session->active() ? "a single rank"
+                                          : "not started by mpirun or srun";
+    std::cerr << "fit --distributed: one process (" << why << "): the one-process fit\n";
   }
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
