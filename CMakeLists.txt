@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.20)
-project(flywheel LANGUAGES CXX)
+project(flywheel VERSION 0.12.0 LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -90,6 +90,43 @@ add_library(flywheel_estimator
 target_link_libraries(flywheel_estimator PUBLIC flywheel_io)
 target_compile_options(flywheel_estimator PRIVATE -Wall -Wextra)
 
+# ---- report/: self-contained HTML reports (issue 12) ---------------------------------
+# The plotting library (Vega + Vega-Lite, pinned by report/js/package-lock.json) is put in
+# report/js/node_modules by `make deps` (.ci/install-js); the build embeds its browser
+# bundles into the binary (report/embed_js.cc), and every report inlines them.
+set(FLYWHEEL_JS ${CMAKE_SOURCE_DIR}/report/js)
+foreach(lib vega vega-lite)
+  set(_installed ${FLYWHEEL_JS}/node_modules/${lib}/package.json)
+  if(NOT EXISTS ${FLYWHEEL_JS}/node_modules/${lib}/build/${lib}.min.js OR NOT EXISTS ${_installed})
+    message(FATAL_ERROR "the HTML reports' plotting library ${lib} is not installed in report/js/node_modules: "
+                        "run `make deps` (it runs .ci/install-js: npm ci from report/js/package-lock.json)")
+  endif()
+  file(READ ${FLYWHEEL_JS}/package.json _pinned_json)
+  string(JSON _pinned GET "${_pinned_json}" dependencies ${lib})
+  file(READ ${_installed} _installed_json)
+  string(JSON _version GET "${_installed_json}" version)
+  if(NOT _version STREQUAL _pinned)
+    message(FATAL_ERROR "report/js/node_modules holds ${lib} ${_version}, report/js/package.json pins ${_pinned}: run `make deps`")
+  endif()
+  string(TOUPPER ${lib} _up)
+  string(REPLACE "-" "_" _up ${_up})
+  set(FLYWHEEL_${_up}_VERSION ${_version})
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${_installed} ${FLYWHEEL_JS}/package.json)
+endforeach()
+add_executable(flywheel_embed_js report/embed_js.cc)
+add_custom_command(OUTPUT ${CMAKE_BINARY_DIR}/report_library.cc
+  COMMAND flywheel_embed_js ${CMAKE_BINARY_DIR}/report_library.cc
+          kVegaJs=${FLYWHEEL_JS}/node_modules/vega/build/vega.min.js
+          kVegaLiteJs=${FLYWHEEL_JS}/node_modules/vega-lite/build/vega-lite.min.js
+  DEPENDS flywheel_embed_js ${FLYWHEEL_JS}/node_modules/vega/build/vega.min.js
+          ${FLYWHEEL_JS}/node_modules/vega-lite/build/vega-lite.min.js
+  COMMENT "embedding Vega ${FLYWHEEL_VEGA_VERSION} and Vega-Lite ${FLYWHEEL_VEGA_LITE_VERSION}")
+add_library(flywheel_report report/plot_specs.cc report/html_report.cc ${CMAKE_BINARY_DIR}/report_library.cc)
+target_link_libraries(flywheel_report PUBLIC flywheel_io)
+target_compile_options(flywheel_report PRIVATE -Wall -Wextra)
+target_compile_definitions(flywheel_report PRIVATE FLYWHEEL_VERSION="${PROJECT_VERSION}"
+  FLYWHEEL_VEGA_VERSION="${FLYWHEEL_VEGA_VERSION}" FLYWHEEL_VEGA_LITE_VERSION="${FLYWHEEL_VEGA_LITE_VERSION}")
+
 # ---- CLI --------------------------------------------------------------------
 add_executable(flywheel
   cli/main.cc
@@ -106,8 +143,9 @@ add_executable(flywheel
   cli/cmd_sensitivity.cc
   cli/cmd_diagnose.cc
   cli/cmd_check_diagnosis.cc
+  cli/cmd_report.cc
 )
-target_link_libraries(flywheel PRIVATE flywheel_estimator)
+target_link_libraries(flywheel PRIVATE flywheel_estimator flywheel_report)
 target_compile_definitions(flywheel PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
 # ---- fuzzing (make fuzz) -------------------------------------------------------
@@ -126,7 +164,7 @@ endif()
 enable_testing()
 file(GLOB FLYWHEEL_TEST_SOURCES ${CMAKE_SOURCE_DIR}/tests/*_test.cc)
 add_executable(flywheel_tests ${FLYWHEEL_TEST_SOURCES})
-target_link_libraries(flywheel_tests PRIVATE flywheel_estimator GTest::gtest_main)
+target_link_libraries(flywheel_tests PRIVATE flywheel_estimator flywheel_report GTest::gtest_main)
 target_compile_definitions(flywheel_tests PRIVATE
   FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   FLYWHEEL_CLI="$<TARGET_FILE:flywheel>")
@@ -138,6 +176,11 @@ gtest_discover_tests(flywheel_tests WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
 # (or FUZZ_DEBS): a machine that already has a package cannot hide a missing entry.
 add_test(NAME BuildDependencies.InstallListCoversCMake
   COMMAND ${CMAKE_SOURCE_DIR}/tests/check_deps.sh ${CMAKE_SOURCE_DIR})
+# The demo's HTML report rendered in headless Chromium (issue 12; tests/report_browser_test.py).
+add_test(NAME Report.DemoRendersInChromium
+  COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/report_browser_test.py --flywheel $<TARGET_FILE:flywheel>
+          --work ${CMAKE_BINARY_DIR}/report-browser-test)
+set_tests_properties(Report.DemoRendersInChromium PROPERTIES TIMEOUT 900)
 
 # ---- benchmarks -------------------------------------------------------------
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)

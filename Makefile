@@ -10,7 +10,10 @@
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
-         libgtest-dev libbenchmark-dev python3-scipy python3-numpy
+         libgtest-dev libbenchmark-dev python3-scipy python3-numpy \
+         chromium python3-pil
+# chromium, python3-pil: the HTML report's browser test (issue 12); the report's plotting
+# library itself comes from the npm registry (.ci/install-js, pinned by report/js/package-lock.json).
 # Only for `make sanitize` and `make fuzz`: clang and its libFuzzer.
 FUZZ_DEBS := clang libfuzzer-14-dev
 # One clang build with ASan + UBSan serves both (the libraries also carry the fuzzer's
@@ -25,6 +28,7 @@ all: build
 
 deps:
 	@./.ci/install-deps $(DEBS)
+	@./.ci/install-js
 
 fuzz-deps: deps
 	@./.ci/install-deps $(FUZZ_DEBS)
@@ -39,14 +43,18 @@ build: configure
 
 demo: build
 	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 30
-	./$(BUILD)/flywheel modal configs/d12_simple.json
-	./$(BUILD)/flywheel fit configs/fits/d12_testbed_simple.json --out $(BUILD)/demo/fit
+	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 5 --out $(BUILD)/demo/simulate --force --json > /dev/null
+	./$(BUILD)/flywheel modal configs/d12_simple.json --out $(BUILD)/demo/modal.json --force
+	./$(BUILD)/flywheel fit configs/fits/d12_testbed_simple.json --out $(BUILD)/demo/fit --report $(BUILD)/demo/fit.html --force
 	./$(BUILD)/flywheel sensitivity configs/d12_simple.json --campaign datasets/d12_testbed/campaign.json \
 	  --perturbation-study --top 10 --out $(BUILD)/demo/sensitivity
 	./$(BUILD)/flywheel diagnose configs/diagnose/d12_testbed.json --out $(BUILD)/demo/diagnose
+	./$(BUILD)/flywheel report $(BUILD)/demo/simulate.json $(BUILD)/demo/modal.json $(BUILD)/demo/fit/fit.json \
+	  $(BUILD)/demo/sensitivity/sensitivity.json $(BUILD)/demo/diagnose/diagnosis.json --out $(BUILD)/demo/report.html --force
 	@echo "demo outputs: $(BUILD)/demo/fit (fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv)," \
 	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)," \
-	  "$(BUILD)/demo/diagnose (diagnosis.json, diagnosis_gap.csv, diagnosis_candidates.csv, diagnosis_steps.csv)"
+	  "$(BUILD)/demo/diagnose (diagnosis.json, diagnosis_gap.csv, diagnosis_candidates.csv, diagnosis_steps.csv)," \
+	  "$(BUILD)/demo/report.html (every result above as one HTML report)"
 
 # --no-tests=error: a suite that discovers no test fails instead of passing on nothing.
 test: build

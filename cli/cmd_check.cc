@@ -23,7 +23,9 @@ residual [rpm] of fitted and held-out blocks, and recovery of named parameters
 
 options:
   --junit FILE   write JUnit-style XML (one testcase per threshold)
-  --out DIR      also write the fit outputs (as flywheel fit --out)
+  --out DIR      also write the fit outputs (as flywheel fit --out) and check.json
+                 (the thresholds' outcomes, for flywheel report)
+  --report FILE  write a self-contained HTML report: the pass/fail table and the fit's plots
   --quiet        no fit progress lines
   --force        replace an existing JUnit file / a DIR that flywheel fit did not write
   --help         this text
@@ -34,7 +36,7 @@ exit codes: 0 every threshold met, 1 a threshold failed, 2 bad input,
 }  // namespace
 
 int RunCheck(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"junit", "out"}, {"quiet", "help", "force"});
+  Args a = ParseArgs(argc, argv, {"junit", "out", "report"}, {"quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -45,6 +47,8 @@ int RunCheck(int argc, char** argv) {
   {
     // A gate on a diagnosis ("diagnose" instead of "fit"): cli/cmd_check_diagnosis.cc.
     const nlohmann::json j = ReadJsonFile(a.positional[0]);
+    if (IsDiagnosisCheck(j) && a.Has("report"))
+      throw UsageError("--report is for fit checks; the report of a diagnosis: flywheel diagnose --report");
     if (IsDiagnosisCheck(j)) return RunDiagnosisCheck(a.positional[0], j, a.Get("junit", ""), a.Has("quiet"));
   }
   CheckSpec c = LoadCheckSpec(a.positional[0]);
@@ -52,6 +56,7 @@ int RunCheck(int argc, char** argv) {
   OutputPlan plan = Outputs(a);
   if (a.Has("junit")) plan.AddFile("--junit", a.Get("junit"));
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
+  PlanReport(a, &plan);
   plan.Check();
   FitResult r = RunFit(c.fit);
   r.warnings.insert(r.warnings.begin(), c.fit.load_warnings.begin(), c.fit.load_warnings.end());
@@ -74,7 +79,12 @@ int RunCheck(int argc, char** argv) {
   std::cout.flush();
   // The verdict is printed before anything is written; the JUnit file then the fit outputs.
   if (a.Has("junit")) WriteFileAtomic(a.Get("junit"), JUnitXml(c, r, o));
-  if (a.Has("out")) WriteFitOutputs(a.Get("out"), c.fit, r);
+  nlohmann::json cj = {{"format", "flywheel-check-result/1"}, {"name", c.name}, {"config", a.positional[0]},
+                       {"fit_config", c.fit.file}, {"campaign", c.fit.campaign}, {"passed", fails == 0},
+                       {"outcomes", nlohmann::json::array()}, {"warnings", r.warnings}};
+  for (const auto& x : o) cj["outcomes"].push_back({{"name", x.name}, {"passed", x.passed}, {"detail", x.detail}});
+  if (a.Has("out")) WriteFitOutputs(a.Get("out"), c.fit, r, {{"check.json", cj.dump(1) + "\n"}});
+  WriteCommandReport(a, argc, argv, {cj, FitResultJson(c.fit, r)});
   return fails ? kGateFailed : kOk;
 }
 

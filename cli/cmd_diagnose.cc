@@ -33,6 +33,7 @@ options:
   --out DIR          write diagnosis.json, diagnosis_gap.csv,
                      diagnosis_candidates.csv, diagnosis_steps.csv
   --campaign FILE    use this campaign instead of the fit config's data
+  --report FILE      write a self-contained HTML report (plots) of the result
   --json             print diagnosis.json on stdout instead of the summary
   --quiet            no progress lines
   --force            replace an existing DIR that flywheel diagnose did not write
@@ -46,7 +47,7 @@ exit codes: 0 the diagnosis ran, 2 bad input, 3 it could not run
 }  // namespace
 
 int RunDiagnose(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "campaign"}, {"json", "quiet", "help", "force"});
+  Args a = ParseArgs(argc, argv, {"out", "campaign", "report"}, {"json", "quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -57,6 +58,7 @@ int RunDiagnose(int argc, char** argv) {
   spec.progress = !a.Has("quiet");
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "diagnose");
+  PlanReport(a, &plan);
   plan.Check();
   const Diagnosis d = RunDiagnosis(spec);
   if (!d.ok) {
@@ -73,6 +75,7 @@ int RunDiagnose(int argc, char** argv) {
                           {"diagnosis_candidates.csv", DiagnosisCandidatesCsv(d)},
                           {"diagnosis_steps.csv", DiagnosisStepsCsv(d)},
                           {"diagnosis.json", j.dump(1) + "\n"}});
+  WriteCommandReport(a, argc, argv, {j});
   return kOk;
 }
 

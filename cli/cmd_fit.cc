@@ -35,6 +35,7 @@ options:
   --threads N    override options.threads
   --max-iterations N
   --quiet        no progress lines
+  --report FILE  write a self-contained HTML report (plots) of the result
   --json         print fit.json on stdout instead of the table
   --force        replace an existing folder DIR that flywheel fit did not write
   --help         this text
@@ -47,7 +48,7 @@ exit codes: 0 the fit ran (see its termination), 2 bad input, 3 the fit could no
 }  // namespace
 
 int RunFit(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout"},
+  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout", "report"},
                      {"json", "quiet", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
@@ -62,6 +63,7 @@ int RunFit(int argc, char** argv) {
   if (a.Has("quiet")) spec.progress = false;
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
+  PlanReport(a, &plan);
   plan.Check();
   FitResult r = RunFit(spec);
   r.warnings.insert(r.warnings.begin(), spec.load_warnings.begin(), spec.load_warnings.end());
@@ -74,6 +76,7 @@ int RunFit(int argc, char** argv) {
   else std::cout << FitSummaryText(spec, r);
   std::cout.flush();
   if (a.Has("out")) WriteFitOutputs(a.Get("out"), spec, r);
+  WriteCommandReport(a, argc, argv, {FitResultJson(spec, r)});
   return kOk;
 }
 

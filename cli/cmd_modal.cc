@@ -17,6 +17,7 @@ frequencies and damping ratios with the config's relative and absolute damping.
 options:
   --friction-scale X  multiply every absolute damping by X (default 1)
   --out FILE          write the result as JSON, atomically
+  --report FILE       write a self-contained HTML report (plots) of the result
   --json              print the result as JSON on stdout
   --force             replace an existing output file (never an input)
   --help              this text
@@ -24,7 +25,7 @@ options:
 }  // namespace
 
 int RunModal(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"friction-scale", "out"}, {"json", "help", "force"});
+  Args a = ParseArgs(argc, argv, {"friction-scale", "out", "report"}, {"json", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -35,10 +36,12 @@ int RunModal(int argc, char** argv) {
   if (!(fs >= 0)) throw UsageError("--friction-scale must be >= 0");
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddFile("--out", a.Get("out"));
+  PlanReport(a, &plan);
   plan.Check();
   const ModalResult r = ComputeModes(cfg.model, cfg.params, fs);
   const auto j = ModalJson(cfg, r);
   if (a.Has("out")) WriteFileAtomic(a.Get("out"), j.dump(1) + "\n");
+  WriteCommandReport(a, argc, argv, {j});
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
     return kOk;

@@ -57,6 +57,7 @@ options:
   --out DIR             write DIR/sensitivity.json (everything) and
                         DIR/sensitivity_orders.csv (point, parameter, order,
                         d_cos_rpm, d_sin_rpm), atomically
+  --report FILE         write a self-contained HTML report (plots) of the result
   --json                print the JSON on stdout instead of the tables
   --force               replace an existing DIR that flywheel sensitivity did not write
   --help                this text
@@ -213,7 +214,7 @@ int RunSensitivity(int argc, char** argv) {
     }
   }
   Args a = ParseArgs(static_cast<int>(rest.size()), rest.data(),
-                     {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads"},
+                     {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads", "report"},
                      {"json", "help", "perturbation-study", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
@@ -332,6 +333,7 @@ int RunSensitivity(int argc, char** argv) {
 
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "sensitivity");
+  PlanReport(a, &plan);
   plan.Check();
 
   // Sensitivities per point, the points spread over the threads.
@@ -369,15 +371,19 @@ int RunSensitivity(int argc, char** argv) {
       if (!O.status.ok) return NumericalFailure("perturbation " + O.pert.name, O.status);
   }
 
-  const nlohmann::json j = SensitivityJson(eng, coords, points, &ident, study ? &st : nullptr);
+  nlohmann::json j = SensitivityJson(eng, coords, points, &ident, study ? &st : nullptr);
+  j["format"] = "flywheel-sensitivity/1";
+  if (a.Has("campaign")) j["campaign"] = a.Get("campaign");
   auto write = [&]() {
-    if (!a.Has("out")) return;
     std::fflush(stdout);
     std::cout.flush();
-    WriteDirectoryAtomic(a.Get("out"), "sensitivity",
-                         {{"sensitivity.json", j.dump(1) + "\n"},
-                          {"sensitivity_orders.csv", SensitivityOrdersCsv(coords, points)}});
-    std::fprintf(stderr, "sensitivity: wrote %s (sensitivity.json, sensitivity_orders.csv)\n", a.Get("out").c_str());
+    if (a.Has("out")) {
+      WriteDirectoryAtomic(a.Get("out"), "sensitivity",
+                           {{"sensitivity.json", j.dump(1) + "\n"},
+                            {"sensitivity_orders.csv", SensitivityOrdersCsv(coords, points)}});
+      std::fprintf(stderr, "sensitivity: wrote %s (sensitivity.json, sensitivity_orders.csv)\n", a.Get("out").c_str());
+    }
+    WriteCommandReport(a, argc, argv, {j});
   };
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";

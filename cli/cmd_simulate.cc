@@ -19,6 +19,7 @@ options:
   --step-deg X       output grid step in crank degrees (default 1; must divide 720)
   --out PREFIX       write PREFIX.json (full result) and PREFIX.csv (trace), atomically
   --export-model F   write the resolved model for the SciPy peer (benchmarks/)
+  --report FILE      write a self-contained HTML report (plots) of the result
   --json             print the full result as JSON on stdout instead of the table
   --force            replace existing output files (never an input)
   --help             this text
@@ -31,7 +32,7 @@ exit codes: 0 success, 2 bad input, 3 numerical failure (nothing written)
 }  // namespace
 
 int RunSimulate(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model"}, {"json", "help", "force"});
+  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model", "report"}, {"json", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -49,6 +50,7 @@ int RunSimulate(int argc, char** argv) {
     plan.AddFile("--out", pc);
   }
   if (a.Has("export-model")) plan.AddFile("--export-model", a.Get("export-model"));
+  PlanReport(a, &plan);
   plan.Check();
   // The speed's extremes on the solution: a fine grid of extra output angles from the
   // same converged cycle (dense output: the integration does not change).
@@ -87,6 +89,7 @@ int RunSimulate(int argc, char** argv) {
       a.Has("export-model") ? ExportModel(L.engine, L.op, r, L.solver).dump() + "\n" : std::string();
   if (a.Has("out")) WriteFilesAtomic({{pj, j.dump(1) + "\n"}, {pc, SimulationCsv(L.engine, r, s)}});
   if (a.Has("export-model")) WriteFileAtomic(a.Get("export-model"), exported);
+  WriteCommandReport(a, argc, argv, {j});
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
     return kOk;

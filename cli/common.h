@@ -64,6 +64,12 @@ int RunFit(int argc, char** argv);
 int RunCheck(int argc, char** argv);
 int RunSensitivity(int argc, char** argv);
 int RunDiagnose(int argc, char** argv);
+// flywheel report, and the --report FILE option of simulate, modal, fit, check, sensitivity
+// and diagnose (cli/cmd_report.cc): PlanReport adds FILE to the plan; WriteCommandReport
+// writes the HTML report of the command's JSON results (nothing without --report).
+int RunReport(int argc, char** argv);
+void PlanReport(const Args& a, OutputPlan* plan);
+void WriteCommandReport(const Args& a, int argc, char** argv, const std::vector<nlohmann::json>& results);
 // flywheel check on a flywheel-diagnose/1 config (cli/cmd_check_diagnosis.cc).
 bool IsDiagnosisCheck(const nlohmann::json& j);
 int RunDiagnosisCheck(const std::string& path, const nlohmann::json& j, const std::string& junit, bool quiet);

@@ -25,6 +25,7 @@ commands:
   check          CI gate: run a fit and test its quality against thresholds
   sensitivity    normalised sensitivities of the speed orders to every parameter
   diagnose       where the model-measurement gap lies and which unmodelled effect causes it
+  report         a self-contained HTML report (plots) of the JSON results above
 
 exit codes: 0 success, 1 a check gate failed, 2 bad input or usage, 3 numerical failure
 )";
@@ -49,6 +50,7 @@ int main(int argc, char** argv) {
     if (cmd == "check") return RunCheck(argc - 1, argv + 1);
     if (cmd == "sensitivity") return RunSensitivity(argc - 1, argv + 1);
     if (cmd == "diagnose") return RunDiagnose(argc - 1, argv + 1);
+    if (cmd == "report") return RunReport(argc - 1, argv + 1);
     std::cerr << "flywheel: unknown command '" << cmd << "'\n\n" << kUsage;
     return kBadInput;
   } catch (const flywheel::InputError& e) {

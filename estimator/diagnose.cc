@@ -1323,6 +1323,8 @@ json DiagnosisJson(const DiagnoseSpec& spec, const Diagnosis& d) {
   j["format"] = "flywheel-diagnosis/1";
   j["name"] = spec.name;
   j["config"] = spec.file;
+  j["fit_config"] = spec.fit.file;
+  j["campaign"] = spec.fit.campaign;
   j["ok"] = d.ok;
   j["message"] = d.message;
   j["warnings"] = d.warnings;

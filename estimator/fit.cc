@@ -518,6 +518,10 @@ FitResult RunFit(const FitSpec& spec) {
     R.jacobian_solves += b->jacobian_solves();
   }
   R.iterations = static_cast<int>(sum.iterations.size()) - 1;
+  for (const ceres::IterationSummary& it : sum.iterations) {
+    R.cost_history.push_back(it.cost);
+    R.step_accepted.push_back(it.step_is_successful);
+  }
   R.initial_cost = sum.initial_cost;
   R.final_cost = sum.final_cost;
   R.termination = ceres::TerminationTypeToString(sum.termination_type);

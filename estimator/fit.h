@@ -71,6 +71,7 @@ struct FitPoint {
 
 struct FitSpec {
   std::string name, file, description;
+  std::string campaign;                  // data.campaign, resolved (empty for data.files)
   EngineConfig engine;
   SolverOptions solver;
   std::vector<FreeParameter> params;
@@ -243,6 +244,10 @@ struct FitResult {
   std::vector<std::string> warnings;
   std::vector<BlockReport> blocks;       // fitted blocks, then held-out ones
   std::vector<double> x;                 // final coordinates
+  // The optimiser's cost (½ Σ r²) after each iteration (0: the start) and whether its step
+  // was accepted (HTML report, issue 12).
+  std::vector<double> cost_history;
+  std::vector<bool> step_accepted;
   // At the solution, for diagnostics (empty if the Jacobian could not be evaluated): the
   // whitened residual vector of the fitted blocks followed by the priors' rows, the
   // Jacobian in x, the row map, and the hat-matrix ingredients (thin SVD J = U S Vᵀ:

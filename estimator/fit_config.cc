@@ -118,6 +118,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   std::vector<Src> srcs;
   if (data.Has("campaign")) {
     const std::string cf = ResolvePath(file, data.String("campaign"));
+    S.campaign = cf;
     std::vector<Src> all;
     for (const CampaignEntry& e : ReadCampaignIndex(cf))
       if (!e.motored) all.push_back({e.file, e.name, false});

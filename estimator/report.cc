@@ -36,6 +36,7 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   j["format"] = "flywheel-fit-result/1";
   j["fit"] = spec.name;
   j["config"] = spec.file;
+  j["campaign"] = spec.campaign;
   j["engine"] = spec.engine.model.name;
   j["ran"] = r.ran;
   j["converged"] = r.converged;
@@ -88,6 +89,8 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   j["singular_values"] = sv;
   j["undetermined"] = r.undetermined;
   j["warnings"] = r.warnings;
+  j["cost_history"] = r.cost_history;
+  j["step_accepted"] = r.step_accepted;
   json bl = json::array();
   for (const auto& b : r.blocks) {
     json x = {{"point", b.point}, {"instrument", b.instrument}, {"body", b.body}, {"holdout", b.holdout},
@@ -105,6 +108,8 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
       x["residual_order_amplitude_rpm"] = b.order_residual_rpm;
       x["window_start_deg"] = b.window_start_deg;
       x["window_rms_rpm"] = b.window_rms_rpm;
+      x["trace"] = {{"theta_deg", b.theta_deg}, {"measured_rpm", b.measured_rpm}, {"simulated_rpm", b.simulated_rpm},
+                    {"sigma_rpm", b.sigma_rpm}, {"residual_rpm", b.residual_rpm}};
     }
     bl.push_back(x);
   }
@@ -208,13 +213,15 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
   return o.str();
 }
 
-void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r) {
+void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r,
+                     const std::vector<std::pair<std::string, std::string>>& extra) {
   // All four files or none: staged in a hidden sibling folder, put in place by one rename.
-  WriteDirectoryAtomic(dir, "fit",
-                       {{"fit.json", FitResultJson(spec, r).dump(1) + "\n"},
-                        {"fit_parameters.csv", FitParametersCsv(r)},
-                        {"fit_points.csv", FitPointsCsv(r)},
-                        {"fit_traces.csv", FitTracesCsv(r)}});
+  std::vector<std::pair<std::string, std::string>> files = {{"fit.json", FitResultJson(spec, r).dump(1) + "\n"},
+                                                            {"fit_parameters.csv", FitParametersCsv(r)},
+                                                            {"fit_points.csv", FitPointsCsv(r)},
+                                                            {"fit_traces.csv", FitTracesCsv(r)}};
+  files.insert(files.end(), extra.begin(), extra.end());
+  WriteDirectoryAtomic(dir, "fit", files);
 }
 
 std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r) {

@@ -22,7 +22,9 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r);
 // Writes fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv as the folder dir,
 // all or nothing (a staged folder put in place by one rename; the caller checks dir
 // first with an OutputPlan). Throws InputError naming dir when it cannot.
-void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r);
+// `extra` files go into the same folder (flywheel check --out: check.json).
+void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResult& r,
+                     const std::vector<std::pair<std::string, std::string>>& extra = {});
 
 struct CheckOutcome {
   std::string name;       // e.g. "chi2_per_dof[1500rpm_100pct/s6]"

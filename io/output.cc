@@ -20,7 +20,9 @@ nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
                               const PeriodicResult& r, const TraceSignals& s) {
   const EngineModel& m = cfg.model;
   nlohmann::json j;
+  j["format"] = "flywheel-simulation/1";
   j["engine"] = m.name;
+  j["engine_file"] = cfg.file;
   j["operating_point"] = {{"name", op.name},
                           {"speed_rpm", op.mean_speed * kRpm},
                           {"load_torque_Nm", r.load_torque},
@@ -108,7 +110,9 @@ std::string SimulationCsv(const EngineConfig& cfg, const PeriodicResult& r, cons
 nlohmann::json ModalJson(const EngineConfig& cfg, const ModalResult& r) {
   const EngineModel& m = cfg.model;
   nlohmann::json j;
+  j["format"] = "flywheel-modal/1";
   j["engine"] = m.name;
+  j["engine_file"] = cfg.file;
   std::vector<std::string> names;
   for (const Mass& ms : m.masses) names.push_back(ms.name);
   j["masses"] = names;
