@@ -180,7 +180,9 @@ add_test(NAME BuildDependencies.InstallListCoversCMake
 add_test(NAME Report.DemoRendersInChromium
   COMMAND /usr/bin/python3 ${CMAKE_SOURCE_DIR}/tests/report_browser_test.py --flywheel $<TARGET_FILE:flywheel>
           --work ${CMAKE_BINARY_DIR}/report-browser-test)
-set_tests_properties(Report.DemoRendersInChromium PROPERTIES TIMEOUT 900)
+# About 2.5 min of CPU (three fits, a sensitivity study, a narrowed diagnosis); far longer in
+# wall time on a loaded 2-core machine.
+set_tests_properties(Report.DemoRendersInChromium PROPERTIES TIMEOUT 3000)
 
 # ---- benchmarks -------------------------------------------------------------
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)

@@ -1,7 +1,7 @@
 # The two README commands. Both install what is missing (as root), configure and build.
 #   make demo   simulate the bundled D12 default (trace and modes), calibrate the simple model
 #               on the bundled test-bed campaign, write a sensitivity report and diagnose the
-#               simple model's gap on that campaign (build/demo/)
+#               simple model's gap on that campaign, all in one HTML report (build/demo/report.html)
 #   make test   build and run the whole test suite through ctest
 # and, for hardening (README "Limits and safety"):
 #   make sanitize      the suite built with AddressSanitizer + UndefinedBehaviorSanitizer (clang, build-asan/)
@@ -46,11 +46,13 @@ demo: build
 	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 5 --out $(BUILD)/demo/simulate --force --json > /dev/null
 	./$(BUILD)/flywheel modal configs/d12_simple.json --out $(BUILD)/demo/modal.json --force
 	./$(BUILD)/flywheel fit configs/fits/d12_testbed_simple.json --out $(BUILD)/demo/fit --report $(BUILD)/demo/fit.html --force
+	# the gate that must fail (exit 1): its pass/fail table goes into the report
+	./$(BUILD)/flywheel check configs/checks/d12_testbed_simple_fails.json --quiet --out $(BUILD)/demo/check; test $$? -eq 1
 	./$(BUILD)/flywheel sensitivity configs/d12_simple.json --campaign datasets/d12_testbed/campaign.json \
 	  --perturbation-study --top 10 --out $(BUILD)/demo/sensitivity
 	./$(BUILD)/flywheel diagnose configs/diagnose/d12_testbed.json --out $(BUILD)/demo/diagnose
 	./$(BUILD)/flywheel report $(BUILD)/demo/simulate.json $(BUILD)/demo/modal.json $(BUILD)/demo/fit/fit.json \
-	  $(BUILD)/demo/sensitivity/sensitivity.json $(BUILD)/demo/diagnose/diagnosis.json --out $(BUILD)/demo/report.html --force
+	  $(BUILD)/demo/check/check.json $(BUILD)/demo/sensitivity/sensitivity.json $(BUILD)/demo/diagnose/diagnosis.json --out $(BUILD)/demo/report.html --force
 	@echo "demo outputs: $(BUILD)/demo/fit (fit.json, fit_parameters.csv, fit_points.csv, fit_traces.csv)," \
 	  "$(BUILD)/demo/sensitivity (sensitivity.json, sensitivity_orders.csv)," \
 	  "$(BUILD)/demo/diagnose (diagnosis.json, diagnosis_gap.csv, diagnosis_candidates.csv, diagnosis_steps.csv)," \

@@ -351,9 +351,10 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     RequireEqualSize(t, "theta_deg", th.size(), "simulated_rpm", si.size());
     RequireEqualSize(t, "theta_deg", th.size(), "sigma_rpm", sg.size());
     RequireEqualSize(t, "theta_deg", th.size(), "residual_rpm", re.size());
-    for (size_t k = 0; k < th.size(); ++k)
-      trace.push_back({{"block", label}, {"theta_deg", th[k]}, {"measured_rpm", me[k]}, {"simulated_rpm", si[k]},
-                       {"lo", me[k] - 2 * sg[k]}, {"hi", me[k] + 2 * sg[k]}, {"residual_rpm", re[k]}});
+    // One row per block with its samples as arrays (flattened in the chart after the
+    // selector's filter): no key repeated per sample, so a large campaign stays small.
+    trace.push_back({{"block", label}, {"theta_deg", th}, {"measured_rpm", me}, {"simulated_rpm", si},
+                     {"sigma_rpm", sg}, {"residual_rpm", re}});
     const std::vector<double> on = Numbers(bl, "residual_orders"), oa = Numbers(bl, "residual_order_amplitude_rpm");
     RequireEqualSize(bl, "residual_orders", on.size(), "residual_order_amplitude_rpm", oa.size());
     const double unit = OrderNoiseUnit(sg);
@@ -370,7 +371,11 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     json spec = Base(t, "one block (operating point × instrument) at a time: choose it below the chart");
     spec["params"] = Selector(labels, sel_label);
     spec["data"] = {{"values", trace}};
-    spec["transform"] = json::array({FilterSel("block")});
+    spec["transform"] = json::array(
+        {FilterSel("block"),
+         {{"flatten", {"theta_deg", "measured_rpm", "simulated_rpm", "sigma_rpm", "residual_rpm"}}},
+         {{"calculate", "datum.measured_rpm - 2 * datum.sigma_rpm"}, {"as", "lo"}},
+         {{"calculate", "datum.measured_rpm + 2 * datum.sigma_rpm"}, {"as", "hi"}}});
     json x = Field("theta_deg", "quantitative", "crank angle [deg]");
     x["scale"] = {{"domain", {0, 720}}};
     x["axis"] = {{"values", {0, 90, 180, 270, 360, 450, 540, 630, 720}}};

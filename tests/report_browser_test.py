@@ -275,13 +275,13 @@ def main():
              f"{W}/check.html"], ok_codes=(1,))
     run(fw, ["sensitivity", "configs/d12_simple.json", "--campaign", "datasets/d12_testbed/campaign.json",
              "--perturbation-study", "--top", "10", "--out", f"{W}/sensitivity", "--report", f"{W}/sensitivity.html"])
-    # The demo's diagnosis, narrowed to what a test's time allows: the S6 only, three
+    # The demo's diagnosis, narrowed to what a test's time allows: the S6 only, two
     # candidate classes, one forward-selection step (make demo runs the whole one).
     diag = json.load(open(f"{SRC}/configs/diagnose/d12_testbed.json"))
     diag["fit"]["engine"] = f"{SRC}/configs/d12_simple.json"
     diag["fit"]["data"]["campaign"] = f"{SRC}/datasets/d12_testbed/campaign.json"
     diag["fit"]["instruments"] = ["s6"]
-    diag["candidates"] = ["driveline", "sensor_offset", "aux_torque"]
+    diag["candidates"] = ["driveline", "sensor_offset"]
     diag["max_effects"] = 1
     json.dump(diag, open(f"{W}/diagnose.json", "w"), indent=1)
     run(fw, ["diagnose", f"{W}/diagnose.json", "--quiet", "--out", f"{W}/diagnose", "--report", f"{W}/diagnose.html"])

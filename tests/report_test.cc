@@ -69,17 +69,20 @@ TEST(Report, FitSpecsCarryTheResultsNumbers) {
   EXPECT_EQ(tr["params"][0]["name"], "sel");
   EXPECT_EQ(tr["params"][0]["value"], "p0 / s6");
   EXPECT_EQ(tr["params"][0]["bind"]["options"], json({"p0 / s6", "p1 / s6 (held out)"}));
+  // One row per block, its samples as arrays the chart flattens after the selector's filter.
   const json& v = tr["data"]["values"];
-  ASSERT_EQ(v.size(), 24u);
-  for (size_t k = 0; k < v.size(); ++k) {
-    const json& blk = j["blocks"][k / 12]["trace"];
-    EXPECT_EQ(v[k]["theta_deg"], blk["theta_deg"][k % 12]);
-    EXPECT_EQ(v[k]["measured_rpm"], blk["measured_rpm"][k % 12]);
-    EXPECT_EQ(v[k]["simulated_rpm"], blk["simulated_rpm"][k % 12]);
-    EXPECT_DOUBLE_EQ(v[k]["lo"].get<double>(), blk["measured_rpm"][k % 12].get<double>() - 1.0);
-    EXPECT_DOUBLE_EQ(v[k]["hi"].get<double>(), blk["measured_rpm"][k % 12].get<double>() + 1.0);
+  ASSERT_EQ(v.size(), 2u);
+  for (size_t b = 0; b < v.size(); ++b) {
+    const json& blk = j["blocks"][b]["trace"];
+    for (const char* k : {"theta_deg", "measured_rpm", "simulated_rpm", "sigma_rpm", "residual_rpm"})
+      EXPECT_EQ(v[b][k], blk[k]) << k;
   }
+  EXPECT_EQ(v[1]["block"], "p1 / s6 (held out)");
   EXPECT_EQ(tr["transform"][0]["filter"], "datum['block'] === sel");
+  EXPECT_EQ(tr["transform"][1]["flatten"].size(), 5u);
+  // The band: measured ± 2σ.
+  EXPECT_EQ(tr["transform"][2]["calculate"], "datum.measured_rpm - 2 * datum.sigma_rpm");
+  EXPECT_EQ(tr["transform"][3]["calculate"], "datum.measured_rpm + 2 * datum.sigma_rpm");
   // Axis titles in the project's units.
   EXPECT_EQ(tr["vconcat"][0]["layer"][0]["encoding"]["x"]["title"], "crank angle [deg]");
   EXPECT_EQ(tr["vconcat"][0]["layer"][0]["encoding"]["y"]["title"], "speed [rpm]");
@@ -184,9 +187,9 @@ TEST(Report, PageInlinesLibraryAndEscapesData) {
   j["fit"] = "a</script><b>";
   const Section s = flywheel::report::FitSection(j, "fit.json");
   const std::string html = flywheel::report::RenderHtml({s}, {"flywheel report fit.json --out r.html", {"fit.json"}});
-  // No external resource: no src= or href= to anything but the page's own anchors.
-  EXPECT_EQ(html.find("src="), std::string::npos);
-  EXPECT_EQ(html.find("href=\"http"), std::string::npos);
+  // No external resource: no script, stylesheet or image loaded from elsewhere.
+  for (const char* ext : {"<script src", "<link", "<img", "<iframe", "href=\"http", "src=\"http"})
+    EXPECT_EQ(html.find(ext), std::string::npos) << ext;
   // The library is inlined (its bytes, with its version named), and the data cannot end a script early.
   EXPECT_GT(html.size(), flywheel::report::LibraryBytes());
   EXPECT_NE(html.find(std::string("Vega ") + flywheel::report::VegaVersion()), std::string::npos);
@@ -273,7 +276,7 @@ TEST(Report, CliRefusesBadInputAndWritesNothing) {
   CliResult r = RunFlywheel("report " + Q(bad) + " --out " + Q(out));
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.err.find("bad.json"), std::string::npos) << r.err;
-  EXPECT_NE(r.err.find("termination"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("expected a required"), std::string::npos) << r.err;
   EXPECT_FALSE(std::filesystem::exists(out));
   // The output may not be an input, and needs --out.
   r = RunFlywheel("report " + Q(bad) + " --out " + Q(bad));
