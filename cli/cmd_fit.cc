@@ -39,6 +39,7 @@ options:
   --threads N    override options.threads
   --max-iterations N
   --quiet        no progress lines
+  --report FILE  write a self-contained HTML report (plots) of the result
   --json         print fit.json on stdout instead of the table
   --force        replace an existing folder DIR that flywheel fit did not write
   --distributed  under mpirun / srun: the residual blocks spread over the ranks
@@ -55,7 +56,7 @@ exit codes: 0 the fit ran (see its termination), 2 bad input, 3 the fit could no
 }  // namespace
 
 int RunFit(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout"},
+  Args a = ParseArgs(argc, argv, {"out", "threads", "max-iterations", "campaign", "points", "holdout", "report"},
                      {"json", "quiet", "help", "force", "distributed"});
   if (a.Has("help")) {
     std::cout << kHelp;
@@ -98,6 +99,7 @@ int RunFit(int argc, char** argv) {
   }
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "fit");
+  PlanReport(a, &plan);
   plan.Check();
   FitResult r = RunFit(spec);
   if (service) {
@@ -123,6 +125,7 @@ int RunFit(int argc, char** argv) {
   else std::cout << FitSummaryText(spec, r);
   std::cout.flush();
   if (a.Has("out")) WriteFitOutputs(a.Get("out"), spec, r);
+  WriteCommandReport(a, argc, argv, {FitResultJson(spec, r)});
   return kOk;
 }
 

@@ -27,6 +27,7 @@ commands:
   diagnose       where the model-measurement gap lies and which unmodelled effect causes it
   cylinders      which cylinder is off, by how much, with what confidence, from flywheel speed
   batch          many jobs (fit, check, ...) over MPI ranks, or one after another
+  report         a self-contained HTML report (plots) of the JSON results above
 
 exit codes: 0 success, 1 a check gate failed, 2 bad input or usage, 3 numerical failure
 )";
@@ -53,6 +54,7 @@ int main(int argc, char** argv) {
     if (cmd == "diagnose") return RunDiagnose(argc - 1, argv + 1);
     if (cmd == "cylinders") return RunCylinders(argc - 1, argv + 1);
     if (cmd == "batch") return RunBatch(argc - 1, argv + 1);
+    if (cmd == "report") return RunReport(argc - 1, argv + 1);
     std::cerr << "flywheel: unknown command '" << cmd << "'\n\n" << kUsage;
     return kBadInput;
   } catch (const flywheel::InputError& e) {
