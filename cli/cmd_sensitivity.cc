@@ -48,6 +48,7 @@ options:
   --out DIR             write DIR/sensitivity.json (everything) and
                         DIR/sensitivity_orders.csv (point, parameter, order,
                         d_cos_rpm, d_sin_rpm), atomically
+  --report FILE         write a self-contained HTML report (plots) of the result
   --json                print the JSON on stdout instead of the tables
   --force               replace an existing DIR that flywheel sensitivity did not write
   --help                this text
@@ -90,7 +91,7 @@ int RunSensitivity(int argc, char** argv) {
     }
   }
   Args a = ParseArgs(static_cast<int>(rest.size()), rest.data(),
-                     {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads"},
+                     {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads", "report"},
                      {"json", "help", "perturbation-study", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
@@ -133,21 +134,26 @@ int RunSensitivity(int argc, char** argv) {
 
   OutputPlan plan = Outputs(a);
   if (a.Has("out")) plan.AddDirectory("--out", a.Get("out"), "sensitivity");
+  PlanReport(a, &plan);
   plan.Check();
 
   const SensitivityResult R = RunSensitivityAnalysis(spec);
   if (!R.ok) return NumericalFailure(R.failed_at, R.failure);
 
-  const nlohmann::json j =
+  nlohmann::json j =
       SensitivityJson(spec.engine, spec.coords, R.points, &R.identifiability, spec.study ? &R.study : nullptr);
+  j["format"] = "flywheel-sensitivity/1";
+  if (a.Has("campaign")) j["campaign"] = a.Get("campaign");
   auto write = [&]() {
-    if (!a.Has("out")) return;
     std::fflush(stdout);
     std::cout.flush();
-    WriteDirectoryAtomic(a.Get("out"), "sensitivity",
-                         {{"sensitivity.json", j.dump(1) + "\n"},
-                          {"sensitivity_orders.csv", SensitivityOrdersCsv(spec.coords, R.points)}});
-    std::fprintf(stderr, "sensitivity: wrote %s (sensitivity.json, sensitivity_orders.csv)\n", a.Get("out").c_str());
+    if (a.Has("out")) {
+      WriteDirectoryAtomic(a.Get("out"), "sensitivity",
+                           {{"sensitivity.json", j.dump(1) + "\n"},
+                            {"sensitivity_orders.csv", SensitivityOrdersCsv(spec.coords, R.points)}});
+      std::fprintf(stderr, "sensitivity: wrote %s (sensitivity.json, sensitivity_orders.csv)\n", a.Get("out").c_str());
+    }
+    WriteCommandReport(a, argc, argv, {j});
   };
   if (a.Has("json")) {
     std::cout << j.dump(1) << "\n";
