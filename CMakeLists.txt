@@ -146,3 +146,6 @@ target_compile_definitions(flywheel_bench PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_S
 add_executable(flywheel_bench_fit benchmarks/bench_fit.cc)
 target_link_libraries(flywheel_bench_fit PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel_bench_fit PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+# Issue 13: forward cycles (fixed-step RK4, CVODES, the RHS paths) next to the SciPy peer.
+add_executable(flywheel_bench_cycle benchmarks/bench_cycle.cc)
+target_link_libraries(flywheel_bench_cycle PRIVATE flywheel_estimator)

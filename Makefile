@@ -10,7 +10,8 @@
 BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
-         libgtest-dev libbenchmark-dev python3-scipy python3-numpy
+         libgtest-dev libbenchmark-dev python3-scipy python3-numpy \
+         libboost-dev
 # Only for `make sanitize` and `make fuzz`: clang and its libFuzzer.
 FUZZ_DEBS := clang libfuzzer-14-dev
 # One clang build with ASan + UBSan serves both (the libraries also carry the fuzzer's
@@ -19,7 +20,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis bench-cycle datasets clean
 
 all: build
 
@@ -82,6 +83,11 @@ bench: build
 # Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 5 minutes on 2 cores.
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
+
+# Issue 13: forward cycles (RK4 / CVODES) against the SciPy peer at 1000/1500/1900 rpm,
+# test bed and MOA, both sides per case in one run.
+bench-cycle: build
+	./benchmarks/run_cycle_benchmarks.sh
 
 # STARTS fits from log-uniform random starts within the registry bounds (benchmarks/RESULTS.md).
 bench-starts: build

@@ -124,6 +124,7 @@ SpeedBlock::SpeedBlock(const FitSpec& spec, int point, int signal)
     ib_.push_back(find(raw[2 * j + 1]));
     kb_.push_back(wraps[2 * j + 1]);
   }
+  solver_ = spec.solver;
   cycle_ = std::make_unique<CycleIntegrator>(model_, spec.solver);
   sens_ = std::make_unique<SensitivityIntegrator>(model_, spec.solver);
 }
@@ -174,7 +175,7 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     bad.max_steps = 1;
     ps = SolvePeriodicSensitivity(model_, p, op_, bad, angles_, dirs);
   } else {
-    ps = SolvePeriodicSensitivity(model_, p, op_, spec_.solver, angles_, dirs, cycle_.get(), sens_.get(), known,
+    ps = SolvePeriodicSensitivity(model_, p, op_, solver_, angles_, dirs, cycle_.get(), sens_.get(), known,
                                   spec_.warm_start && last_start_.valid() ? &last_start_ : nullptr);
   }
   cycle_eq_ = ps.cycle_equivalents;
@@ -183,6 +184,10 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
   if (!ps.status.ok) {
     if (error) *error = ps.status.message;
     return false;
+  }
+  if (!inject && ps.pss.method == "rk4" && solver_.fixed_steps == 0) {
+    solver_.fixed_steps = ps.pss.steps_per_cycle;
+    solver_.certify = false;
   }
   const int it = model_.time_index();
   const int n = num_residuals();

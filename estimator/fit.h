@@ -160,6 +160,11 @@ class SpeedBlock {
   std::vector<int> ia_, ib_, ka_, kb_;        // per sample: angle index and wraps of each mark
   std::unique_ptr<CycleIntegrator> cycle_;
   std::unique_ptr<SensitivityIntegrator> sens_;
+  // The spec's solver settings; where the first periodic solve chose fixed RK4 steps
+  // (certified there), that step count is kept for the rest of the fit, so that the
+  // residual is a smooth function of the parameters and the discrete scheme's
+  // sensitivities are its exact derivative.
+  SolverOptions solver_;
   PeriodicStart last_start_;                  // the last periodic solution, to start the next from
   // Two cached evaluations: the last one with a Jacobian and the last without (Ceres
   // evaluates a trial point, then the Jacobian at an accepted one; the final report

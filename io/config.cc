@@ -586,7 +586,8 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   JsonNode root(j, file, "");
   root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
                      "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
-                     "pss_max_iterations", "method", "max_step_deg", "sens_rtol", "sens_atol_factor", "sens_method"});
+                     "pss_max_iterations", "method", "max_step_deg", "sens_rtol", "sens_atol_factor", "sens_method",
+                     "trace_tol_rpm", "fixed_steps", "max_fixed_steps", "certify"});
   if (root.Has("rtol")) {
     o.rtol = root.Positive("rtol");
     if (!(o.rtol >= 1e-14 && o.rtol <= 1e-3)) root.Fail("rtol", "a relative tolerance in [1e-14, 1e-3]", Describe(j["rtol"]));
@@ -610,9 +611,25 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
       root.Fail("output_step_deg", "a step that divides 720 deg into whole samples", Describe(j["output_step_deg"]));
     o.output_step = s * kDeg;
   }
-  const std::string method = root.String("method", "bdf");
-  if (method != "bdf" && method != "adams") root.Fail("method", "\"bdf\" or \"adams\"", "\"" + method + "\"");
+  const std::string method = root.String("method", "auto");
+  if (method != "bdf" && method != "adams" && method != "rk4" && method != "auto")
+    root.Fail("method", "\"auto\", \"rk4\", \"bdf\" or \"adams\"", "\"" + method + "\"");
   o.adams = method == "adams";
+  o.method = method == "auto"  ? SolverOptions::Method::kAuto
+             : method == "rk4" ? SolverOptions::Method::kRk4
+                               : SolverOptions::Method::kCvodes;
+  if (root.Has("trace_tol_rpm")) o.trace_tol_speed = root.Positive("trace_tol_rpm") * M_PI / 30.0;
+  if (root.Has("fixed_steps")) {
+    const long v = root.Integer("fixed_steps");
+    if (v < 0 || v > 1000000) root.Fail("fixed_steps", "0 (chosen and certified) or a step count per cycle up to 1e6", std::to_string(v));
+    o.fixed_steps = static_cast<int>(v);
+  }
+  if (root.Has("max_fixed_steps")) {
+    const long v = root.Integer("max_fixed_steps");
+    if (v < 1 || v > 1000000) root.Fail("max_fixed_steps", "a positive step count per cycle up to 1e6", std::to_string(v));
+    o.max_fixed_steps = static_cast<int>(v);
+  }
+  o.certify = root.Bool("certify", true);
   if (root.Has("max_step_deg")) o.max_step = root.NonNegative("max_step_deg", 1.0) * kDeg;
   if (root.Has("pss_tol_rpm")) o.pss_tol_speed = root.Positive("pss_tol_rpm") * M_PI / 30.0;
   if (root.Has("pss_tol_angle")) o.pss_tol_angle = root.Positive("pss_tol_angle");
@@ -701,7 +718,12 @@ nlohmann::json SolverTemplate() {
   "pss_max_iterations": 25,
   "sens_rtol": 1e-6,
   "sens_atol_factor": 100,
-  "sens_method": "augmented"
+  "sens_method": "augmented",
+  "method": "auto",
+  "trace_tol_rpm": 0.01,
+  "fixed_steps": 0,
+  "max_fixed_steps": 6000,
+  "certify": true
 })J");
 }
 

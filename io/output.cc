@@ -2,6 +2,7 @@
 
 #include "io/errors.h"
 
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -45,6 +46,12 @@ nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
                           {"cycle_equivalents", r.cycle_equivalents},
                           {"residual_history_rpm", nlohmann::json::array()}};
   for (double v : r.residual_history) j["periodic_solver"]["residual_history_rpm"].push_back(v * kRpm);
+  j["cycle_method"] = {{"method", r.method},
+                       {"steps_per_cycle", r.steps_per_cycle},
+                       {"error_estimate_rpm", std::isfinite(r.error_estimate) ? nlohmann::json(r.error_estimate * kRpm)
+                                                                              : nlohmann::json(nullptr)},
+                       {"lambda_max_per_rad", r.lambda_max},
+                       {"note", r.method_note}};
   j["solver_stats"] = {{"steps", r.stats.steps},
                        {"rhs_evals", r.stats.rhs_evals},
                        {"jac_evals", r.stats.jac_evals},

@@ -147,6 +147,10 @@ struct OperatingInputs {
   const PressureSet* pressure = nullptr;  // may be null if there are no cylinders
   double load_torque = 0.0;               // T_L [N m], > 0 brakes
   double friction_scale = 1.0;            // multiplies every absolute damping
+  // Per cylinder, the pressure trace's interval found last (PeriodicHermite::EvalHinted),
+  // carried from one right-hand side to the next by an integrator that owns the array
+  // (one per thread); null: looked up afresh.
+  int* pressure_hint = nullptr;
 };
 
 // Parameter values pulled out of a value vector once per evaluation point: the
@@ -161,6 +165,11 @@ struct Resolved {
   T load, friction_scale;
   Families::ValuesTuple<T> ext;            // per family (FamilyValues<F>)
   bool ext_active = false;                 // some family has terms in Torques' stages
+  // One sin/cos for all throws: cylinder c's angle is cylinder 0's rotated by
+  // −(ψ_c − ψ_0) (cos/sin here) and by the twist between their masses (a short series
+  // while it is below 0.01 rad). false: sin and cos per throw (the reference path).
+  bool shared_trig = true;
+  std::vector<double> dpsi_cos, dpsi_sin;  // per cylinder
 };
 
 template <typename T>

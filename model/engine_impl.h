@@ -17,8 +17,8 @@ T ElementTorque(const EngineModel& m, const Resolved<S>& P, int e, const T& d, c
 // p_g = s·(1 + g_c)·p_ref(φ − δ − δ_c) + o + o_c − p_crankcase.
 template <typename T>
 T GasPressure(const Resolved<T>& P, const PressureSet& ps, const PeriodicHermite& tr, int c,
-              const T& phi) {
-  const T pref = tr(phi - P.p_shift - P.d_c[c]);
+              const T& phi, int* hint = nullptr) {
+  const T pref = tr(phi - P.p_shift - P.d_c[c], hint);
   return P.p_scale * (T(1.0) + P.g_c[c]) * pref + P.p_offset + P.o_c[c] - T(ps.crankcase_pressure);
 }
 
@@ -50,6 +50,13 @@ Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in)
     P.p_scale = p[m.pressure.scale];
     P.p_offset = p[m.pressure.offset];
     P.p_shift = p[m.pressure.shift];
+    P.dpsi_cos.resize(nc);
+    P.dpsi_sin.resize(nc);
+    for (int c = 0; c < nc; ++c) {
+      const double d = m.cylinders[c].phase - m.cylinders[0].phase;
+      P.dpsi_cos[c] = std::cos(d);
+      P.dpsi_sin[c] = std::sin(d);
+    }
   } else {
     P.r = P.l = P.area = P.m_a = P.m_b = T(0.0);
     P.p_scale = T(1.0);
@@ -101,15 +108,40 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
   // Cylinders: gas torque, crank-slider mass torque, varying inertia, then the families'.
   const int nc = static_cast<int>(m.cylinders.size());
   if (nc > 0) {
+    using std::cos;
+    using std::sin;
     const T mbr2 = P.m_b * P.r * P.r;
+    const int i0 = m.cylinders[0].mass;
+    T s0(0.0), c0(0.0);  // sin, cos of cylinder 0's angle
     for (int c = 0; c < nc; ++c) {
       const Cylinder& cy = m.cylinders[c];
       CylinderState<T> cs;
       const int i = cs.mass = cy.mass;
       cs.phi = theta[i] - T(cy.phase) - P.angle_offset;
-      cs.kin = SliderKinematics::Eval(cs.phi, P.r, P.l);
+      // φ_c = φ_0 − (ψ_c − ψ_0) + (θ_i − θ_i0): one sin/cos for all throws where the twist
+      // θ_i − θ_i0 is small (the series' remainder δ⁹/9! is below 3e-24 at 0.01 rad).
+      const T dl = theta[i] - theta[i0];
+      const double adl = std::abs(ScalarPart(dl));
+      T sn, cn;
+      if (c == 0 || !P.shared_trig || !(adl < 1e-2)) {
+        sn = sin(cs.phi);
+        cn = cos(cs.phi);
+        if (c == 0) {
+          s0 = sn;
+          c0 = cn;
+        }
+      } else {
+        const T d2 = dl * dl;
+        const T sd = dl * (T(1.0) - d2 / T(6.0) * (T(1.0) - d2 / T(20.0) * (T(1.0) - d2 / T(42.0))));
+        const T cd = T(1.0) - d2 / T(2.0) * (T(1.0) - d2 / T(12.0) * (T(1.0) - d2 / T(30.0) * (T(1.0) - d2 / T(56.0))));
+        const double cp = P.dpsi_cos[c], sp = P.dpsi_sin[c];
+        const T sa = s0 * T(cp) - c0 * T(sp), ca = c0 * T(cp) + s0 * T(sp);
+        sn = sa * cd + ca * sd;
+        cn = ca * cd - sa * sd;
+      }
+      cs.kin = SliderKinematics::FromSinCos(sn, cn, P.r, P.l);
       const PeriodicHermite& tr = in.pressure->Trace(c, ScalarPart(theta[i]) / m.rho(i), cy.phase);
-      cs.pg = GasPressure(P, *in.pressure, tr, c, cs.phi);
+      cs.pg = GasPressure(P, *in.pressure, tr, c, cs.phi, in.pressure_hint ? in.pressure_hint + c : nullptr);
       cs.omega = omega[i];
       cs.w2 = omega[i] * omega[i];
       tau[i] += P.area * cs.kin.ds * cs.pg - P.m_a * cs.kin.ds * cs.kin.d2s * cs.w2;

@@ -23,9 +23,14 @@ struct SliderKinematics {
   static Value<T> Eval(const T& theta, const T& r, const T& l) {
     using std::cos;
     using std::sin;
+    return FromSinCos(sin(theta), cos(theta), r, l);
+  }
+
+  // The same from sin θ and cos θ.
+  template <typename T>
+  static Value<T> FromSinCos(const T& sn, const T& cs, const T& r, const T& l) {
     using std::sqrt;
     const T lam = r / l;
-    const T sn = sin(theta), cs = cos(theta);
     const T w = T(1.0) - lam * lam * sn * sn;  // > 0 because λ < 1
     const T rw = sqrt(w);
     Value<T> v;

@@ -57,6 +57,43 @@ void PeriodicHermite::Eval(double x, double* value, double* slope) const {
   } else {
     k = static_cast<size_t>(std::upper_bound(x_.begin(), x_.end(), xr) - x_.begin()) - 1;
   }
+  Piece(k, xr, value, slope);
+}
+
+void PeriodicHermite::EvalHinted(double x, int* hint, double* value, double* slope) const {
+  double xr = x;
+  if (xr >= period_) {
+    xr -= period_;  // exact for x in [period, 2 period) (Sterbenz), as fmod is
+    if (xr >= period_) xr = std::fmod(x, period_);
+  } else if (xr < 0.0) {
+    xr = (xr >= -period_) ? xr : std::fmod(x, period_);  // fmod(x) = x for |x| < period
+    xr += period_;  // as Eval: −tiny + period may round to period (the last piece's end)
+  }
+  const size_t n = x_.size();
+  size_t k;
+  if (xr < x_[0]) {
+    k = n - 1;
+    xr += period_;
+  } else {
+    size_t h = (*hint >= 0 && static_cast<size_t>(*hint) < n) ? static_cast<size_t>(*hint) : 0;
+    // x_[k] <= xr < x_[k+1] (x_[n] read as +inf: the last interval is [x_[n-1], period)).
+    auto inside = [&](size_t j) { return x_[j] <= xr && (j + 1 == n || xr < x_[j + 1]); };
+    if (inside(h)) {
+      k = h;
+    } else if (h + 1 < n && inside(h + 1)) {
+      k = h + 1;
+    } else if (h + 2 < n && inside(h + 2)) {
+      k = h + 2;
+    } else {
+      k = static_cast<size_t>(std::upper_bound(x_.begin(), x_.end(), xr) - x_.begin()) - 1;
+    }
+  }
+  *hint = static_cast<int>(k);
+  Piece(k, xr, value, slope);
+}
+
+void PeriodicHermite::Piece(size_t k, double xr, double* value, double* slope) const {
+  const size_t n = x_.size();
   const double x0 = x_[k];
   const double x1 = (k + 1 < n) ? x_[k + 1] : x_[0] + period_;
   const double y0 = y_[k];

@@ -26,6 +26,11 @@ class PeriodicHermite {
 
   // Value and first derivative at any real x (wrapped into [0, period)).
   void Eval(double x, double* value, double* slope) const;
+  // The same, with the interval carried between calls in *hint (any int at first; an
+  // integrator keeps one per cylinder): x is wrapped by adding or subtracting one
+  // period where that suffices (exact, as fmod is), and the interval is looked up from
+  // the hint's forward neighbours before a binary search. Same value as Eval, bit for bit.
+  void EvalHinted(double x, int* hint, double* value, double* slope) const;
   double operator()(double x) const {
     double v, d;
     Eval(x, &v, &d);
@@ -35,6 +40,19 @@ class PeriodicHermite {
   ceres::Jet<double, N> operator()(const ceres::Jet<double, N>& x) const {
     double v, d;
     Eval(x.a, &v, &d);
+    return ceres::Jet<double, N>(v, d * x.v);
+  }
+  double operator()(double x, int* hint) const {
+    double v, d;
+    if (hint) EvalHinted(x, hint, &v, &d);
+    else Eval(x, &v, &d);
+    return v;
+  }
+  template <int N>
+  ceres::Jet<double, N> operator()(const ceres::Jet<double, N>& x, int* hint) const {
+    double v, d;
+    if (hint) EvalHinted(x.a, hint, &v, &d);
+    else Eval(x.a, &v, &d);
     return ceres::Jet<double, N>(v, d * x.v);
   }
 
@@ -48,6 +66,7 @@ class PeriodicHermite {
   double Max() const;
 
  private:
+  void Piece(size_t k, double xr, double* value, double* slope) const;
   std::vector<double> x_, y_, d_;
   double period_ = 0.0;
 };

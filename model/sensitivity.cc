@@ -12,6 +12,7 @@
 
 #include "ceres/jet.h"
 #include "model/cvodes_support.h"
+#include "model/fixed_step.h"
 
 namespace flywheel {
 
@@ -48,6 +49,10 @@ struct SensitivityIntegrator::Impl {
   SUNLinearSolver LSB = nullptr;
   int ans = -1;
   std::vector<double> atol_state;
+
+  // Fixed-step RK4 on Jets (0: CVODES).
+  int fixed_steps = 0;
+  fixed_step::Workspace<Jet> ws;
 
   Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
   ~Impl() { Free(); }
@@ -279,6 +284,56 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
       return st;
     }
   }
+  if (I.fixed_steps > 0) {
+    // The discrete scheme's tangent-linear: the cycle integrator's RK4 steps and
+    // interpolant on Jets whose derivative parts carry 8 directions at a time.
+    const int steps = std::max(1, static_cast<int>(std::llround(I.fixed_steps * (theta_end - theta0) / kCycle)));
+    const int ng = static_cast<int>(grid.size());
+    states->resize(ng, n);
+    sens->assign(ng, Eigen::MatrixXd(n, ns));
+    s_end->resize(n, ns);
+    y_end->resize(n);
+    std::vector<int> hints(m.cylinders.size(), 0);
+    OperatingInputs inl = in;
+    inl.pressure_hint = hints.empty() ? nullptr : hints.data();
+    std::vector<Jet> yj(n);
+    SolverStats s;
+    for (int c0 = 0, chunk = 0; c0 < ns; c0 += kChunk, ++chunk) {
+      const int w = std::min(kChunk, ns - c0);
+      for (int i = 0; i < n; ++i) {
+        yj[i] = Jet(y0[i]);
+        for (int k = 0; k < w; ++k) yj[i].v[k] = dirs[c0 + k].dy0[i];
+      }
+      auto put = [&](int g, const Jet* yy) {
+        for (int i = 0; i < n; ++i) {
+          (*states)(g, i) = yy[i].a;
+          for (int k = 0; k < w; ++k) (*sens)[g](i, c0 + k) = yy[i].v[k];
+        }
+      };
+      const fixed_step::Outcome o = fixed_step::Rk4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps,
+                                                    grid.data(), ng, put, &I.ws);
+      s.steps += o.steps;
+      s.rhs_evals += o.rhs;
+      if (!o.ok) {
+        st.ok = false;
+        st.theta = o.theta;
+        st.message = "sensitivity " + o.message;
+        break;
+      }
+      for (int i = 0; i < n; ++i) {
+        (*y_end)[i] = yj[i].a;
+        for (int k = 0; k < w; ++k) (*s_end)(i, c0 + k) = yj[i].v[k];
+      }
+    }
+    last_stats_ = s;
+    stats_.Add(s);
+    if (st.ok && (!y_end->allFinite() || !s_end->allFinite())) {
+      st.ok = false;
+      st.message = "non-finite state or sensitivity at the end of the cycle";
+    }
+    if (st.ok) st.theta = theta_end;
+    return st;
+  }
   const bool aug = I.opt.sens_augmented;
   if (aug) {
     // The state and the directions as one CVODES vector (see Impl::AugRhs): the same
@@ -356,6 +411,8 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
   return st;
 }
 
+void SensitivityIntegrator::SetFixedSteps(int steps_per_cycle) { impl_->fixed_steps = std::max(0, steps_per_cycle); }
+
 PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::vector<double>& p,
                                              const OperatingPoint& op, const SolverOptions& opt,
                                              const std::vector<double>& angles,
@@ -421,6 +478,9 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
   std::sort(order.begin(), order.end(), [&](int a, int b) { return grid[a] < grid[b]; });
   std::vector<double> sorted(grid.size());
   for (size_t k = 0; k < order.size(); ++k) sorted[k] = grid[order[k]];
+  // The periodic solve's own scheme: with fixed steps its tangent-linear (the exact
+  // derivative of the residual it gives), otherwise CVODES sensitivities.
+  sens->SetFixedSteps(R.pss.method == "rk4" ? R.pss.steps_per_cycle : 0);
   SimStatus st = sens->Integrate(p, in, R.pss.y0, dirs, 0.0, kCycle, sorted, &st_unused, &S, &y_end, &S_end);
   R.sens_stats = sens->last_stats();
   R.cycle_equivalents += 1 + nu + nx;

@@ -51,7 +51,8 @@ struct PeriodicSensitivity {
 };
 
 // Forward-sensitivity integration workspace (CVODES with N_s sensitivities, BDF with
-// the exact dense Newton matrix; the sensitivity right-hand side is one forward-mode
+// the exact dense Newton matrix; or, after SetFixedSteps, fixed-step RK4 on Jets, 8
+// directions per pass. The CVODES sensitivity right-hand side is one forward-mode
 // Jet pass per 8 directions: ∂f/∂y·s + ∂f/∂p·d, never a dense ∂f/∂p). One per thread.
 class SensitivityIntegrator {
  public:
@@ -76,6 +77,10 @@ class SensitivityIntegrator {
                       double theta0, double theta_end, const std::vector<double>& grid,
                       Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
                       Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end);
+  // Fixed-step RK4 with this many steps per 4π (0: CVODES): the same steps as the
+  // cycle integrator's, run on Jets, so the sensitivities are the exact derivatives of
+  // the discrete scheme's states (its tangent-linear), not an approximation of the ODE's.
+  void SetFixedSteps(int steps_per_cycle);
   const SolverStats& stats() const { return stats_; }            // over the integrator's life
   const SolverStats& last_stats() const { return last_stats_; }  // of the last Integrate
 

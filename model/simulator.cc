@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <complex>
+#include <cstdio>
 #include <cstring>
 
 #include <cvodes/cvodes.h>
@@ -15,6 +16,7 @@
 
 #include "ceres/jet.h"
 #include "model/cvodes_support.h"
+#include "model/fixed_step.h"
 
 namespace flywheel {
 
@@ -42,6 +44,13 @@ struct CycleIntegrator::Impl {
   Resolved<double> P;
   Resolved<Jet> PJ;
   bool rhs_failed_speed = false;
+  // Fixed-step RK4 (0: CVODES).
+  int fixed_steps = 0;
+  fixed_step::Workspace<double> ws;
+  std::vector<double> yfix;
+  // The caller's inputs with this workspace's pressure-interval hints (one per cylinder).
+  OperatingInputs in_local;
+  std::vector<int> hints;
 
   Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
   ~Impl() {
@@ -103,6 +112,8 @@ struct CycleIntegrator::Impl {
 CycleIntegrator::CycleIntegrator(const EngineModel& model, const SolverOptions& opt)
     : impl_(std::make_unique<Impl>(model, opt)) {}
 CycleIntegrator::~CycleIntegrator() = default;
+void CycleIntegrator::SetFixedSteps(int steps_per_cycle) { impl_->fixed_steps = std::max(0, steps_per_cycle); }
+int CycleIntegrator::fixed_steps() const { return impl_->fixed_steps; }
 
 SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const OperatingInputs& in,
                                      const Eigen::VectorXd& y0, double theta0, double theta_end,
@@ -129,11 +140,35 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
     st.message = "encoder speed must be positive";
     return st;
   }
-  I.in = &in;
+  I.in_local = in;
+  I.hints.assign(m.cylinders.size(), 0);
+  I.in_local.pressure_hint = I.hints.empty() ? nullptr : I.hints.data();
+  I.in = &I.in_local;
   I.P = Resolve(m, params.data(), in);
+  if (I.fixed_steps > 0) {
+    const int steps = std::max(1, static_cast<int>(std::llround(I.fixed_steps * (theta_end - theta0) / kCycle)));
+    I.yfix.assign(y0.data(), y0.data() + n);
+    const int ng = (grid && out) ? static_cast<int>(grid->size()) : 0;
+    if (ng) out->resize(ng, n);
+    auto put = [&](int k, const double* yy) {
+      for (int i = 0; i < n; ++i) (*out)(k, i) = yy[i];
+    };
+    const fixed_step::Outcome o = fixed_step::Rk4(m, I.P, I.in_local, I.yfix.data(), theta0, theta_end, steps,
+                                                  ng ? grid->data() : nullptr, ng, put, &I.ws);
+    stats_.steps += o.steps;
+    stats_.rhs_evals += o.rhs;
+    st.theta = o.theta;
+    if (!o.ok) {
+      st.ok = false;
+      st.message = o.message;
+      return st;
+    }
+    if (y_end) *y_end = Eigen::Map<const Eigen::VectorXd>(I.yfix.data(), n);
+    return st;
+  }
   {
     std::vector<Jet> pj(params.begin(), params.end());
-    I.PJ = Resolve(m, pj.data(), in);
+    I.PJ = Resolve(m, pj.data(), I.in_local);
   }
   I.rhs_failed_speed = false;
   I.Setup(y0, theta0);
@@ -237,6 +272,32 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
   for (int i = 0; i < n; ++i) L.C_abs(i, i) = p[m.masses[i].absolute_damping];
   L.C += friction_scale * L.C_abs;
   return L;
+}
+
+StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, double friction_scale,
+                            double w) {
+  const int n = m.num_masses();
+  const LinearModel L = Linearise(m, p, friction_scale);
+  Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n, 2 * n);
+  Ac.block(0, n, n, n).setIdentity();
+  const Eigen::VectorXd Jinv = L.J.cwiseInverse();
+  Ac.block(n, 0, n, n) = -(Jinv.asDiagonal() * L.K);
+  Ac.block(n, n, n, n) = -(Jinv.asDiagonal() * L.C);
+  Eigen::EigenSolver<Eigen::MatrixXd> es(Ac, false);
+  double lam = 0.0;
+  for (int i = 0; i < 2 * n; ++i) lam = std::max(lam, std::abs(es.eigenvalues()[i]));
+  StepChoice c;
+  c.lambda_max = lam / std::max(w, 1e-12);  // d/dθ_e = (1/ω) d/dt
+  auto steps = [&](double hl) {
+    const double s = std::ceil(kCycle * c.lambda_max / hl);
+    return s > 1e9 ? 1000000000 : static_cast<int>(s);
+  };
+  c.stable_steps = steps(2.5);
+  // At least 2° per step so that the pressure trace's features are resolved before
+  // the estimate is asked; a multiple of 8.
+  c.steps = std::max(360, steps(1.0));
+  c.steps = std::min(1000000000, (c.steps + 7) / 8 * 8);
+  return c;
 }
 
 Eigen::VectorXd RigidState(const EngineModel& m, double w) {
@@ -694,28 +755,144 @@ void FillOutput(const PeriodicProblem& P, const CycleTrace& fine, PeriodicResult
 
 }  // namespace
 
+namespace {
+
+// One periodic solve with the integrator as it is set (CVODES or fixed steps): the chord
+// iteration from the prepared problem (balance and start done once), or from an earlier
+// attempt's converged orbit (step doubling, refinement). The caller finishes the chosen
+// one (bookkeeping, output).
+struct Attempt {
+  std::unique_ptr<PeriodicProblem> P;
+  PeriodicResult R;
+  CycleTrace fine;
+};
+Attempt SolveFrom(const PeriodicProblem& base, CycleIntegrator* integrator, const PeriodicResult* prev) {
+  Attempt a;
+  a.P = std::make_unique<PeriodicProblem>(base);
+  if (prev && prev->as_start.valid()) {
+    a.P->z = prev->as_start.z;
+    a.P->u = prev->as_start.u;
+  }
+  a.fine = ChordIteration(a.P.get(), integrator, &a.R);
+  a.R.cycle_equivalents = a.R.iterations;
+  return a;
+}
+
+// Max |encoder speed| difference between two fine traces of the same grid [rad/s].
+double TraceDifference(const EngineModel& m, const CycleTrace& a, const CycleTrace& b) {
+  const int c = m.omega_index(m.encoder_mass);
+  if (a.y.rows() != b.y.rows() || a.y.rows() == 0) return std::numeric_limits<double>::infinity();
+  return (a.y.col(c) - b.y.col(c)).cwiseAbs().maxCoeff();
+}
+
+}  // namespace
+
 PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
                              const OperatingPoint& op, const SolverOptions& opt,
                              CycleIntegrator* integrator, const std::vector<double>* extra_angles,
                              const PeriodicStart* start) {
-  PeriodicResult R;
   std::unique_ptr<CycleIntegrator> own;
   if (!integrator) {
     own = std::make_unique<CycleIntegrator>(m, opt);
     integrator = own.get();
   }
-  PeriodicProblem P(m, p, op, opt);
-  R.status = RigidBalance(&P);
-  if (!R.status.ok) return R;
-  R.status = StartOrbit(&P, start, extra_angles);
-  if (!R.status.ok) return R;
-  const CycleTrace fine = ChordIteration(&P, integrator, &R);
-  R.stats = integrator->stats();
-  R.cycle_equivalents = R.iterations;
-  if (!R.status.ok) return R;
-  EnergyBookkeeping(P, fine, &R);
-  FillOutput(P, fine, &R);
-  return R;
+  // Stages "balance" and "start", once for every attempt below.
+  PeriodicProblem base(m, p, op, opt);
+  {
+    PeriodicResult R;
+    R.status = RigidBalance(&base);
+    if (R.status.ok) R.status = StartOrbit(&base, start, extra_angles);
+    if (!R.status.ok) return R;
+  }
+  const std::string cvodes_name = opt.adams ? "cvodes_adams" : "cvodes_bdf";
+  auto finish = [&](Attempt& a, const std::string& method) {
+    PeriodicResult& R = a.R;
+    R.method = method;
+    R.stats = integrator->stats();
+    if (R.status.ok) {
+      EnergyBookkeeping(*a.P, a.fine, &R);
+      FillOutput(*a.P, a.fine, &R);
+    }
+    return std::move(R);
+  };
+  auto cvodes = [&](const std::string& note, double lambda) {
+    integrator->SetFixedSteps(0);
+    Attempt a = SolveFrom(base, integrator, nullptr);
+    a.R.method_note = note;
+    a.R.lambda_max = lambda;
+    return finish(a, cvodes_name);
+  };
+  if (opt.method == SolverOptions::Method::kCvodes) return cvodes("", 0.0);
+
+  const bool autom = opt.method == SolverOptions::Method::kAuto;
+  // The step count from the linear model at the start's balance (friction scale).
+  const StepChoice choice = ChooseFixedSteps(m, p, base.in.friction_scale, base.w);
+  // The accuracy asked: the trace tolerance, and no looser than ten periodic tolerances
+  // (a solve asked to converge to pss_tol wants an orbit that good).
+  const double tol = std::min(opt.trace_tol_speed, 10.0 * opt.pss_tol_speed);
+  int n = opt.fixed_steps > 0 ? opt.fixed_steps : choice.steps;
+  auto give_up = [&](const std::string& why) {
+    if (autom) return cvodes("fallback from rk4: " + why, choice.lambda_max);
+    PeriodicResult R;
+    R.status = {false, 0, 0.0, "rk4: " + why + " (use \"method\": \"bdf\")"};
+    R.method = "rk4";
+    R.lambda_max = choice.lambda_max;
+    return R;
+  };
+  if (opt.fixed_steps <= 0 && choice.stable_steps > opt.max_fixed_steps) {
+    char b[200];
+    std::snprintf(b, sizeof b, "|lambda|max %.4g per rad of encoder angle needs %d steps per cycle for stability",
+                  choice.lambda_max, choice.stable_steps);
+    return give_up(std::string(b) + ", more than max_fixed_steps " + std::to_string(opt.max_fixed_steps));
+  }
+  // Work in steps; reported as cycle-equivalents at the returned step count.
+  double work = 0.0;
+  integrator->SetFixedSteps(n);
+  Attempt a = SolveFrom(base, integrator, nullptr);
+  work += a.R.cycle_equivalents * n;
+  auto done = [&](Attempt& x, double est) {
+    integrator->SetFixedSteps(n);
+    x.R.steps_per_cycle = n;
+    x.R.error_estimate = est;
+    x.R.lambda_max = choice.lambda_max;
+    x.R.cycle_equivalents = work / n;
+    return finish(x, "rk4");
+  };
+  for (int refine = 0;; ++refine) {
+    if (!a.R.status.ok) {
+      const std::string why = "periodic solve at " + std::to_string(n) + " steps per cycle failed: " + a.R.status.message;
+      if (autom) return give_up(why);
+      a.R.status.message = "rk4: " + why;
+      return done(a, std::numeric_limits<double>::quiet_NaN());
+    }
+    if (!opt.certify) return done(a, std::numeric_limits<double>::quiet_NaN());
+    // Step doubling on the converged cycle: the solve at 2n starts from this one's orbit.
+    integrator->SetFixedSteps(2 * n);
+    Attempt b = SolveFrom(base, integrator, &a.R);
+    work += b.R.cycle_equivalents * 2.0 * n;
+    if (!b.R.status.ok) return give_up("step-doubling solve at " + std::to_string(2 * n) + " steps failed: " + b.R.status.message);
+    // RK4 is fourth order: e(n) ≈ (y_n − y_2n) · 2⁴/(2⁴ − 1).
+    const double est = TraceDifference(m, a.fine, b.fine) * 16.0 / 15.0;
+    if (est <= tol || opt.fixed_steps > 0) return done(a, est);  // a given step count is estimated, not refined
+    // Refine: e ∝ n⁻⁴, aiming at half the tolerance; at least the doubled count (whose
+    // solve is at hand).
+    const double want = n * std::pow(est / (0.5 * tol), 0.25);
+    const int n_new = std::max(2 * n, static_cast<int>(std::ceil(want / 8.0)) * 8);
+    char why[200];
+    std::snprintf(why, sizeof why, "error estimate %.3g rpm at %d steps per cycle exceeds the trace tolerance %.3g rpm",
+                  est * 30.0 / M_PI, n, tol * 30.0 / M_PI);
+    if (n_new > opt.max_fixed_steps || refine >= 4)
+      return give_up(std::string(why) + " and refining would exceed max_fixed_steps " + std::to_string(opt.max_fixed_steps));
+    if (n_new == 2 * n) {
+      n = n_new;
+      a = std::move(b);
+      continue;
+    }
+    n = n_new;
+    integrator->SetFixedSteps(n);
+    a = SolveFrom(base, integrator, &b.R);
+    work += a.R.cycle_equivalents * n;
+  }
 }
 
 TransientResult SimulateTransient(const EngineModel& m, const std::vector<double>& p,

@@ -11,6 +11,7 @@
 // failure and no partial trace is returned as if it were whole.
 #pragma once
 
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -48,6 +49,18 @@ struct SolverOptions {
   // CV_STAGGERED, CVodeSetSensErrCon). The two agree within the tolerances; the
   // augmented one does the per-direction vector work in long vector operations.
   bool sens_augmented = true;
+  // Cycle integration (issue 13). kCvodes: CVODES (BDF, or Adams with `adams`). kRk4:
+  // classical RK4 in equal steps of encoder angle, the step count chosen from |λ|max of
+  // the mean-inertia linear model and certified on the converged cycle by step doubling
+  // (PeriodicResult::error_estimate), refined while the estimate exceeds trace_tol_speed.
+  // kAuto (default): kRk4 where the explicit steps are stable within max_fixed_steps and
+  // the estimate converges, CVODES BDF otherwise (the result names the method and why).
+  enum class Method { kCvodes, kRk4, kAuto };
+  Method method = Method::kAuto;
+  double trace_tol_speed = 0.01 * M_PI / 30.0;  // [rad/s] (trace_tol_rpm 0.01)
+  int fixed_steps = 0;        // RK4 steps per cycle as given (estimated, not refined); 0 = chosen and certified
+  bool certify = true;        // estimate the fixed-step trace error (step doubling)
+  int max_fixed_steps = 6000; // per cycle; beyond it kAuto falls back to CVODES BDF
 };
 
 struct SimStatus {
@@ -102,6 +115,10 @@ class CycleIntegrator {
 
   const SolverStats& stats() const { return stats_; }
   void ResetStats() { stats_ = SolverStats(); }
+  // Steps per 4π of encoder angle for fixed-step RK4 (model/fixed_step.h); 0 = CVODES.
+  // An interval of length L takes round(steps · L / 4π) steps (at least one).
+  void SetFixedSteps(int steps_per_cycle);
+  int fixed_steps() const;
 
   struct Impl;
 
@@ -156,6 +173,16 @@ struct PeriodicResult {
   Eigen::MatrixXd extra_states;
   // The converged solution as a start for a later solve at nearby parameters.
   PeriodicStart as_start;
+  // The cycle integration used: "rk4", "cvodes_bdf" or "cvodes_adams"; for "rk4" its
+  // steps per cycle and the certified estimate of the encoder speed trace's error [rad/s]
+  // (|trace(n) − trace(2n)|∞ · 16/15 on the converged cycles; NaN when not estimated);
+  // method_note says why a fallback was taken. lambda_max: |λ|max of the mean-inertia
+  // linear model per rad of encoder angle (0 where not computed).
+  std::string method = "cvodes_bdf";
+  std::string method_note;
+  int steps_per_cycle = 0;
+  double error_estimate = std::numeric_limits<double>::quiet_NaN();
+  double lambda_max = 0.0;
 };
 
 // Finds the periodic steady state by a chord iteration on the cycle map (Poincaré
@@ -189,6 +216,18 @@ struct TransientResult {
 TransientResult SimulateTransient(const EngineModel& model, const std::vector<double>& params,
                                   const OperatingInputs& in, const Eigen::VectorXd& y0,
                                   int cycles, const SolverOptions& opt);
+
+// |λ|max of the mean-inertia linear model (friction_scale applied) per rad of encoder
+// angle at mean encoder speed w [rad/s], and the RK4 step counts per cycle that it asks
+// for: stability (h|λ| ≤ 2.5, inside RK4's region: 2.83 on the imaginary axis, 2.79 on
+// the real one) and a first accuracy guess (h|λ| ≤ 1, certified afterwards).
+struct StepChoice {
+  double lambda_max = 0.0;
+  int stable_steps = 0;
+  int steps = 0;
+};
+StepChoice ChooseFixedSteps(const EngineModel& model, const std::vector<double>& params,
+                            double friction_scale, double w);
 
 // Derived signals on a trace: absolute angles, speeds, element torques per grid point.
 struct TraceSignals {

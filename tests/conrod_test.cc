@@ -86,6 +86,7 @@ double MaxDrift(const EngineModel& m, const std::vector<double>& p, const Operat
   y0[m.q_index(0)] = 2e-3;  // twist the shaft: 7 J of strain energy, a 2.8 kHz oscillation
   SolverOptions opt;
   opt.rtol = rtol;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_angle *= rtol / 1e-8;
   opt.atol_speed *= rtol / 1e-8;
   opt.atol_time *= rtol / 1e-8;

@@ -27,6 +27,7 @@ constexpr double kRpm = 30.0 / M_PI;
 SolverOptions WithRtol(double rt) {
   SolverOptions o;
   o.rtol = rt;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-2 * rt;
   o.atol_speed = rt;
   o.atol_time = 1e-3 * rt;

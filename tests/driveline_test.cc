@@ -290,6 +290,7 @@ TEST(Driveline, ReflectedTruckIsTheSameModel) {
 
     SolverOptions opt;
     opt.rtol = 1e-10;
+    opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
     opt.atol_angle = 1e-12;
     opt.atol_speed = 1e-9;
     opt.atol_time = 1e-13;
@@ -359,6 +360,7 @@ TEST(Driveline, GearedDrivelineConservesEnergy) {
     y0[qi("rollers")] = -0.06 / g - 0.06;
     SolverOptions opt;
     opt.rtol = 1e-10;
+    opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
     opt.atol_angle = 1e-12;
     opt.atol_speed = 1e-9;
     opt.atol_time = 1e-13;

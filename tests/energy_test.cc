@@ -83,6 +83,7 @@ TEST(Energy, ConservedOverTenCyclesWithoutDampingGasOrLoad) {
   const Eigen::VectorXd y0 = TwistedState(m, 157.0, 1e-3, 10.0);
   SolverOptions opt;
   opt.rtol = 1e-10;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_angle = 1e-12;
   opt.atol_speed = 1e-10;
   opt.atol_time = 1e-13;
@@ -137,6 +138,7 @@ TEST(Energy, ConservedFromMechanismPositionsAndVelocities) {
   const Eigen::VectorXd y0 = TwistedState(m, 157.0, 1e-3, 10.0);
   SolverOptions opt;
   opt.rtol = 1e-10;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_angle = 1e-12;
   opt.atol_speed = 1e-10;
   opt.atol_time = 1e-13;
@@ -227,6 +229,7 @@ TEST(Energy, DissipationBalanceWithDamping) {
   const Eigen::VectorXd y0 = TwistedState(m, 157.0, 1e-3, 10.0);
   SolverOptions opt;
   opt.rtol = 1e-10;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_angle = 1e-12;
   opt.atol_speed = 1e-10;
   opt.atol_time = 1e-13;

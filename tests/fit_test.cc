@@ -70,6 +70,7 @@ TEST(FitBlock, JacobianMatchesCentralDifferencesAndResidualIsUnchanged) {
   // Tight tolerances: central differences of an adaptive integrator are only as smooth
   // as its step sequence (see tests/sensitivity_test.cc).
   S.solver.rtol = 1e-10;
+  S.solver.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   S.solver.atol_angle = 1e-12;
   S.solver.atol_speed = 1e-10;
   S.solver.atol_time = 1e-14;
@@ -225,6 +226,7 @@ TEST(FitRecovery, NoisyIntervalsCoverTheTruth) {
   // Looser integration keeps 50 fits affordable; data and fit use the same settings.
   FitSpec clean = SyntheticSpec({"1000rpm_100pct", "1900rpm_100pct"}, kEight, false);
   clean.solver.rtol = 1e-7;
+  clean.solver.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   // At rtol 1e-7 the periodic residual's floor is about 1e-4 rad/s (1900 rpm: 1.3e-4 seen),
   // so the periodic tolerance sits above it; 3e-4 rad/s is 4 % of the S6 floor (0.0068 rad/s).
   clean.solver.pss_tol_speed = 3e-4;

@@ -43,6 +43,7 @@ struct D12 {
 SolverOptions Tight() {
   SolverOptions o;
   o.rtol = 1e-10;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-12;
   o.atol_speed = 1e-10;
   o.atol_time = 1e-13;
@@ -146,6 +147,7 @@ TransientCheck CompareWithTransient(const EngineModel& m, const std::vector<doub
   // amplified by 1/(1 − μ) ≈ 29 stays ≤ 0.002 rpm, a fifth of the 0.01 rpm asserted.
   SolverOptions o = Tight();
   o.rtol = 1e-9;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-11;
   o.atol_speed = 1e-9;
   o.atol_time = 1e-12;

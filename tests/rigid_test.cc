@@ -33,6 +33,7 @@ constexpr double kCycle = 4.0 * M_PI;
 SolverOptions Tight() {
   SolverOptions o;
   o.rtol = 1e-10;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-12;
   o.atol_speed = 1e-10;
   o.atol_time = 1e-13;

@@ -20,6 +20,7 @@ constexpr double kCycle = 4.0 * M_PI;
 SolverOptions Tight() {
   SolverOptions o;
   o.rtol = 1e-10;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-12;
   o.atol_speed = 1e-10;
   o.atol_time = 1e-14;
@@ -205,6 +206,7 @@ TEST(SensitivityIntegrator, OneCycleMatchesCentralDifferences) {
   // sequence: at rtol 1e-8 they scatter by percents for h ≤ 1e-4 (the sensitivities
   // do not move between rtol 1e-8 and 1e-12). Hence rtol 1e-12 and h = 1e-2 here.
   opt.rtol = 1e-12;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_speed = 1e-12;
   opt.atol_angle = 1e-14;
   opt.atol_time = 1e-15;

@@ -79,6 +79,7 @@ TEST(StagedLaw, StraightCurveEqualsLinearElement) {
   const OperatingPoint op = LoadOperatingPoint(kSrc + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
   SolverOptions so;
   so.rtol = 1e-10;
+  so.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   so.atol_speed = 1e-9;
   so.atol_angle = 1e-12;
   so.pss_tol_speed = 1e-6;  // ≈ 1e-5 rpm cycle-map residual
@@ -134,6 +135,7 @@ TEST(StagedLaw, EnergyConservedWithoutDissipation) {
   y[c.model.q_index(trans)] = -8 * kDeg;
   SolverOptions so;
   so.rtol = 1e-10;
+  so.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   so.atol_angle = 1e-12;
   so.atol_speed = 1e-9;
   CycleIntegrator integ(c.model, so);

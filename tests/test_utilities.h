@@ -70,6 +70,7 @@ inline std::string ReadText(const std::string& path) {
 inline flywheel::SolverOptions TightOptions() {
   flywheel::SolverOptions o;
   o.rtol = 1e-11;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-13;
   o.atol_speed = 1e-10;
   o.atol_time = 1e-14;
