@@ -7,7 +7,10 @@
 #
 # Environment: BUILD (default build), REPS (C++ best of, default 5), REPEATS (SciPy best
 # of, default 3), PYTHON (default /usr/bin/python3), OUT (default $BUILD/bench-cycle),
-# CASES (a subset of the case names below, space separated).
+# CASES (a subset of the case names below, space separated), BIN (where the binaries are,
+# default $BUILD), SKIP_BUILD=1 (use the binaries as they are), PEER_METHODS (solve_ivp
+# methods the peer tries, default LSODA,RK45,DOP853: the ones that were its fastest within
+# 0.01 rpm in every earlier run; BDF and Radau were 3-10x slower per cycle).
 #
 # Reference: every case is exported (flywheel simulate --export-model) from a CVODES BDF
 # solve at rtol 1e-12 (benchmarks/reference_solver.json), so the C++ methods and the peer
@@ -24,8 +27,9 @@ PYTHON="${PYTHON:-/usr/bin/python3}"
 OUT="${OUT:-$BUILD/bench-cycle}"
 ALL="simple_1000 simple_1500 simple_1900 testbed moa"
 CASES="${CASES:-$ALL}"
+BIN="${BIN:-$BUILD}"
 mkdir -p "$OUT"
-cmake --build "$BUILD" -j 2 --target flywheel flywheel_bench_cycle >&2
+[ "${SKIP_BUILD:-0}" = 1 ] || cmake --build "$BUILD" -j 2 --target flywheel flywheel_bench_cycle >&2
 
 engine_of() {
   case "$1" in
@@ -54,15 +58,15 @@ op_of() {
 for c in $CASES; do
   e=$(engine_of "$c"); o=$(op_of "$c")
   echo "+ $c: $e at $o" >&2
-  "$BUILD/flywheel" simulate "$e" --op "$o" --solver benchmarks/reference_solver.json \
+  "$BIN/flywheel" simulate "$e" --op "$o" --solver benchmarks/reference_solver.json \
     --export-model "$OUT/$c.export.json" --force > "$OUT/$c.simulate.txt"
   "$PYTHON" -c 'import json,sys; p=sys.argv[1]; j=json.load(open(p)); j["rtol"]=1e-8; json.dump(j,open(p,"w"))' \
     "$OUT/$c.export.json"
   # C++ and peer one after the other, per case, so both see the same machine load.
   echo "  load $(cut -d' ' -f1 /proc/loadavg): C++" >&2
-  "$BUILD/flywheel_bench_cycle" "$e" --op "$o" --reps "$REPS" > "$OUT/$c.cpp.json"
+  "$BIN/flywheel_bench_cycle" "$e" --op "$o" --reps "$REPS" > "$OUT/$c.cpp.json"
   echo "  load $(cut -d' ' -f1 /proc/loadavg): peer" >&2
-  "$PYTHON" benchmarks/peer_scipy.py "$OUT/$c.export.json" --repeats "$REPEATS" \
+  "$PYTHON" benchmarks/peer_scipy.py "$OUT/$c.export.json" --repeats "$REPEATS" --methods "${PEER_METHODS:-LSODA,RK45,DOP853}" \
     > "$OUT/$c.peer.json" 2> "$OUT/$c.peer.log" || true
 done
 echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)" | tee -a "$OUT/machine.txt" >&2

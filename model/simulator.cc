@@ -147,6 +147,12 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
   I.P = Resolve(m, params.data(), in);
   if (I.fixed_steps > 0) {
     const int steps = std::max(1, static_cast<int>(std::llround(I.fixed_steps * (theta_end - theta0) / kCycle)));
+    if (steps > I.opt.max_steps) {  // the same budget as CVODES's steps per call
+      st.ok = false;
+      st.message = "fixed-step RK4 needs " + std::to_string(steps) + " steps, more than max_steps " +
+                   std::to_string(I.opt.max_steps);
+      return st;
+    }
     I.yfix.assign(y0.data(), y0.data() + n);
     const int ng = (grid && out) ? static_cast<int>(grid->size()) : 0;
     if (ng) out->resize(ng, n);
