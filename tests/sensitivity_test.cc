@@ -132,6 +132,7 @@ TEST(PeriodicSensitivity, AugmentedAndStaggeredAgree) {
   SolverOptions fit;                 // the fit's defaults
   fit.pss_tol_speed = 1e-5;
   fit.pss_tol_angle = 1e-8;
+  fit.method = SolverOptions::Method::kCvodes;  // the two CVODES sensitivity modes compared
   SolverOptions ref = Tight();
   ref.sens_rtol = 1e-9;
   const PeriodicSensitivity R = SolvePeriodicSensitivity(m, cfg.params, op, ref, angles, &dirs);
