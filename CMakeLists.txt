@@ -218,3 +218,6 @@ target_compile_definitions(flywheel_bench_fit PRIVATE FLYWHEEL_SOURCE_DIR="${CMA
 add_executable(flywheel_bench_cylinders benchmarks/bench_cylinders.cc)
 target_link_libraries(flywheel_bench_cylinders PRIVATE flywheel_estimator)
 target_compile_definitions(flywheel_bench_cylinders PRIVATE FLYWHEEL_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+# Issue 13: forward cycles (fixed-step RK4, CVODES, the RHS paths) next to the SciPy peer.
+add_executable(flywheel_bench_cycle benchmarks/bench_cycle.cc)
+target_link_libraries(flywheel_bench_cycle PRIVATE flywheel_estimator)

@@ -11,9 +11,10 @@ BUILD ?= build
 JOBS  ?= $(shell nproc 2>/dev/null || echo 2)
 DEBS  := cmake g++ make libeigen3-dev libceres-dev libsundials-dev nlohmann-json3-dev \
          libgtest-dev libbenchmark-dev python3-scipy python3-numpy \
-         libopenmpi-dev openmpi-bin chromium python3-pil
+         libopenmpi-dev openmpi-bin chromium python3-pil libboost-dev
 # chromium, python3-pil: the HTML report's browser test (issue 12); the report's plotting
 # library itself comes from the npm registry (.ci/install-js, pinned by report/js/package-lock.json).
+# libboost-dev: odeint, the cycle benchmark's comparison stepper (issue 13).
 # Only for `make sanitize` and `make fuzz`: clang and its libFuzzer.
 FUZZ_DEBS := clang libfuzzer-14-dev
 # One clang build with ASan + UBSan serves both (the libraries also carry the fuzzer's
@@ -22,7 +23,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi bench-cycle datasets clean
 
 all: build
 
@@ -93,6 +94,11 @@ bench: build
 # Calibration benchmarks (Jacobian, 10 x 20 fit, scaling, SciPy fit peer): about 5 minutes on 2 cores.
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
+
+# Issue 13: forward cycles (RK4 / CVODES) against the SciPy peer at 1000/1500/1900 rpm,
+# test bed and MOA, both sides per case in one run.
+bench-cycle: build
+	./benchmarks/run_cycle_benchmarks.sh
 
 # STARTS fits from log-uniform random starts within the registry bounds (benchmarks/RESULTS.md).
 bench-starts: build

@@ -20,6 +20,7 @@ constexpr double kCycle = 4.0 * M_PI;
 SolverOptions Tight() {
   SolverOptions o;
   o.rtol = 1e-10;
+  o.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   o.atol_angle = 1e-12;
   o.atol_speed = 1e-10;
   o.atol_time = 1e-14;
@@ -131,6 +132,7 @@ TEST(PeriodicSensitivity, AugmentedAndStaggeredAgree) {
   SolverOptions fit;                 // the fit's defaults
   fit.pss_tol_speed = 1e-5;
   fit.pss_tol_angle = 1e-8;
+  fit.method = SolverOptions::Method::kCvodes;  // the two CVODES sensitivity modes compared
   SolverOptions ref = Tight();
   ref.sens_rtol = 1e-9;
   const PeriodicSensitivity R = SolvePeriodicSensitivity(m, cfg.params, op, ref, angles, &dirs);
@@ -205,6 +207,7 @@ TEST(SensitivityIntegrator, OneCycleMatchesCentralDifferences) {
   // sequence: at rtol 1e-8 they scatter by percents for h ≤ 1e-4 (the sensitivities
   // do not move between rtol 1e-8 and 1e-12). Hence rtol 1e-12 and h = 1e-2 here.
   opt.rtol = 1e-12;
+  opt.method = flywheel::SolverOptions::Method::kCvodes;  // the CVODES path at this rtol
   opt.atol_speed = 1e-12;
   opt.atol_angle = 1e-14;
   opt.atol_time = 1e-15;
