@@ -155,7 +155,7 @@ TEST(Batch, SerialRunRecordsEveryJobAndGoesOnAfterAFailure) {
 TEST(Batch, JobTimeoutIsRecorded) {
   TempDir t("timeout");
   const std::string f = t.Write(
-      "b.json", Batch(json::array({With(Job("slow", "fit", Src("tests/data/fit_small_truth.json"), {{"quiet", true}}),
+      "b.json", Batch(json::array({With(Job("slow", "fit", Src("configs/fits/d12_simple_truth.json"), {{"quiet", true}}),
                                         {{"timeout_s", 0.3}})})));
   const std::string out = (t.path / "out").string();
   const auto r = RunFlywheel("batch " + Q(f) + " --out " + Q(out) + " --quiet");

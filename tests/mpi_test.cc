@@ -203,7 +203,7 @@ int BusyWorkerPid(const std::string& record, double seconds) {
 
 json KillBatch() {
   json jobs = json::array();
-  jobs.push_back(With(Job("fit_{k}", "fit", Src("tests/data/fit_small_truth.json"),
+  jobs.push_back(With(Job("fit_{k}", "fit", Src("configs/fits/d12_simple_truth.json"),
                           {{"quiet", true}, {"threads", 1}, {"max-iterations", 3}}), {{"grid", {{"k", {1, 2, 3}}}}}));
   return {{"format", "flywheel-batch/1"}, {"name", "kill"}, {"rank_timeout_s", 3}, {"jobs", jobs}};
 }
@@ -273,17 +273,32 @@ TEST(MpiBatch, KilledWorkerRankUnderPlainMpirunJobsReportedLost) {
   waitpid(launcher, &st, 0);
   EXPECT_NE(WEXITSTATUS(st), 0);
   const json rec = json::parse(ReadText(out + "/batch.json"));
-  EXPECT_EQ(rec["status"], "interrupted");
-  EXPECT_EQ(rec["exit_code"], 1);
+  // Open MPI 4.1's launcher usually sends rank 0 SIGTERM (caught: the record is closed as
+  // "interrupted"), but was also seen to send SIGCONT then SIGKILL, which no process can
+  // catch: the record then stays as last written ("running"), and must still be true.
+  const bool closed = rec["status"] == "interrupted";
+  int victim_rank = -1;
+  for (const auto& r : rec["ranks"])
+    if (r["pid"] == victim) victim_rank = r["rank"];
+  ASSERT_GT(victim_rank, 0) << rec.dump();
+  EXPECT_TRUE(closed || rec["status"] == "running") << rec.dump();
+  if (closed) EXPECT_EQ(rec["exit_code"], 1);
   ASSERT_EQ(rec["jobs"].size(), 3u);
   int lost = 0;
   for (const auto& j : rec["jobs"]) {
     const std::string s = j["status"];
-    EXPECT_TRUE(s == "ok" || s == "lost" || s == "not_run") << j.dump();
-    lost += s == "lost";
-    if (s != "ok") EXPECT_FALSE(j["note"].get<std::string>().empty());
+    if (closed) {
+      EXPECT_TRUE(s == "ok" || s == "lost" || s == "not_run") << j.dump();
+      if (s != "ok") EXPECT_FALSE(j["note"].get<std::string>().empty());
+    } else {
+      EXPECT_TRUE(s == "ok" || s == "running" || s == "pending") << j.dump();
+    }
+    // Whatever the record says is ok finished: its output is there.
+    if (s == "ok") EXPECT_TRUE(fs::is_regular_file(out + "/" + j["name"].get<std::string>() + "/fit.json")) << j["name"];
+    // The killed rank's job is never reported ok.
+    if (j["rank"] == victim_rank) lost += s == (closed ? "lost" : "running");
   }
-  EXPECT_GE(lost, 1) << "the killed rank's job is reported lost";
+  EXPECT_EQ(lost, 1) << "the killed rank's job is reported " << (closed ? "lost" : "running");
 }
 
 }  // namespace
