@@ -85,6 +85,7 @@ add_library(flywheel_estimator
   estimator/stats.cc
   estimator/diagnose.cc
   estimator/fit_config.cc
+  estimator/pressure_mapping.cc
   estimator/report.cc
   estimator/sensitivity_report.cc
   estimator/sensitivity_spec.cc

@@ -43,6 +43,7 @@ build: configure
 	cmake --build $(BUILD) -j $(JOBS)
 
 demo: build
+	mkdir -p $(BUILD)/demo
 	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 30
 	./$(BUILD)/flywheel simulate configs/d12_simple.json --step-deg 5 --out $(BUILD)/demo/simulate --force --json > /dev/null
 	./$(BUILD)/flywheel modal configs/d12_simple.json --out $(BUILD)/demo/modal.json --force

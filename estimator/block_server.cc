@@ -91,10 +91,21 @@ std::vector<int> All(const FitSpec& spec) {
 }
 }  // namespace
 
-LocalBlockService::LocalBlockService(const FitSpec& spec, int threads) : server_(spec, All(spec)), threads_(threads) {}
+LocalBlockService::LocalBlockService(const FitSpec& spec, int threads)
+    : spec_(std::make_unique<FitSpec>(spec)), threads_(threads) {
+  spec_->block_service.reset();
+  server_ = std::make_unique<BlockServer>(*spec_, All(*spec_));
+}
+
+bool LocalBlockService::RemapPressures(const std::vector<double>& x) {
+  double change = 0.0;
+  if (!RemapFitPressures(spec_.get(), x, &change).empty()) return false;
+  server_ = std::make_unique<BlockServer>(*spec_, All(*spec_));
+  return true;
+}
 
 std::vector<BlockOutcome> LocalBlockService::EvaluateBlocks(const std::vector<double>& x, bool jacobian, bool report) {
-  auto got = server_.Evaluate(x, jacobian, report, threads_);
+  auto got = server_->Evaluate(x, jacobian, report, threads_);
   std::vector<BlockOutcome> out;
   for (auto& g : got) out.push_back(std::move(g.second));
   return out;

@@ -44,9 +44,11 @@ class LocalBlockService : public BlockService {
  public:
   LocalBlockService(const FitSpec& spec, int threads);
   std::vector<BlockOutcome> EvaluateBlocks(const std::vector<double>& x, bool jacobian, bool report) override;
+  bool RemapPressures(const std::vector<double>& x) override;
 
  private:
-  BlockServer server_;
+  std::unique_ptr<FitSpec> spec_;       // its own copy (remapped in place)
+  std::unique_ptr<BlockServer> server_;
   int threads_;
 };
 

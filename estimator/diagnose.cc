@@ -889,6 +889,10 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     out.message = "the baseline fit could not run: " + R.message;
     return out;
   }
+  // Everything after the baseline stands on the pressure mapping it ended on (a candidate's
+  // evaluation at its null must reproduce the baseline's residual), and is not remapped.
+  base = WithFitPressure(base, R);
+  base.pressure_remaps = 0;
   out.fit_wall_seconds = R.wall_seconds;
   if (!R.converged) {
     say("baseline did not converge after " + std::to_string(R.iterations) + " iterations (" + R.termination +

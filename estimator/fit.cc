@@ -484,7 +484,116 @@ bool SimulateMeasurements(FitSpec* spec, const std::vector<double>& p, std::stri
   return true;
 }
 
+std::vector<std::string> RemapFitPressures(FitSpec* S, const std::vector<double>& x, double* max_change) {
+  std::vector<std::string> warnings;
+  *max_change = 0.0;
+  const EngineModel& m = S->engine.model;
+  const FitLayout L = MakeLayout(*S);
+  std::vector<double> p0 = S->engine.params;
+  for (const FreeParameter& f : S->params) p0[f.index] = f.initial;
+  std::vector<PressureMapping> infos;
+  for (size_t k = 0; k < S->points.size(); ++k) {
+    FitPoint& fp = S->points[k];
+    if (fp.pressure_cylinder < 1 || fp.pressure_cylinder > static_cast<int>(m.cylinders.size())) continue;
+    if (fp.measured_pressure.traces.empty()) fp.measured_pressure = fp.op.pressure;
+    if (fp.measured_pressure.traces.size() != 1) continue;
+    PressureMapping info;
+    info.point = fp.name;
+    int tb = m.mass_index(fp.pressure_timebase);
+    if (tb < 0) tb = m.encoder_mass;
+    OperatingPoint op = fp.op;
+    op.pressure = fp.measured_pressure;
+    const std::vector<double> p = x.empty() ? p0 : ValuesAt(*S, L, x, static_cast<int>(k));
+    std::string err;
+    if (!MapPressureToThrow(m, p, &op, 0, fp.pressure_cylinder - 1, tb, S->solver, &info, &err)) {
+      info.note = err;
+      warnings.push_back("point " + fp.name + ": its pressure is left as it was (" + err + ")");
+    } else {
+      const PeriodicHermite& now = fp.op.pressure.traces[0];
+      const PeriodicHermite& next = op.pressure.traces[0];
+      if (now.y().size() == next.y().size())
+        for (size_t j = 0; j < now.y().size(); ++j) *max_change = std::max(*max_change, std::abs(now.y()[j] - next.y()[j]));
+      else
+        *max_change = std::numeric_limits<double>::infinity();
+      fp.op.pressure = op.pressure;
+    }
+    infos.push_back(info);
+  }
+  S->pressure_mapping = infos;
+  return warnings;
+}
+
+FitSpec WithFitPressure(const FitSpec& spec, const FitResult& r) {
+  FitSpec s = spec;
+  if (r.mapped_pressure.size() == s.points.size())
+    for (size_t k = 0; k < s.points.size(); ++k)
+      if (!r.mapped_pressure[k].traces.empty()) s.points[k].op.pressure = r.mapped_pressure[k];
+  if (!r.pressure_mapping.empty()) s.pressure_mapping = r.pressure_mapping;
+  return s;
+}
+
+namespace {
+FitResult RunFitPass(const FitSpec& spec);
+}  // namespace
+
+// The fit, and where the pressure was mapped to the throw's angle at the start values, the
+// remapping at the estimate with a fit again from there, until the mapping stands still.
 FitResult RunFit(const FitSpec& spec) {
+  bool mapped = false;
+  for (const PressureMapping& m : spec.pressure_mapping) mapped = mapped || m.mapped;
+  FitResult R = RunFitPass(spec);
+  auto keep = [](const FitSpec& s, FitResult* r) {
+    r->pressure_mapping = s.pressure_mapping;
+    r->mapped_pressure.clear();
+    for (const FitPoint& fp : s.points) r->mapped_pressure.push_back(fp.measured_pressure.traces.empty() ? PressureSet{} : fp.op.pressure);
+  };
+  keep(spec, &R);
+  if (!mapped || spec.pressure_remaps <= 0 || !R.ran || R.x.empty()) return R;
+  FitSpec cur = spec;
+  for (int pass = 1; pass <= spec.pressure_remaps; ++pass) {
+    FitSpec next = cur;
+    double change = 0.0;
+    const std::vector<std::string> w = RemapFitPressures(&next, R.x, &change);
+    R.pressure_mapping_change = change;
+    if (!w.empty()) {
+      R.warnings.insert(R.warnings.end(), w.begin(), w.end());
+      break;
+    }
+    if (change < spec.pressure_mapping_tolerance) break;
+    if (spec.block_service && !spec.block_service->RemapPressures(R.x)) {
+      R.warnings.push_back("the pressure's mapping to the throw's angle was not redone at the estimate (the block "
+                           "service cannot remap); the result stands on the mapping at the start values");
+      break;
+    }
+    next.start_x = R.x;
+    FitResult Rn = RunFitPass(next);
+    if (!Rn.ran) {
+      R.warnings.push_back("the refit after remapping the pressure at the estimate could not run (" + Rn.message +
+                           "); the result stands on the earlier mapping");
+      break;
+    }
+    Rn.iterations += R.iterations;
+    Rn.wall_seconds += R.wall_seconds;
+    Rn.cycle_equivalents += R.cycle_equivalents;
+    Rn.residual_solves += R.residual_solves;
+    Rn.jacobian_solves += R.jacobian_solves;
+    Rn.failed_evaluations += R.failed_evaluations;
+    Rn.initial_cost = R.initial_cost;
+    Rn.pressure_remaps = R.pressure_remaps + 1;
+    Rn.pressure_mapping_change = change;
+    R = std::move(Rn);
+    keep(next, &R);
+    cur = std::move(next);
+  }
+  if (R.pressure_mapping_change >= spec.pressure_mapping_tolerance)
+    R.warnings.push_back("the pressure's mapping to the throw's angle still moved by " +
+                         std::to_string(R.pressure_mapping_change / 1e5) + " bar after " +
+                         std::to_string(R.pressure_remaps) + " remaps (options.pressure_remaps)");
+  return R;
+}
+
+namespace {
+FitResult RunFitPass(const FitSpec& spec) {
   FitResult R;
   const auto t0 = std::chrono::steady_clock::now();
   const FitLayout L = MakeLayout(spec);
@@ -813,5 +922,6 @@ FitResult RunFit(const FitSpec& spec) {
   R.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return R;
 }
+}  // namespace
 
 }  // namespace flywheel

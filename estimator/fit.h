@@ -27,6 +27,7 @@
 
 #include "io/config.h"
 #include "io/errors.h"
+#include "estimator/pressure_mapping.h"
 #include "estimator/progress.h"
 #include "model/sensitivity.h"
 
@@ -68,6 +69,13 @@ struct FitPoint {
   OperatingPoint op;                // pressure and load; mean speed from the samples
   std::vector<SpeedSamples> signals;
   bool holdout = false;
+  // The measured pressure's cylinder (1-based; 0: none) and the body whose tooth times put
+  // it on angle (the Rotec signal's body; "" = the engine's encoder mass).
+  int pressure_cylinder = 0;
+  std::string pressure_timebase;
+  // The pressure as measured (on the timebase's angle), kept where op.pressure was mapped
+  // to the throw's angle, so that a remapping at other parameters starts from the data.
+  PressureSet measured_pressure;
 };
 
 // Evaluation of the fit's blocks somewhere else (issue 14: `fit --distributed`, the blocks
@@ -89,6 +97,12 @@ class BlockService {
   // The fitted blocks at coordinates x (with their Jacobians when asked); with `report`
   // the fitted and then the held-out blocks, residuals only, as RunFit's report does.
   virtual std::vector<BlockOutcome> EvaluateBlocks(const std::vector<double>& x, bool jacobian, bool report) = 0;
+  // Remaps every point's pressure at coordinates x (RemapFitPressures) where the blocks
+  // are, and rebuilds them; false where the service cannot (the fit then keeps the mapping).
+  virtual bool RemapPressures(const std::vector<double>& x) {
+    (void)x;
+    return false;
+  }
 };
 
 struct FitSpec {
@@ -112,6 +126,16 @@ struct FitSpec {
   // the report says so. pressure_nuisances names what was added, and why not, if not.
   bool pressure_nuisance = true;
   std::vector<std::string> pressure_nuisances;
+  // The pressure's angle (config "pressure_angle"): kThrow (default) maps each point's
+  // measured pressure from the timebase body's angle to the measured throw's own angle at
+  // the start values (estimator/pressure_mapping.h); kTimebase takes it as measured.
+  enum class PressureAngle { kThrow, kTimebase } pressure_angle = PressureAngle::kThrow;
+  std::vector<PressureMapping> pressure_mapping;  // one per point mapped (or tried)
+  // RunFit remaps at the estimate and fits again from there until the mapped pressure moves
+  // less than pressure_mapping_tolerance [Pa] anywhere, at most this many times (0: the
+  // mapping at the start values is kept; config "options": {"pressure_remaps": n}).
+  int pressure_remaps = 3;
+  double pressure_mapping_tolerance = 500.0;  // 0.005 bar
   bool whiten = true;
   int threads = 2;
   int max_iterations = 50;
@@ -290,7 +314,26 @@ struct FitResult {
   Eigen::MatrixXd jacobian;
   std::vector<ResidualRow> rows;
   Eigen::MatrixXd svd_u, svd_v;
+  // The pressure mapping the result stands on (spec.pressure_angle kThrow): per point, and
+  // the mapped pressures themselves (FitSpec::points order; empty where not mapped), the
+  // remaps done after the first fit and the largest move of the mapped pressure in the last.
+  std::vector<PressureMapping> pressure_mapping;
+  std::vector<PressureSet> mapped_pressure;
+  int pressure_remaps = 0;
+  double pressure_mapping_change = 0.0;  // [Pa]
 };
+
+// The spec with the points' pressures the fit ended on (a result of RunFit on that spec):
+// for consumers that evaluate the model at the result (diagnosis, reports).
+FitSpec WithFitPressure(const FitSpec& spec, const FitResult& r);
+
+// Maps every point's measured pressure (FitPoint::measured_pressure, or op.pressure the
+// first time) from its timebase body's angle to its measured throw's angle
+// (estimator/pressure_mapping.h) at coordinates x (empty: every parameter's initial value),
+// into op.pressure and spec->pressure_mapping. *max_change: the largest move of any mapped
+// pressure against what op.pressure held [Pa]. Returns warnings for points whose solve
+// failed (their pressure is left as it was).
+std::vector<std::string> RemapFitPressures(FitSpec* spec, const std::vector<double>& x, double* max_change);
 
 // Runs the fit. Never throws for numerical problems: they are in the result.
 FitResult RunFit(const FitSpec& spec);

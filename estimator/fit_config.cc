@@ -1,4 +1,5 @@
 #include "estimator/fit_config.h"
+#include "estimator/pressure_mapping.h"
 
 #include <cmath>
 #include <cstdio>
@@ -70,7 +71,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   JsonNode root(j, file, "");
   root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments",
                      "friction", "parameters", "options", "unmodelled_bodies", "sigma",
-                     "pressure_uncertainty"});
+                     "pressure_uncertainty", "pressure_angle"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-fit/1") root.Fail("format", "\"flywheel-fit/1\"", "\"" + fmt + "\"");
   S.name = root.String("name");
@@ -183,6 +184,11 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     fp.holdout = s.holdout;
     fp.op = OperatingPointFromDataset(d, nc);
     fp.op.balance = S.balance;
+    if (!d.pressure.empty()) {
+      fp.pressure_cylinder = d.pressure[0].cylinder;
+      for (const SpeedSignal& sg : d.speed)
+        if (sg.instrument == "rotec") fp.pressure_timebase = sg.body;
+    }
     for (SpeedSamples x : SamplesFromPoint(d)) {
       if (!instruments.count(x.instrument)) continue;
       if (m.mass_index(x.body) < 0 && ub == "rigid") {
@@ -254,6 +260,10 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     const std::string pu = root.String("pressure_uncertainty", "nuisance");
     if (pu != "nuisance" && pu != "off") root.Fail("pressure_uncertainty", "\"nuisance\" or \"off\"", "\"" + pu + "\"");
     S.pressure_nuisance = pu == "nuisance";
+    const std::string pa = root.String("pressure_angle", "throw");
+    if (pa != "throw" && pa != "timebase")
+      root.Fail("pressure_angle", "\"throw\" (the pressure mapped to the measured throw's own angle) or \"timebase\"", "\"" + pa + "\"");
+    S.pressure_angle = pa == "throw" ? FitSpec::PressureAngle::kThrow : FitSpec::PressureAngle::kTimebase;
     const std::string sg = root.String("sigma", "stated");
     if (sg == "stated") S.sigma = FitSpec::Sigma::kStated;
     else if (sg == "estimated") S.sigma = FitSpec::Sigma::kEstimated;
@@ -308,7 +318,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   if (root.Has("options")) {
     JsonNode o = root.Child("options");
     o.ExpectObject({"max_iterations", "threads", "function_tolerance", "gradient_tolerance", "parameter_tolerance",
-                    "whiten", "progress", "warm_start", "max_seconds", "note"});
+                    "whiten", "progress", "warm_start", "max_seconds", "pressure_remaps", "note"});
     S.max_iterations = o.Integer("max_iterations", S.max_iterations);
     if (S.max_iterations < 1) o.Fail("max_iterations", "at least 1", std::to_string(S.max_iterations));
     S.threads = o.Integer("threads", S.threads);
@@ -325,13 +335,22 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     S.whiten = o.Bool("whiten", S.whiten);
     S.progress = o.Bool("progress", S.progress);
     S.warm_start = o.Bool("warm_start", S.warm_start);
+    S.pressure_remaps = o.Integer("pressure_remaps", S.pressure_remaps);
+    if (S.pressure_remaps < 0 || S.pressure_remaps > 20)
+      o.Fail("pressure_remaps", "an integer in [0, 20]", std::to_string(S.pressure_remaps));
     if (o.Has("max_seconds")) {
       S.max_seconds = o.Number("max_seconds");
       if (!(S.max_seconds > 0 && S.max_seconds <= 1e6))
         o.Fail("max_seconds", "a time limit in (0, 1e6] seconds", Describe(o.json()["max_seconds"]));
     }
   }
+  if (S.pressure_angle == FitSpec::PressureAngle::kThrow) MapFitPressures(&S);
   return S;
+}
+
+void MapFitPressures(FitSpec* S) {
+  double change = 0.0;
+  for (const std::string& w : RemapFitPressures(S, {}, &change)) S->load_warnings.push_back(w);
 }
 
 FitSpec LoadFitSpec(const std::string& path) { return ParseFitSpec(ReadJsonFile(path), path); }

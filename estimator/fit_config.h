@@ -26,6 +26,11 @@ FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign
 // some point: all_stated false) is left out. Records each decision in pressure_nuisances.
 void AddPressureNuisances(FitSpec* spec, double sys_offset, double sys_scale_rel, double sys_phase, bool all_stated);
 FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file);
+// Maps every point's measured pressure from its timebase body's angle to the measured
+// throw's own angle (estimator/pressure_mapping.h) at the parameters' initial values;
+// ParseFitSpec calls it unless the config says "pressure_angle": "timebase". Failures are
+// load warnings (that point's pressure stays as measured).
+void MapFitPressures(FitSpec* spec);
 
 // Signals of an angle-domain point dataset as fit samples (SI units).
 std::vector<SpeedSamples> SamplesFromPoint(const PointDataset& d);

@@ -68,6 +68,23 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
                    ? "pressure.offset (per point), pressure.scale and pressure.shift are free with priors of the "
                      "points' stated systematics: the intervals include the pressure's uncertainty"
                    : "OFF: the pressure is taken as exact; the intervals leave out its uncertainty"}};
+  {
+    json pm = json::array();
+    for (const PressureMapping& m : r.pressure_mapping)
+      pm.push_back({{"point", m.point}, {"cylinder", m.cylinder}, {"throw", m.throw_mass}, {"timebase", m.timebase_mass},
+                    {"mapped", m.mapped}, {"twist_mean_deg", m.twist_mean * 180 / M_PI},
+                    {"twist_min_deg", m.twist_min * 180 / M_PI}, {"twist_max_deg", m.twist_max * 180 / M_PI},
+                    {"max_change_bar", m.max_change / 1e5}, {"rms_change_bar", m.rms_change / 1e5}, {"note", m.note}});
+    j["pressure_angle"] = {
+        {"mode", spec.pressure_angle == FitSpec::PressureAngle::kThrow ? "throw" : "timebase"},
+        {"remaps", r.pressure_remaps},
+        {"last_change_bar", r.pressure_mapping_change / 1e5},
+        {"points", pm},
+        {"note", "throw: each point's measured pressure is moved from its timebase body's angle (the Rotec disc's) to "
+                 "the measured throw's own angle along the periodic solution, at the start values and again at the "
+                 "estimate until it moves less than 0.005 bar; max_change_bar is the move against the pressure as "
+                 "measured"}};
+  }
   j["note"] = "cost = 1/2 sum of squared whitened residuals (priors included); sd and intervals in the "
               "fit coordinate x (log p or p/scale), scaled by covariance_scale (sigma_scaling); ci95 = x +- 1.96 sd "
               "mapped to values";
@@ -172,6 +189,24 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
     o << "pressure uncertainty OFF: the pressure is taken as exact, the intervals leave out its uncertainty\n";
   else
     for (const auto& n : spec.pressure_nuisances) o << "pressure uncertainty: " << n << "\n";
+  if (spec.pressure_angle == FitSpec::PressureAngle::kTimebase)
+    o << "pressure angle: as measured (the timebase body's angle, not the throw's)\n";
+  for (const PressureMapping& m : r.pressure_mapping) {
+    if (m.mapped)
+      std::snprintf(b, sizeof b,
+                    "pressure angle: %s cylinder %d moved from %s's angle to %s's (twist %.3f deg mean, %.3f to %.3f; "
+                    "pressure moved up to %.3f bar, %.4f rms)\n",
+                    m.point.c_str(), m.cylinder, m.timebase_mass.c_str(), m.throw_mass.c_str(), m.twist_mean * 180 / M_PI,
+                    m.twist_min * 180 / M_PI, m.twist_max * 180 / M_PI, m.max_change / 1e5, m.rms_change / 1e5);
+    else
+      std::snprintf(b, sizeof b, "pressure angle: %s not mapped (%s)\n", m.point.c_str(), m.note.c_str());
+    o << b;
+  }
+  if (!r.pressure_mapping.empty()) {
+    std::snprintf(b, sizeof b, "pressure angle: %d remap(s) at the estimate; last move %.4f bar\n", r.pressure_remaps,
+                  r.pressure_mapping_change / 1e5);
+    o << b;
+  }
   std::snprintf(b, sizeof b, "%-44s %14s %14s %12s  %-29s %s\n", "parameter", "initial", "estimate", "sd", "95 % interval", "");
   o << b;
   for (const auto& e : r.estimates) {

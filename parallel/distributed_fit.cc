@@ -6,7 +6,7 @@
 namespace flywheel {
 
 namespace {
-enum Command : int { kEvaluate = 1, kStop = 2 };
+enum Command : int { kEvaluate = 1, kStop = 2, kRemap = 3 };
 
 double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
@@ -57,10 +57,27 @@ std::string PackAll(const std::vector<std::pair<int, BlockOutcome>>& outs, doubl
 }  // namespace
 
 MpiBlockService::MpiBlockService(const FitSpec& spec, const mpi::Session& session)
-    : spec_(spec),
+    : spec_(std::make_unique<FitSpec>(spec)),
       session_(session),
-      local_(spec, CyclicBlocks(static_cast<int>(BlockList(spec).size()), 0, session.size())),
-      num_blocks_(static_cast<int>(BlockList(spec).size())) {}
+      num_blocks_(static_cast<int>(BlockList(spec).size())) {
+  spec_->block_service.reset();
+  local_ = std::make_unique<BlockServer>(*spec_, CyclicBlocks(num_blocks_, 0, session.size()));
+}
+
+bool MpiBlockService::RemapPressures(const std::vector<double>& x) {
+  mpi::Packer m;
+  m.Put<int>(kRemap);
+  m.PutDoubles(x.data(), x.size());
+  mpi::Broadcast(&m.bytes(), 0);
+  double change = 0.0;
+  const bool ok = RemapFitPressures(spec_.get(), x, &change).empty();
+  local_ = std::make_unique<BlockServer>(*spec_, CyclicBlocks(num_blocks_, 0, session_.size()));
+  // Every rank's word that its remap went (a rank whose solve failed keeps its old tables).
+  const std::vector<std::string> all = mpi::Gather(std::string(ok ? "1" : "0"), 0);
+  bool every = ok;
+  for (size_t r = 1; r < all.size(); ++r) every = every && all[r] == "1";
+  return every;
+}
 
 MpiBlockService::~MpiBlockService() { Stop(); }
 
@@ -81,7 +98,7 @@ std::vector<BlockOutcome> MpiBlockService::EvaluateBlocks(const std::vector<doub
   m.PutDoubles(x.data(), x.size());
   mpi::Broadcast(&m.bytes(), 0);
   const double t1 = Now();
-  auto mine = local_.Evaluate(x, jacobian, report, spec_.threads);
+  auto mine = local_->Evaluate(x, jacobian, report, spec_->threads);
   const double t2 = Now();
   const std::vector<std::string> all = mpi::Gather(std::string(), 0);
   const double t3 = Now();
@@ -91,7 +108,7 @@ std::vector<BlockOutcome> MpiBlockService::EvaluateBlocks(const std::vector<doub
   traffic_.seconds_local += t2 - t1;
   traffic_.seconds_round += t3 - t0;
   double slowest = t2 - t1, sum = t2 - t1;
-  const int expected = report ? num_blocks_ : local_.num_fitted();
+  const int expected = report ? num_blocks_ : local_->num_fitted();
   std::vector<BlockOutcome> out(expected);
   std::vector<char> seen(expected, 0);
   for (auto& [i, o] : mine) {
@@ -119,18 +136,29 @@ std::vector<BlockOutcome> MpiBlockService::EvaluateBlocks(const std::vector<doub
   return out;
 }
 
-void ServeFitBlocks(const FitSpec& spec, const mpi::Session& session) {
-  const BlockServer server(spec, CyclicBlocks(static_cast<int>(BlockList(spec).size()), session.rank(), session.size()));
+void ServeFitBlocks(const FitSpec& spec_in, const mpi::Session& session) {
+  FitSpec spec = spec_in;
+  const std::vector<int> owned = CyclicBlocks(static_cast<int>(BlockList(spec).size()), session.rank(), session.size());
+  auto server = std::make_unique<BlockServer>(spec, owned);
   for (;;) {
     std::string msg;
     mpi::Broadcast(&msg, 0);
     mpi::Unpacker u(msg);
-    if (u.Get<int>() == kStop) return;
+    const int cmd = u.Get<int>();
+    if (cmd == kStop) return;
+    if (cmd == kRemap) {
+      const std::vector<double> x = u.GetDoubles();
+      double change = 0.0;
+      const bool ok = RemapFitPressures(&spec, x, &change).empty();
+      server = std::make_unique<BlockServer>(spec, owned);
+      mpi::Gather(std::string(ok ? "1" : "0"), 0);
+      continue;
+    }
     const bool jacobian = u.Get<char>();
     const bool report = u.Get<char>();
     const std::vector<double> x = u.GetDoubles();
     const double t0 = Now();
-    auto outs = server.Evaluate(x, jacobian, report, spec.threads);
+    auto outs = server->Evaluate(x, jacobian, report, spec.threads);
     mpi::Gather(PackAll(outs, Now() - t0), 0);
   }
 }

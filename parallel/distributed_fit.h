@@ -35,14 +35,17 @@ class MpiBlockService : public BlockService {
   MpiBlockService(const FitSpec& spec, const mpi::Session& session);
   ~MpiBlockService() override;
   std::vector<BlockOutcome> EvaluateBlocks(const std::vector<double>& x, bool jacobian, bool report) override;
+  // Every rank remaps its copy of the spec at x (the same deterministic computation) and
+  // rebuilds its blocks.
+  bool RemapPressures(const std::vector<double>& x) override;
   const FitTraffic& traffic() const { return traffic_; }
   int num_blocks() const { return num_blocks_; }
   void Stop();
 
  private:
-  const FitSpec& spec_;
+  std::unique_ptr<FitSpec> spec_;   // own copy (remapped in place)
   const mpi::Session& session_;
-  BlockServer local_;
+  std::unique_ptr<BlockServer> local_;
   int num_blocks_ = 0;
   bool stopped_ = false;
   FitTraffic traffic_;
