@@ -21,15 +21,14 @@
 #include <time.h>
 
 #include <algorithm>
+#include <boost/numeric/odeint/stepper/runge_kutta4.hpp>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <boost/numeric/odeint/stepper/runge_kutta4.hpp>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/simulator.h"
@@ -87,8 +86,10 @@ int main(int argc, char** argv) {
   int reps = 5;
   for (int i = 2; i + 1 < argc; i += 2) {
     const std::string k = argv[i];
-    if (k == "--op") op_path = argv[i + 1];
-    else if (k == "--reps") reps = std::max(1, std::atoi(argv[i + 1]));
+    if (k == "--op")
+      op_path = argv[i + 1];
+    else if (k == "--reps")
+      reps = std::max(1, std::atoi(argv[i + 1]));
     else {
       std::fprintf(stderr, "flywheel_bench_cycle: unknown option %s\n", k.c_str());
       return 2;
@@ -203,7 +204,9 @@ int main(int argc, char** argv) {
     ci.Integrate(cfg.params, in, ref.y0, 0.0, kCycle, nullptr, nullptr, &ye);
     double d = 0.0;
     for (int i = 0; i < n; ++i) d = std::max(d, std::abs(x[i] - ye[i]) / std::max(1.0, std::abs(ye[i])));
-    j["cycle_odeint_rk4"] = {{"steps_per_cycle", N}, {"wall_ms", t.wall * 1e3}, {"cpu_ms", t.cpu * 1e3},
+    j["cycle_odeint_rk4"] = {{"steps_per_cycle", N},
+                             {"wall_ms", t.wall * 1e3},
+                             {"cpu_ms", t.cpu * 1e3},
                              {"end_state_max_rel_diff_vs_fixed_step_h", d}};
   }
 

@@ -16,13 +16,12 @@
 // seed). Linear-Gaussian: measurement noise and the spread, not the synthesis's single
 // cycles.
 #include <chrono>
-#include <cstring>
-#include <random>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
-#include <string>
-
 #include <nlohmann/json.hpp>
+#include <random>
+#include <string>
 
 #include "estimator/cylinders.h"
 #include "estimator/stats.h"
@@ -40,8 +39,9 @@ int Detection(const std::string& src) {
     nlohmann::json j = {{"format", "flywheel-cylinders/1"},
                         {"name", "detection"},
                         {"engine", src + "/configs/d12_testbed.json"},
-                        {"data", {{"campaign", src + "/datasets/d12_testbed/campaign.json"},
-                                  {"points", {"1000rpm_50pct", "1500rpm_50pct", "1900rpm_50pct"}}}},
+                        {"data",
+                         {{"campaign", src + "/datasets/d12_testbed/campaign.json"},
+                          {"points", {"1000rpm_50pct", "1500rpm_50pct", "1900rpm_50pct"}}}},
                         {"instruments", {inst}},
                         {"options", {{"progress", false}, {"threads", 2}}}};
     const std::string cfg = "/tmp/flywheel_bench_detection_" + std::string(inst) + ".json";
@@ -64,7 +64,8 @@ int Detection(const std::string& src) {
       for (int nc : {1, 10}) {
         // σ of one cycle = σ of the mean × √(cycles averaged); of nc cycles ÷ √nc.
         const double scale = static_cast<double>(p.cycles_averaged) / nc;
-        const Eigen::MatrixXd S = U.transpose() * (p.fast.cov_gain * scale + tg * tg * Eigen::MatrixXd::Identity(n, n)) * U;
+        const Eigen::MatrixXd S =
+            U.transpose() * (p.fast.cov_gain * scale + tg * tg * Eigen::MatrixXd::Identity(n, n)) * U;
         const Eigen::MatrixXd W = S.inverse();
         const Eigen::LLT<Eigen::MatrixXd> L(S);
         std::mt19937_64 rng(15);
@@ -84,8 +85,8 @@ int Detection(const std::string& src) {
           }
           return static_cast<double>(hits) / draws;
         };
-        std::printf("| %.0f rpm | %s | %d | %.3f | ", p.speed_rpm, std::strcmp(inst, "s6") ? "Rotec 1 deg" : "S6 6 deg", nc,
-                    rate(0.0));
+        std::printf("| %.0f rpm | %s | %d | %.3f | ", p.speed_rpm, std::strcmp(inst, "s6") ? "Rotec 1 deg" : "S6 6 deg",
+                    nc, rate(0.0));
         for (double o : offsets) std::printf("%.2f | ", rate(o));
         std::printf("\n");
       }
@@ -101,12 +102,13 @@ int main(int argc, char** argv) {
   if (argc > 1 && !std::strcmp(argv[1], "--detection")) return Detection(src);
   const long reps = argc > 1 ? std::atol(argv[1]) : 200000;
   for (const char* inst : {"s6", "rotec"}) {
-    nlohmann::json j = {{"format", "flywheel-cylinders/1"},
-                        {"name", "bench"},
-                        {"engine", src + "/configs/d12_testbed.json"},
-                        {"data", {{"campaign", src + "/datasets/d12_testbed/campaign.json"}, {"points", {"1500rpm_50pct_p3m1"}}}},
-                        {"instruments", {inst}},
-                        {"options", {{"progress", false}, {"threads", 1}}}};
+    nlohmann::json j = {
+        {"format", "flywheel-cylinders/1"},
+        {"name", "bench"},
+        {"engine", src + "/configs/d12_testbed.json"},
+        {"data", {{"campaign", src + "/datasets/d12_testbed/campaign.json"}, {"points", {"1500rpm_50pct_p3m1"}}}},
+        {"instruments", {inst}},
+        {"options", {{"progress", false}, {"threads", 1}}}};
     const std::string cfg = "/tmp/flywheel_bench_cylinders_" + std::string(inst) + ".json";
     std::ofstream(cfg) << j.dump();
     const CylindersSpec spec = LoadCylindersSpec(cfg);
@@ -147,11 +149,12 @@ int main(int argc, char** argv) {
       sink += g.dot(UW * g);
     }
     const double est_test = std::chrono::duration<double>(std::chrono::steady_clock::now() - t2).count() / reps;
-    std::printf("%-6s %4d samples/cycle: estimate %.3f us, estimate + chi2 test %.3f us per cycle; "
-                "built once per point (periodic solve + sensitivities + nonlinear solve) in %.1f s; "
-                "max |g_fast - g_nonlinear| %.4f (%.1f sd)  [%g]\n",
-                inst, p.fast.samples, 1e6 * est, 1e6 * est_test, setup, p.fast.max_abs_diff, p.fast.max_diff_sigmas,
-                sink * 0.0);
+    std::printf(
+        "%-6s %4d samples/cycle: estimate %.3f us, estimate + chi2 test %.3f us per cycle; "
+        "built once per point (periodic solve + sensitivities + nonlinear solve) in %.1f s; "
+        "max |g_fast - g_nonlinear| %.4f (%.1f sd)  [%g]\n",
+        inst, p.fast.samples, 1e6 * est, 1e6 * est_test, setup, p.fast.max_abs_diff, p.fast.max_diff_sigmas,
+        sink * 0.0);
   }
   return 0;
 }

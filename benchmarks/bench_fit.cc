@@ -32,6 +32,8 @@
 //               --peer-values, the C++ cost at the SciPy peer's estimates too.
 // The fit configuration is configs/fits/bench_10x20.json (--config another; --points
 // subsets take every (20/k)-th of its points).
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -46,19 +48,18 @@
 #include <sstream>
 #include <string>
 #include <thread>
-#include <unistd.h>
 #include <vector>
 
 #include "estimator/fit.h"
-#include "estimator/fit_problem.h"
 #include "estimator/fit_config.h"
+#include "estimator/fit_problem.h"
 #include "model/engine.h"
 
 namespace {
 using namespace flywheel;
 
 const std::string kRoot = FLYWHEEL_SOURCE_DIR;
-std::string kFit10x20 = kRoot + "/configs/fits/bench_10x20.json";   // --config
+std::string kFit10x20 = kRoot + "/configs/fits/bench_10x20.json";  // --config
 const std::string kFitPeer = kRoot + "/configs/fits/peer_reduced.json";
 
 // ---- timing ------------------------------------------------------------------------
@@ -89,7 +90,9 @@ double Median(std::vector<double> v) {
   const size_t n = v.size();
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
-double Min(const std::vector<double>& v) { return v.empty() ? NAN : *std::min_element(v.begin(), v.end()); }
+double Min(const std::vector<double>& v) {
+  return v.empty() ? NAN : *std::min_element(v.begin(), v.end());
+}
 
 struct Samples {
   std::vector<double> wall, cpu;
@@ -147,8 +150,10 @@ struct Table {
     auto line = [&](const std::vector<std::string>& r) {
       for (size_t c = 0; c < w.size(); ++c) {
         const std::string s = c < r.size() ? r[c] : "";
-        if (c == 0) std::printf("%-*s", static_cast<int>(w[c]), s.c_str());
-        else std::printf("  %*s", static_cast<int>(w[c]), s.c_str());
+        if (c == 0)
+          std::printf("%-*s", static_cast<int>(w[c]), s.c_str());
+        else
+          std::printf("  %*s", static_cast<int>(w[c]), s.c_str());
       }
       std::printf("\n");
     };
@@ -215,17 +220,16 @@ void SectionJacobian(const std::string& point, int reps) {
   std::printf("load average at start: %s\n", LoadAvg().c_str());
   FitSpec spec = LoadFitSpec(kFit10x20);
   spec.progress = false;
-  spec.warm_start = false;   // cold means the harmonic start (see the header)
+  spec.warm_start = false;  // cold means the harmonic start (see the header)
   const int pi = PointIndex(spec, point);
   const std::vector<double> p0 = StartValues(spec);
-  const std::vector<std::string> three = {"mass.flywheel.inertia", "element.shaft_6_fw.stiffness",
-                                          "pressure.shift"};
+  const std::vector<std::string> three = {"mass.flywheel.inertia", "element.shaft_6_fw.stiffness", "pressure.shift"};
   const int fw = spec.engine.model.registry.Find("mass.flywheel.inertia");
-  std::printf("model %s, point %s, instrument %s, solver rtol %g, pss_tol_speed %g rad/s, pss_tol_angle %g rad, "
-              "sens_rtol %g; p at the fit's start (%s)\n",
-              spec.engine.model.name.c_str(), point.c_str(), spec.points[pi].signals[0].instrument.c_str(),
-              spec.solver.rtol, spec.solver.pss_tol_speed, spec.solver.pss_tol_angle, spec.solver.sens_rtol,
-              kFit10x20.c_str());
+  std::printf(
+      "model %s, point %s, instrument %s, solver rtol %g, pss_tol_speed %g rad/s, pss_tol_angle %g rad, "
+      "sens_rtol %g; p at the fit's start (%s)\n",
+      spec.engine.model.name.c_str(), point.c_str(), spec.points[pi].signals[0].instrument.c_str(), spec.solver.rtol,
+      spec.solver.pss_tol_speed, spec.solver.pss_tol_angle, spec.solver.sens_rtol, kFit10x20.c_str());
   Table T;
   T.head = {"n", "what", "wall med [ms]", "wall best [ms]", "CPU med [ms]", "CPU best [ms]", "cycle-eq", "reps"};
   Table D;
@@ -235,9 +239,13 @@ void SectionJacobian(const std::string& point, int reps) {
   Table S;
   S.head = {"n", "cycle", "steps", "RHS evals", "Newton iters", "Jacobians df/dy", "error-test fails"};
   Table R;
-  R.head = {"n", "CD / sens cold (wall)", "CD / sens cold (CPU)", "CD / sens warm (CPU)",
-            "forward-diff / sens cold (CPU, est.)", "sens warm / residual (CPU)"};
-  double bump = 1.0;   // distinct p for every cold evaluation of the whole section
+  R.head = {"n",
+            "CD / sens cold (wall)",
+            "CD / sens cold (CPU)",
+            "CD / sens warm (CPU)",
+            "forward-diff / sens cold (CPU, est.)",
+            "sens warm / residual (CPU)"};
+  double bump = 1.0;  // distinct p for every cold evaluation of the whole section
   auto next_p = [&]() {
     std::vector<double> p = p0;
     bump += 1e-9;
@@ -300,8 +308,8 @@ void SectionJacobian(const std::string& point, int reps) {
       for (double c : costs) sd += (c - mean) * (c - mean) / std::max<size_t>(1, costs.size() - 1);
       sd = std::sqrt(sd);
       const auto [lo, hi] = std::minmax_element(costs.begin(), costs.end());
-      N.rows.push_back({"block cost at p(1 + k 1e-9), residual-only, cold", Fmt("%.9g", mean),
-                        Fmt("%.2e", *hi - *lo), Fmt("%.2e", sd), std::to_string(costs.size())});
+      N.rows.push_back({"block cost at p(1 + k 1e-9), residual-only, cold", Fmt("%.9g", mean), Fmt("%.2e", *hi - *lo),
+                        Fmt("%.2e", sd), std::to_string(costs.size())});
       noise_done = true;
     }
     // Central differences.
@@ -338,8 +346,8 @@ void SectionJacobian(const std::string& point, int reps) {
           wc = c;
         }
       }
-      D.rows.push_back({std::to_string(n), Fmt("%g", h), Fmt("%.2e", worst), spec.params[free[wc]].name,
-                        Fmt("%.2e", Median(cols))});
+      D.rows.push_back(
+          {std::to_string(n), Fmt("%g", h), Fmt("%.2e", worst), spec.params[free[wc]].name, Fmt("%.2e", Median(cols))});
     };
     diff(1e-2, Jfd);
     for (double h : {3e-2, 1e-3, 1e-4, 1e-5}) {
@@ -367,7 +375,8 @@ void SectionJacobian(const std::string& point, int reps) {
       S.rows.push_back({std::to_string(n), "plain (periodic solve, per cycle, " + Fmt("%.0f", it) + " cycles)",
                         Fmt("%.0f", a.steps / it), Fmt("%.0f", a.rhs_evals / it), Fmt("%.0f", a.nonlin_iters / it),
                         Fmt("%.0f", a.jac_evals / it), Fmt("%.0f", a.error_test_fails / it)});
-      S.rows.push_back({std::to_string(n), "sensitivity cycle, N_s = " + std::to_string(dirs.size() + 2 * blk.model().num_masses()),
+      S.rows.push_back({std::to_string(n),
+                        "sensitivity cycle, N_s = " + std::to_string(dirs.size() + 2 * blk.model().num_masses()),
                         std::to_string(b.steps), std::to_string(b.rhs_evals), std::to_string(b.nonlin_iters),
                         std::to_string(b.jac_evals), std::to_string(b.error_test_fails)});
     }
@@ -387,11 +396,13 @@ void SectionJacobian(const std::string& point, int reps) {
   T.Print();
   std::printf("\nratios (medians; forward differences = n residuals beyond the one a fit has anyway):\n");
   R.Print();
-  std::printf("\nintegrator counts (state equations; the sensitivity cycle's N_s directions: 2N - 1 section\n"
-              "states, the balance unknown, n parameters):\n");
+  std::printf(
+      "\nintegrator counts (state equations; the sensitivity cycle's N_s directions: 2N - 1 section\n"
+      "states, the balance unknown, n parameters):\n");
   S.Print();
-  std::printf("\nJacobian agreement, sensitivities (warm, at p0) vs central differences; per column\n"
-              "max_k |J_sens - J_cd| / max_k |J_cd|, worst and median over the columns:\n");
+  std::printf(
+      "\nJacobian agreement, sensitivities (warm, at p0) vs central differences; per column\n"
+      "max_k |J_sens - J_cd| / max_k |J_cd|, worst and median over the columns:\n");
   D.Print();
   std::printf("\nperiodic-solve noise of the cost (the fit's trust-region steps compare cost changes with it):\n");
   N.Print();
@@ -414,19 +425,28 @@ void SectionEvaluation(const std::vector<int>& points, const std::vector<int>& t
   std::printf("load average at start: %s; %s\n", LoadAvg().c_str(), Capacity().c_str());
   FitSpec full = LoadFitSpec(kFit10x20);
   full.progress = false;
-  full.warm_start = false;   // every residual a full periodic solve from the harmonic start
+  full.warm_start = false;  // every residual a full periodic solve from the harmonic start
   const std::vector<double> p0 = StartValues(full);
   const int fw = full.engine.model.registry.Find("mass.flywheel.inertia");
   std::vector<int> all(full.params.size());
   for (size_t i = 0; i < all.size(); ++i) all[i] = static_cast<int>(i);
   const std::vector<ParameterDirection> dirs = Directions(full, all, p0);
   Table T;
-  T.head = {"points", "threads", "residual wall [s]", "residual CPU [s]", "Jacobian wall [s]", "Jacobian CPU [s]",
-            "res+Jac wall [s]", "CPU/wall", "per block res+Jac CPU [s]", "speed-up res+Jac (wall, vs 1 thread)", "reps"};
+  T.head = {"points",
+            "threads",
+            "residual wall [s]",
+            "residual CPU [s]",
+            "Jacobian wall [s]",
+            "Jacobian CPU [s]",
+            "res+Jac wall [s]",
+            "CPU/wall",
+            "per block res+Jac CPU [s]",
+            "speed-up res+Jac (wall, vs 1 thread)",
+            "reps"};
   double bump = 1.0;
   for (int np : points) {
     FitSpec spec = Subset(full, np);
-    const FitProblem problem(spec);   // every block of every point (fitted, then held out)
+    const FitProblem problem(spec);  // every block of every point (fitted, then held out)
     std::vector<SpeedBlock*> blocks;
     for (const auto* list : {&problem.blocks(), &problem.held()})
       for (const auto& b : *list) blocks.push_back(b.get());
@@ -462,13 +482,14 @@ void SectionEvaluation(const std::vector<int>& points, const std::vector<int>& t
       if (th == threads.front()) base_wall = both.mw();
       T.rows.push_back({std::to_string(np), std::to_string(th), Fmt("%.2f", res.mw()), Fmt("%.2f", res.mc()),
                         Fmt("%.2f", jac.mw()), Fmt("%.2f", jac.mc()), Fmt("%.2f", both.mw()),
-                        Fmt("%.2f", both.mc() / both.mw()), Fmt("%.3f", both.mc() / nb), th == threads.front() ? "" : Fmt("%.2fx", base_wall / both.mw()),
-                        std::to_string(reps)});
+                        Fmt("%.2f", both.mc() / both.mw()), Fmt("%.3f", both.mc() / nb),
+                        th == threads.front() ? "" : Fmt("%.2fx", base_wall / both.mw()), std::to_string(reps)});
     }
   }
   T.Print();
-  std::printf("(blocks handed out to threads one at a time, as Ceres's ParallelFor; medians over reps;\n"
-              " an accepted Ceres iteration costs one residual + one Jacobian evaluation, a rejected one a residual)\n");
+  std::printf(
+      "(blocks handed out to threads one at a time, as Ceres's ParallelFor; medians over reps;\n"
+      " an accepted Ceres iteration costs one residual + one Jacobian evaluation, a rejected one a residual)\n");
 }
 
 // ---- fit runs with captured progress -------------------------------------------------
@@ -481,7 +502,7 @@ struct FitRun {
   FitResult r;
   Span span;
   std::vector<ProgressLine> lines;
-  long long rhs = 0;   // RHS evaluations on the calling thread (threads = 1: all of them)
+  long long rhs = 0;  // RHS evaluations on the calling thread (threads = 1: all of them)
 };
 
 FitRun RunCaptured(FitSpec spec) {
@@ -508,9 +529,8 @@ FitRun RunCaptured(FitSpec spec) {
       ProgressLine p;
       char status[32] = {0};
       double step, grad, radius;
-      if (std::sscanf(line.c_str(),
-                      "fit: iter %d cost %lf change %lf |step| %lf |grad| %lf radius %lf %31s %lf s", &p.iter,
-                      &p.cost, &p.change, &step, &grad, &radius, status, &p.cum) == 8) {
+      if (std::sscanf(line.c_str(), "fit: iter %d cost %lf change %lf |step| %lf |grad| %lf radius %lf %31s %lf s",
+                      &p.iter, &p.cost, &p.change, &step, &grad, &radius, status, &p.cum) == 8) {
         p.accepted = std::strcmp(status, "accepted") == 0;
         out.lines.push_back(p);
       } else {
@@ -553,8 +573,8 @@ void SectionFit(const std::vector<int>& points, const std::vector<int>& threads)
   std::printf("load average at start: %s; %s\n", LoadAvg().c_str(), Capacity().c_str());
   FitSpec full = LoadFitSpec(kFit10x20);
   Table T;
-  T.head = {"points", "threads", "load@start", "wall [s]", "CPU [s]", "CPU/wall", "iters", "acc/rej",
-            "iter 0 [s]", "per acc. [s]", "per rej. [s]", "after solver [s]", "cost", "termination"};
+  T.head = {"points",  "threads",    "load@start",   "wall [s]",     "CPU [s]",          "CPU/wall", "iters",
+            "acc/rej", "iter 0 [s]", "per acc. [s]", "per rej. [s]", "after solver [s]", "cost",     "termination"};
   for (int np : points)
     for (int th : threads) {
       FitSpec spec = Subset(full, np);
@@ -573,10 +593,11 @@ void SectionFit(const std::vector<int>& points, const std::vector<int>& threads)
                    f.r.message.c_str());
     }
   T.Print();
-  std::printf("(load@start: 1-min load average; per acc./rej.: mean wall of an accepted / rejected iteration from the\n"
-              " progress lines; after solver: RunFit's wall minus the solver's: the Jacobian at the solution (a\n"
-              " periodic solve + sensitivity cycle per block unless the last trial was accepted), the\n"
-              " covariance and the block reports)\n");
+  std::printf(
+      "(load@start: 1-min load average; per acc./rej.: mean wall of an accepted / rejected iteration from the\n"
+      " progress lines; after solver: RunFit's wall minus the solver's: the Jacobian at the solution (a\n"
+      " periodic solve + sensitivity cycle per block unless the last trial was accepted), the\n"
+      " covariance and the block reports)\n");
 }
 
 // ---- section 4: the reduced fit's cycle counts ----------------------------------------
@@ -633,10 +654,10 @@ void SectionPeer(const std::vector<double>& peer_values) {
   T.head = {"quantity", "value"};
   T.rows = {
       {"wall [s] / CPU [s]", Fmt("%.2f", f.span.wall) + " / " + Fmt("%.2f", f.span.cpu)},
-      {"solver wall [s] (progress lines), after solver [s]", Fmt("%.2f", s.solver_wall) + ", " +
-                                                                 Fmt("%.2f", f.r.wall_seconds - s.solver_wall)},
-      {"iterations (accepted / rejected)", std::to_string(f.r.iterations) + " (" + std::to_string(s.accepted) + " / " +
-                                               std::to_string(s.rejected) + ")"},
+      {"solver wall [s] (progress lines), after solver [s]",
+       Fmt("%.2f", s.solver_wall) + ", " + Fmt("%.2f", f.r.wall_seconds - s.solver_wall)},
+      {"iterations (accepted / rejected)",
+       std::to_string(f.r.iterations) + " (" + std::to_string(s.accepted) + " / " + std::to_string(s.rejected) + ")"},
       {"final cost", Fmt("%.8g", f.r.final_cost)},
       {"termination", f.r.termination + ": " + f.r.message},
       {"blocks", std::to_string(nb)},
@@ -657,8 +678,9 @@ void SectionPeer(const std::vector<double>& peer_values) {
   T.Print();
   std::printf("estimates:");
   for (const EstimateRow& e : f.r.estimates) std::printf("  %s = %.9g", e.name.c_str(), e.value);
-  std::printf("\n(the RHS counter is per thread and the sensitivity integrator's RHS is not counted, so with one\n"
-              " thread it counts every plain cycle: periodic solves only)\n");
+  std::printf(
+      "\n(the RHS counter is per thread and the sensitivity integrator's RHS is not counted, so with one\n"
+      " thread it counts every plain cycle: periodic solves only)\n");
 }
 
 }  // namespace
@@ -677,21 +699,29 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (a == "--sections") sections = val();
-    else if (a == "--reps") reps = std::max(1, std::atoi(val().c_str()));
-    else if (a == "--eval-reps") eval_reps = std::max(1, std::atoi(val().c_str()));
-    else if (a == "--point") point = val();
-    else if (a == "--config") kFit10x20 = val();
-    else if (a == "--points") points = ParseList(val());
-    else if (a == "--threads") threads = ParseList(val());
-    else if (a == "--fit-points") fit_points = ParseList(val());
-    else if (a == "--fit-threads") fit_threads = ParseList(val());
+    if (a == "--sections")
+      sections = val();
+    else if (a == "--reps")
+      reps = std::max(1, std::atoi(val().c_str()));
+    else if (a == "--eval-reps")
+      eval_reps = std::max(1, std::atoi(val().c_str()));
+    else if (a == "--point")
+      point = val();
+    else if (a == "--config")
+      kFit10x20 = val();
+    else if (a == "--points")
+      points = ParseList(val());
+    else if (a == "--threads")
+      threads = ParseList(val());
+    else if (a == "--fit-points")
+      fit_points = ParseList(val());
+    else if (a == "--fit-threads")
+      fit_threads = ParseList(val());
     else if (a == "--peer-values") {
       std::stringstream ss(val());
       std::string t;
       while (std::getline(ss, t, ',')) peer_values.push_back(std::atof(t.c_str()));
-    }
-    else if (a == "--help" || a == "-h") {
+    } else if (a == "--help" || a == "-h") {
       std::printf(
           "usage: flywheel_bench_fit [--sections capacity,jacobian,evaluation,fit,peer] [--reps N] [--eval-reps N]\n"
           "                          [--config FIT.json]  (default configs/fits/bench_10x20.json)\n"
@@ -705,7 +735,9 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  auto has = [&](const char* s) { return ("," + sections + ",").find("," + std::string(s) + ",") != std::string::npos; };
+  auto has = [&](const char* s) {
+    return ("," + sections + ",").find("," + std::string(s) + ",") != std::string::npos;
+  };
   std::printf("flywheel_bench_fit: load average %s, %u hardware threads\n", LoadAvg().c_str(),
               std::thread::hardware_concurrency());
   try {

@@ -45,8 +45,7 @@ void BM_Cycle(benchmark::State& state) {
     if (!st.ok) state.SkipWithError(st.message.c_str());
     benchmark::DoNotOptimize(ye.data());
   }
-  state.counters["rhs_per_cycle"] =
-      double(RhsEvaluationCounter() - rhs0) / double(state.iterations());
+  state.counters["rhs_per_cycle"] = double(RhsEvaluationCounter() - rhs0) / double(state.iterations());
   const double it = double(state.iterations());
   state.counters["steps_per_cycle"] = double(integ.stats().steps) / it;
   state.counters["jac_per_cycle"] = double(integ.stats().jac_evals) / it;
@@ -83,8 +82,7 @@ void BM_CycleTol(benchmark::State& state) {
   state.counters["rtol"] = opt.rtol;
   Eigen::MatrixXd out;
   const int iw = c.engine.model.omega_index(c.engine.model.encoder_mass);
-  SimStatus st = integ.Integrate(c.engine.params, in, c.pss.y0, 0.0, 4 * M_PI, &c.pss.trace.theta,
-                                 &out, &ye);
+  SimStatus st = integ.Integrate(c.engine.params, in, c.pss.y0, 0.0, 4 * M_PI, &c.pss.trace.theta, &out, &ye);
   double dmax = -1.0;
   if (st.ok)
     for (int k = 0; k < out.rows(); ++k)

@@ -57,7 +57,8 @@ int RunBatch(int argc, char** argv) {
       name = LoadBatchSpec(a.positional[0], probe).name;
     }
     opt.out = a.Get("out", "batch-" + name);
-    const BatchSpec spec = LoadBatchSpec(a.positional[0], std::filesystem::absolute(opt.out).lexically_normal().string());
+    const BatchSpec spec =
+        LoadBatchSpec(a.positional[0], std::filesystem::absolute(opt.out).lexically_normal().string());
     CheckBatchOutput(spec, opt);
     return RunBatchRank0(spec, opt, &session);
   } catch (const InputError& e) {

@@ -1,7 +1,7 @@
 // flywheel check: the CI gate on fit quality and parameter recovery.
-#include <iostream>
-
 #include <glog/logging.h>
+
+#include <iostream>
 
 #include "cli/common.h"
 #include "estimator/fit_config.h"
@@ -79,8 +79,9 @@ int RunCheck(int argc, char** argv) {
   std::cout.flush();
   // The verdict is printed before anything is written; the JUnit file then the fit outputs.
   if (a.Has("junit")) WriteFileAtomic(a.Get("junit"), JUnitXml(c, r, o));
-  nlohmann::json cj = {{"format", "flywheel-check-result/1"}, {"name", c.name}, {"config", a.positional[0]},
-                       {"fit_config", c.fit.file}, {"campaign", c.fit.campaign}, {"passed", fails == 0},
+  nlohmann::json cj = {{"format", "flywheel-check-result/1"}, {"name", c.name},
+                       {"config", a.positional[0]},           {"fit_config", c.fit.file},
+                       {"campaign", c.fit.campaign},          {"passed", fails == 0},
                        {"outcomes", nlohmann::json::array()}, {"warnings", r.warnings}};
   for (const auto& x : o) cj["outcomes"].push_back({{"name", x.name}, {"passed", x.passed}, {"detail", x.detail}});
   if (a.Has("out")) WriteFitOutputs(a.Get("out"), c.fit, r, {{"check.json", cj.dump(1) + "\n"}});

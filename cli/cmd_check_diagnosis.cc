@@ -1,11 +1,11 @@
 // flywheel check on a diagnosis: the CI gate "the calibrated model leaves no significant gap
 // on this campaign" (or: exactly these effect classes are found).
+#include <glog/logging.h>
+
 #include <filesystem>
 #include <iostream>
 #include <set>
 #include <sstream>
-
-#include <glog/logging.h>
 
 #include "cli/common.h"
 #include "estimator/diagnose.h"
@@ -18,17 +18,24 @@ namespace {
 std::string Xml(const std::string& s) {
   std::string o;
   for (char c : s) {
-    if (c == '<') o += "&lt;";
-    else if (c == '>') o += "&gt;";
-    else if (c == '&') o += "&amp;";
-    else if (c == '"') o += "&quot;";
-    else o += c;
+    if (c == '<')
+      o += "&lt;";
+    else if (c == '>')
+      o += "&gt;";
+    else if (c == '&')
+      o += "&amp;";
+    else if (c == '"')
+      o += "&quot;";
+    else
+      o += c;
   }
   return o;
 }
 }  // namespace
 
-bool IsDiagnosisCheck(const nlohmann::json& j) { return j.is_object() && j.contains("diagnose"); }
+bool IsDiagnosisCheck(const nlohmann::json& j) {
+  return j.is_object() && j.contains("diagnose");
+}
 
 int RunDiagnosisCheck(const std::string& path, const nlohmann::json& j, const std::string& junit, bool quiet) {
   JsonNode root(j, path, "");
@@ -39,8 +46,7 @@ int RunDiagnosisCheck(const std::string& path, const nlohmann::json& j, const st
   JsonNode t = root.Child("thresholds");
   t.ExpectObject({"max_significant_effects", "expect_classes", "note"});
   const bool has_max = t.Has("max_significant_effects"), has_expect = t.Has("expect_classes");
-  if (!has_max && !has_expect)
-    t.Fail("", "at least one of max_significant_effects, expect_classes", "neither");
+  if (!has_max && !has_expect) t.Fail("", "at least one of max_significant_effects, expect_classes", "neither");
   const int max_effects = has_max ? t.Integer("max_significant_effects") : -1;
   if (has_max && max_effects < 0) t.Fail("max_significant_effects", "an integer >= 0", std::to_string(max_effects));
   std::vector<std::string> expect;

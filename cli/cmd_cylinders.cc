@@ -1,8 +1,8 @@
 // flywheel cylinders: which cylinder is off, by how much, with what confidence, from
 // flywheel speed alone (estimator/cylinders.h).
-#include <iostream>
-
 #include <glog/logging.h>
+
+#include <iostream>
 
 #include "cli/common.h"
 #include "estimator/cylinders.h"
@@ -54,8 +54,10 @@ int RunCylinders(int argc, char** argv) {
   plan.Check();
   const CylindersResult r = flywheel::RunCylinders(spec);
   const nlohmann::json j = CylindersJson(spec, r);
-  if (a.Has("json")) std::cout << j.dump(1) << "\n";
-  else std::cout << CylindersSummaryText(spec, r);
+  if (a.Has("json"))
+    std::cout << j.dump(1) << "\n";
+  else
+    std::cout << CylindersSummaryText(spec, r);
   std::cout.flush();
   if (!r.all_ok) {
     for (const PointCylinders& p : r.points)

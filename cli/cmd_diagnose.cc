@@ -1,9 +1,9 @@
 // flywheel diagnose: where the residual of a calibrated model lies, which unmodelled effect
 // causes it, and how far it shrinks once that effect is added.
+#include <glog/logging.h>
+
 #include <filesystem>
 #include <iostream>
-
-#include <glog/logging.h>
 
 #include "cli/common.h"
 #include "estimator/diagnose.h"
@@ -66,8 +66,10 @@ int RunDiagnose(int argc, char** argv) {
     return kNumerical;
   }
   const nlohmann::json j = DiagnosisJson(spec, d);
-  if (a.Has("json")) std::cout << j.dump(1) << "\n";
-  else std::cout << DiagnosisSummaryText(spec, d);
+  if (a.Has("json"))
+    std::cout << j.dump(1) << "\n";
+  else
+    std::cout << DiagnosisSummaryText(spec, d);
   std::cout.flush();
   if (a.Has("out"))
     WriteDirectoryAtomic(a.Get("out"), "diagnose",

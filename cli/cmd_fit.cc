@@ -1,10 +1,10 @@
 // flywheel fit: calibrate model parameters to measured flywheel speed.
+#include <glog/logging.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <iostream>
 #include <optional>
-
-#include <glog/logging.h>
 
 #include "cli/common.h"
 #include "estimator/fit_config.h"
@@ -92,7 +92,7 @@ int RunFit(int argc, char** argv) {
     service = std::make_shared<MpiBlockService>(spec, *session);
     spec.block_service = service;
   } else if (a.Has("distributed") && !a.Has("quiet")) {
-    const char* why = !mpi::Built() ? "built without MPI"
+    const char* why = !mpi::Built()       ? "built without MPI"
                       : session->active() ? "a single rank"
                                           : "not started by mpirun or srun";
     std::cerr << "fit --distributed: one process (" << why << "): the one-process fit\n";
@@ -121,8 +121,10 @@ int RunFit(int argc, char** argv) {
     return kNumerical;
   }
   // The results first: a failed write must not lose them.
-  if (a.Has("json")) std::cout << FitResultJson(spec, r).dump(1) << "\n";
-  else std::cout << FitSummaryText(spec, r);
+  if (a.Has("json"))
+    std::cout << FitResultJson(spec, r).dump(1) << "\n";
+  else
+    std::cout << FitSummaryText(spec, r);
   std::cout.flush();
   if (a.Has("out")) WriteFitOutputs(a.Get("out"), spec, r);
   WriteCommandReport(a, argc, argv, {FitResultJson(spec, r)});

@@ -53,7 +53,8 @@ int RunImport(int argc, char** argv) {
     if (!a.Has("engine") || !a.Has("out")) throw UsageError("--engine and --out are required");
     const EngineConfig eng = LoadEngineConfig(a.Get("engine"));
     const int nc = static_cast<int>(eng.model.cylinders.size());
-    if (nc == 0) throw InputError(a.Get("engine"), "cylinders", "an engine with cylinders (their pressure is imported)", "none");
+    if (nc == 0)
+      throw InputError(a.Get("engine"), "cylinders", "an engine with cylinders (their pressure is imported)", "none");
     const std::string opf = a.Get("trace");
     const OperatingPoint op = LoadOperatingPoint(opf, nc);
     const nlohmann::json oj = ReadJsonFile(opf);
@@ -66,7 +67,8 @@ int RunImport(int argc, char** argv) {
     d.speed_rpm = op.mean_speed * 30.0 / M_PI;
     d.load_torque = op.load_torque;
     d.exhaust_pressure = 0.0;
-    d.provenance = {{"source", op.pressure.source}, {"from_operating_point", opf},
+    d.provenance = {{"source", op.pressure.source},
+                    {"from_operating_point", opf},
                     {"note", "digitised trace, closed and scaled as the operating point states; no speed signal"}};
     PressureSignal ps;
     const auto& pj = oj.at("pressure");
@@ -109,12 +111,14 @@ int RunImport(int argc, char** argv) {
   if (a.Has("spacing")) d.provenance["spacing_compensation"] = a.Get("spacing");
   const std::string text = PointToJson(d).dump(1) + "\n";
   if (a.Has("out")) WriteFileAtomic(a.Get("out"), text);
-  if (a.Has("json")) std::cout << text;
+  if (a.Has("json"))
+    std::cout << text;
   else {
     std::cout << "import: " << d.name << ":";
     for (const auto& s : d.speed)
       std::cout << " " << s.instrument << " " << s.angle.size() << " samples over " << s.cycles << " cycles;";
-    for (const auto& p : d.pressure) std::cout << " pressure of cylinder " << p.cylinder << " over " << p.cycles << " cycles";
+    for (const auto& p : d.pressure)
+      std::cout << " pressure of cylinder " << p.cylinder << " over " << p.cycles << " cycles";
     std::cout << "\n";
   }
   return kOk;

@@ -56,11 +56,11 @@ int RunModal(int argc, char** argv) {
     for (int i = 0; i < r.modes[k].shape.size(); ++i) std::printf(" %9.4f", r.modes[k].shape[i]);
     std::printf("\n");
   }
-  std::printf("damped modes (friction scale %.4g)\n%4s %12s %12s %10s\n", fs, "mode", "damped_Hz",
-              "natural_Hz", "zeta");
+  std::printf("damped modes (friction scale %.4g)\n%4s %12s %12s %10s\n", fs, "mode", "damped_Hz", "natural_Hz",
+              "zeta");
   for (size_t k = 0; k < r.damped_modes.size(); ++k)
-    std::printf("%4zu %12.2f %12.2f %10.4f\n", k, r.damped_modes[k].frequency_hz,
-                r.damped_modes[k].natural_hz, r.damped_modes[k].damping_ratio);
+    std::printf("%4zu %12.2f %12.2f %10.4f\n", k, r.damped_modes[k].frequency_hz, r.damped_modes[k].natural_hz,
+                r.damped_modes[k].damping_ratio);
   return kOk;
 }
 

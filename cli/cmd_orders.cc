@@ -4,8 +4,8 @@
 #include <iostream>
 
 #include "cli/common.h"
-#include "io/limits.h"
 #include "io/csv.h"
+#include "io/limits.h"
 #include "io/output.h"
 
 namespace flywheel::cli {
@@ -57,10 +57,9 @@ int RunOrders(int argc, char** argv) {
     std::cout << OrdersJson(S, col).dump(1) << "\n";
     return kOk;
   }
-  std::printf("%s over %d cycle(s): mean %.6g\n%8s %14s %12s\n", col.c_str(), cycles, S.mean, "order",
-              "amplitude", "phase_deg");
-  for (const auto& o : S.orders)
-    std::printf("%8.1f %14.6g %12.3f\n", o.order, o.amplitude, o.phase * 180.0 / M_PI);
+  std::printf("%s over %d cycle(s): mean %.6g\n%8s %14s %12s\n", col.c_str(), cycles, S.mean, "order", "amplitude",
+              "phase_deg");
+  for (const auto& o : S.orders) std::printf("%8.1f %14.6g %12.3f\n", o.order, o.amplitude, o.phase * 180.0 / M_PI);
   return kOk;
 }
 

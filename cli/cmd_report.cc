@@ -78,8 +78,9 @@ int RunReport(int argc, char** argv) {
   const double dt = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   size_t plots = 0;
   for (const auto& s : sections) plots += s.plots.size();
-  std::fprintf(stderr, "report: wrote %s (%zu section(s), %zu plot(s), %.2f MB of which the plotting library %.2f MB, %.2f s)\n",
-               a.Get("out").c_str(), sections.size(), plots, html.size() / 1e6, report::LibraryBytes() / 1e6, dt);
+  std::fprintf(
+      stderr, "report: wrote %s (%zu section(s), %zu plot(s), %.2f MB of which the plotting library %.2f MB, %.2f s)\n",
+      a.Get("out").c_str(), sections.size(), plots, html.size() / 1e6, report::LibraryBytes() / 1e6, dt);
   return kOk;
 }
 

@@ -68,7 +68,8 @@ std::vector<std::string> SplitList(const std::string& s) {
 int NumericalFailure(const std::string& what, const SimStatus& s) {
   std::cerr << "flywheel sensitivity: numerical failure at " << what << ": " << s.message;
   if (s.cvode_flag) std::cerr << " (CVODES flag " << s.cvode_flag << ")";
-  if (s.message.find("angle") == std::string::npos) std::cerr << " at encoder angle " << s.theta * 180.0 / M_PI << " deg";
+  if (s.message.find("angle") == std::string::npos)
+    std::cerr << " at encoder angle " << s.theta * 180.0 / M_PI << " deg";
   std::cerr << "; nothing written\n";
   return kNumerical;
 }
@@ -90,9 +91,10 @@ int RunSensitivity(int argc, char** argv) {
       rest.push_back(argv[i]);
     }
   }
-  Args a = ParseArgs(static_cast<int>(rest.size()), rest.data(),
-                     {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads", "report"},
-                     {"json", "help", "perturbation-study", "force"});
+  Args a = ParseArgs(
+      static_cast<int>(rest.size()), rest.data(),
+      {"campaign", "points", "params", "max-order", "top", "study-point", "solver", "out", "threads", "report"},
+      {"json", "help", "perturbation-study", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;

@@ -32,7 +32,8 @@ exit codes: 0 success, 2 bad input, 3 numerical failure (nothing written)
 }  // namespace
 
 int RunSimulate(int argc, char** argv) {
-  Args a = ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model", "report"}, {"json", "help", "force"});
+  Args a =
+      ParseArgs(argc, argv, {"op", "solver", "step-deg", "out", "export-model", "report"}, {"json", "help", "force"});
   if (a.Has("help")) {
     std::cout << kHelp;
     return kOk;
@@ -45,7 +46,8 @@ int RunSimulate(int argc, char** argv) {
   if (a.Has("out")) {
     pj = PrefixFile(a.Get("out"), ".json");
     pc = PrefixFile(a.Get("out"), ".csv");
-    if (pj.empty()) throw UsageError("--out expects a file prefix (PREFIX.json and PREFIX.csv), got '" + a.Get("out") + "'");
+    if (pj.empty())
+      throw UsageError("--out expects a file prefix (PREFIX.json and PREFIX.csv), got '" + a.Get("out") + "'");
     plan.AddFile("--out", pj);
     plan.AddFile("--out", pc);
   }
@@ -94,17 +96,19 @@ int RunSimulate(int argc, char** argv) {
     std::cout << j.dump(1) << "\n";
     return kOk;
   }
-  std::printf("engine %s at %s: %.1f rpm, load %.1f N m (%s balance)\n", m.name.c_str(),
-              L.op.name.c_str(), r.mean_speed * kRpm, r.load_torque, BalanceName(L.op.balance));
+  std::printf("engine %s at %s: %.1f rpm, load %.1f N m (%s balance)\n", m.name.c_str(), L.op.name.c_str(),
+              r.mean_speed * kRpm, r.load_torque, BalanceName(L.op.balance));
   std::printf("pressure: %s\n", L.op.pressure.source.c_str());
   std::printf("friction scale %.5g -> absolute damping per element:", r.friction_scale);
   for (const Mass& ms : m.masses)
     if (L.engine.params[ms.absolute_damping] > 0)
       std::printf(" %s %.4g", ms.name.c_str(), r.friction_scale * L.engine.params[ms.absolute_damping]);
   std::printf(" N m s/rad\n");
-  std::printf("energy per cycle: gas %.1f + extensions %.2f J = load %.1f + absolute %.2f + relative %.2f J (imbalance %.2e J)\n",
-              r.gas_work, r.extension_work, r.load_work, r.dissipated_absolute, r.dissipated_relative,
-              r.gas_work + r.extension_work - r.load_work - r.dissipated_absolute - r.dissipated_relative);
+  std::printf(
+      "energy per cycle: gas %.1f + extensions %.2f J = load %.1f + absolute %.2f + relative %.2f J (imbalance %.2e "
+      "J)\n",
+      r.gas_work, r.extension_work, r.load_work, r.dissipated_absolute, r.dissipated_relative,
+      r.gas_work + r.extension_work - r.load_work - r.dissipated_absolute - r.dissipated_relative);
   std::printf("periodic steady state in %d cycles (residual", r.iterations);
   for (double v : r.residual_history) std::printf(" %.2e", v * kRpm);
   std::printf(" rpm); %ld steps, %ld rhs evals\n", r.stats.steps, r.stats.rhs_evals);

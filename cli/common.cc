@@ -1,11 +1,11 @@
 #include "cli/common.h"
 
-#include "io/limits.h"
-
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
+
+#include "io/limits.h"
 
 namespace flywheel::cli {
 
@@ -31,7 +31,9 @@ long long Args::GetInt(const std::string& k, long long d, long long lo, long lon
   return v;
 }
 
-OutputPlan Outputs(const Args& a) { return OutputPlan(a.Has("force")); }
+OutputPlan Outputs(const Args& a) {
+  return OutputPlan(a.Has("force"));
+}
 
 std::string PrefixFile(const std::string& prefix, const std::string& ext) {
   if (prefix.empty() || prefix.back() == '/') return "";

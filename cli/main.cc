@@ -1,12 +1,11 @@
 // build/flywheel: the command-line front end. Each subcommand lives in cmd_*.cc.
 #include <cstring>
 #include <filesystem>
-#include <new>
 #include <iostream>
+#include <new>
+#include <nlohmann/json.hpp>
 
 #include "cli/common.h"
-
-#include <nlohmann/json.hpp>
 
 namespace {
 const char* kUsage = R"(flywheel - crankshaft dynamics from cylinder pressure to flywheel speed

@@ -37,7 +37,7 @@ BlockServer::BlockServer(const FitSpec& spec, std::vector<int> owned)
 
 std::vector<std::pair<int, BlockOutcome>> BlockServer::Evaluate(const std::vector<double>& x, bool jacobian,
                                                                 bool report, int threads) const {
-  std::vector<int> todo;   // positions in owned_
+  std::vector<int> todo;  // positions in owned_
   for (size_t j = 0; j < owned_.size(); ++j)
     if (report || owned_[j] < num_fitted_) todo.push_back(static_cast<int>(j));
   const int n = static_cast<int>(todo.size());

@@ -36,7 +36,7 @@ class BlockServer {
   FitLayout layout_;
   std::vector<int> owned_;
   int num_fitted_ = 0;
-  std::vector<std::unique_ptr<SpeedBlock>> blocks_;   // per owned block
+  std::vector<std::unique_ptr<SpeedBlock>> blocks_;  // per owned block
 };
 
 // All blocks in this process (tests; RunFit then goes through the service path).
@@ -47,7 +47,7 @@ class LocalBlockService : public BlockService {
   bool RemapPressures(const std::vector<double>& x) override;
 
  private:
-  std::unique_ptr<FitSpec> spec_;       // its own copy (remapped in place)
+  std::unique_ptr<FitSpec> spec_;  // its own copy (remapped in place)
   std::unique_ptr<BlockServer> server_;
   int threads_;
 };

@@ -60,7 +60,6 @@ Eigen::MatrixXd PinvSym(const Eigen::MatrixXd& A, int* rank) {
   return es.eigenvectors() * inv.asDiagonal() * es.eigenvectors().transpose();
 }
 
-
 // The split engine: every cylinder twice on its throw, each with half the crank-slider
 // masses (J, the m_A s' s'' term and the mass torques are linear in them, so the sum is
 // the original cylinder exactly); the first of the pair carries the motored part of the
@@ -119,12 +118,12 @@ PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const Period
   out.trace_of_cylinder.assign(num_cylinders, 0);
   out.trace_of_cylinder.resize(2 * num_cylinders, 1);
   out.crankcase_pressure = in.crankcase_pressure;
-  out.source = in.source + (increment ? " (split: trace - fuel increment | fuel increment)" : " (split: motored | combustion)");
+  out.source =
+      in.source + (increment ? " (split: trace - fuel increment | fuel increment)" : " (split: motored | combustion)");
   return out;
 }
 
-namespace {
-}  // namespace
+namespace {}  // namespace
 
 // ---- config ---------------------------------------------------------------------------
 
@@ -132,8 +131,8 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
   const json j = ReadJsonFile(path);
   JsonNode root(j, path, "");
   root.ExpectObject({"format", "name", "description", "note", "engine", "fit", "data", "instruments",
-                     "unmodelled_bodies", "solver", "reference", "gauge", "estimate", "alpha",
-                     "misfire_work_fraction", "fast_path", "options", "shape", "spread_pct"});
+                     "unmodelled_bodies", "solver", "reference", "gauge", "estimate", "alpha", "misfire_work_fraction",
+                     "fast_path", "options", "shape", "spread_pct"});
   if (root.String("format") != "flywheel-cylinders/1")
     root.Fail("format", "\"flywheel-cylinders/1\"", "\"" + root.String("format") + "\"");
   CylindersSpec S;
@@ -187,8 +186,9 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
   const EngineConfig probe = LoadEngineConfig(engine_file);
   const EngineModel& m = probe.model;
   const int nc = static_cast<int>(m.cylinders.size());
-  if (nc < 2) root.Fail(root.Has("engine") ? "engine" : "fit", "an engine with at least two cylinders",
-                        std::to_string(nc) + " cylinder(s)");
+  if (nc < 2)
+    root.Fail(root.Has("engine") ? "engine" : "fit", "an engine with at least two cylinders",
+              std::to_string(nc) + " cylinder(s)");
   S.estimate_shift = false;
   if (root.Has("estimate")) {
     JsonNode es = root.Child("estimate");
@@ -196,9 +196,12 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
     for (size_t i = 0; i < es.ArraySize(); ++i) {
       const json& v = es.At(i).json();
       const std::string s = v.is_string() ? v.get<std::string>() : "";
-      if (s == "pressure_gain") gain = true;
-      else if (s == "pressure_shift") S.estimate_shift = true;
-      else es.Fail("[" + std::to_string(i) + "]", "\"pressure_gain\" or \"pressure_shift\"", Describe(v));
+      if (s == "pressure_gain")
+        gain = true;
+      else if (s == "pressure_shift")
+        S.estimate_shift = true;
+      else
+        es.Fail("[" + std::to_string(i) + "]", "\"pressure_gain\" or \"pressure_shift\"", Describe(v));
     }
     if (!gain) es.Fail("", "a list holding \"pressure_gain\" (the shifts are optional)", "no pressure_gain");
   }
@@ -213,16 +216,18 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
   for (const char* k : {"instruments", "unmodelled_bodies"})
     if (j.contains(k)) fj[k] = j.at(k);
   if (j.contains("solver")) {
-    if (j.at("solver").is_string()) fj["solver"] = ResolvePath(path, j.at("solver").get<std::string>());
-    else fj["solver"] = j.at("solver");
+    if (j.at("solver").is_string())
+      fj["solver"] = ResolvePath(path, j.at("solver").get<std::string>());
+    else
+      fj["solver"] = j.at("solver");
   }
   json params = json::array();
   for (int c = 0; c < nc; ++c)
-    params.push_back({{"name", "cylinder." + std::to_string(c + 1) + ".pressure_gain"}, {"lower", -2.0}, {"upper", 2.0}});
+    params.push_back(
+        {{"name", "cylinder." + std::to_string(c + 1) + ".pressure_gain"}, {"lower", -2.0}, {"upper", 2.0}});
   params.push_back({{"name", "pressure.scale"}});
   if (S.estimate_shift) {
-    for (int c = 0; c < nc; ++c)
-      params.push_back({{"name", "cylinder." + std::to_string(c + 1) + ".pressure_shift"}});
+    for (int c = 0; c < nc; ++c) params.push_back({{"name", "cylinder." + std::to_string(c + 1) + ".pressure_shift"}});
     params.push_back({{"name", "pressure.shift"}});
   }
   fj["parameters"] = params;
@@ -271,7 +276,8 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
       S.reference = "point";
       S.reference_file = ResolvePath(path, rn.String("point"));
       if (!std::filesystem::is_regular_file(S.reference_file))
-        rn.Fail("point", "an existing point dataset (flywheel-point/1) of a balanced point", "\"" + S.reference_file + "\"");
+        rn.Fail("point", "an existing point dataset (flywheel-point/1) of a balanced point",
+                "\"" + S.reference_file + "\"");
       const PointDataset d = ReadPoint(S.reference_file);
       if (d.pressure.empty())
         throw InputError(S.reference_file, "pressure", "a measured pressure trace (the reference)", "none");
@@ -287,11 +293,13 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
   if (S.shape != "fuel" && S.shape != "mirror") root.Fail("shape", "\"fuel\" or \"mirror\"", "\"" + S.shape + "\"");
   if (root.Has("alpha")) {
     S.alpha = root.Number("alpha");
-    if (!(S.alpha > 0.0 && S.alpha < 0.5)) root.Fail("alpha", "a false-alarm probability in (0, 0.5)", Fmt("%g", S.alpha));
+    if (!(S.alpha > 0.0 && S.alpha < 0.5))
+      root.Fail("alpha", "a false-alarm probability in (0, 0.5)", Fmt("%g", S.alpha));
   }
   if (root.Has("spread_pct")) {
     S.spread_pct = root.Number("spread_pct");
-    if (!(S.spread_pct >= 0.0 && S.spread_pct <= 50.0)) root.Fail("spread_pct", "a spread in [0, 50] % of indicated work", Fmt("%g", S.spread_pct));
+    if (!(S.spread_pct >= 0.0 && S.spread_pct <= 50.0))
+      root.Fail("spread_pct", "a spread in [0, 50] % of indicated work", Fmt("%g", S.spread_pct));
   }
   if (root.Has("misfire_work_fraction")) {
     S.misfire_work_fraction = root.Number("misfire_work_fraction");
@@ -410,7 +418,9 @@ Decision Decide(const Eigen::VectorXd& g, const Eigen::MatrixXd& cov, double alp
     nc.misfire = 1.0 + share * nc.delta / lb < misfire_fraction;
     if (D.fuel_ok) {
       nc.fuel_ok = true;
-      auto f = [&](double dl) { return fuel->FuelMg(D.balanced_work_J * (1.0 + share * dl / lb)) - D.balanced_fuel_mg; };
+      auto f = [&](double dl) {
+        return fuel->FuelMg(D.balanced_work_J * (1.0 + share * dl / lb)) - D.balanced_fuel_mg;
+      };
       nc.fuel_mg = f(nc.delta);
       nc.fuel_mg_low = f(lo);
       nc.fuel_mg_high = f(hi);
@@ -424,8 +434,8 @@ Decision Decide(const Eigen::VectorXd& g, const Eigen::MatrixXd& cov, double alp
   } else {
     os << "imbalanced (chi2 " << Fmt("%.1f", D.statistic) << " > " << Fmt("%.1f", D.threshold) << "):";
     for (const NamedCylinder& c : D.named) {
-      os << " cylinder " << c.cylinder << " " << Fmt("%+.1f", c.work_pct) << " % work ["
-         << Fmt("%+.1f", c.work_pct_low) << ", " << Fmt("%+.1f", c.work_pct_high) << "]";
+      os << " cylinder " << c.cylinder << " " << Fmt("%+.1f", c.work_pct) << " % work [" << Fmt("%+.1f", c.work_pct_low)
+         << ", " << Fmt("%+.1f", c.work_pct_high) << "]";
       if (c.fuel_ok) os << " = " << Fmt("%+.1f", c.fuel_mg) << " mg fuel";
       if (c.misfire) os << " MISFIRE";
       os << ";";
@@ -477,11 +487,11 @@ Eigen::MatrixXd OrderProjection(const std::vector<double>& angle, double max_ord
 struct PointWork {
   const CylindersSpec* spec = nullptr;
   FitSpec fs;
-  int measured = 0;      // 0-based
+  int measured = 0;  // 0-based
   PointDataset data;
   FuelMap fuel;
-  double trace_work = 0.0;   // ∮ p dV of the reference trace [J]
-  double share = 1.0;        // the combustion part's share of it
+  double trace_work = 0.0;  // ∮ p dV of the reference trace [J]
+  double share = 1.0;       // the combustion part's share of it
 };
 
 void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
@@ -495,7 +505,7 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
   const std::vector<double> x0 = problem.InitialX();
   // Gauge basis B (nx × nθ): x = x0 + B θ.
   const bool mean_gauge = S.gauge == "mean";
-  const int ng = S.estimate_shift ? 2 : 1;   // blocks of cylinder parameters
+  const int ng = S.estimate_shift ? 2 : 1;  // blocks of cylinder parameters
   std::vector<Eigen::VectorXd> cols;
   const Eigen::MatrixXd U = SumZeroBasis(nc);
   for (int blk = 0; blk < ng; ++blk) {
@@ -522,7 +532,10 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
   Eigen::MatrixXd B(nx, nt);
   for (int k = 0; k < nt; ++k) B.col(k) = cols[k];
   // Priors (measured-cylinder gauge only): the sensor's scale and phase systematics.
-  struct Prior { int col; double sigma; };
+  struct Prior {
+    int col;
+    double sigma;
+  };
   std::vector<Prior> priors;
   if (!mean_gauge && !w.data.pressure.empty()) {
     const PressureSignal& ps = w.data.pressure[0];
@@ -563,9 +576,9 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
     if (fs.balance == Balance::kFriction && load > 0 && gas < 1.05 * load && gas > 0) {
       for (int k = 0; k < nt; ++k)
         if (B(nc, k) == 1.0) th[k] = std::log(1.12 * load / gas);
-      R.warnings.push_back("start: the reference's indicated torque " + Fmt("%.0f", gas) + " N m does not exceed the load " +
-                           Fmt("%.0f", load) + " N m by 5 %; the pressure scale starts at " +
-                           Fmt("%.3f", 1.12 * load / gas));
+      R.warnings.push_back("start: the reference's indicated torque " + Fmt("%.0f", gas) +
+                           " N m does not exceed the load " + Fmt("%.0f", load) +
+                           " N m by 5 %; the pressure scale starts at " + Fmt("%.3f", 1.12 * load / gas));
     }
   }
   FitProblem::Evaluation E = problem.Evaluate(xof(th), true);
@@ -600,7 +613,8 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
       rows += static_cast<int>(P.rows());
       samples += nb;
     }
-    Eigen::MatrixXd Jall(rows, nt), Cinv = Eigen::MatrixXd::Zero(rows, rows), Pall = Eigen::MatrixXd::Zero(rows, samples);
+    Eigen::MatrixXd Jall(rows, nt), Cinv = Eigen::MatrixXd::Zero(rows, rows),
+                                    Pall = Eigen::MatrixXd::Zero(rows, samples);
     F.speed0.resize(samples);
     for (size_t b = 0, ro = 0, so = 0; b < Jc.size(); ++b) {
       const int nr = static_cast<int>(Jc[b].rows()), ns = static_cast<int>(Fp[b].cols());
@@ -620,7 +634,7 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
                 std::to_string(rank) + " of " + std::to_string(nt) + ")";
     } else {
       const Eigen::MatrixXd Kt = Mi * Jall.transpose() * Cinv * Pall;  // θ per sample
-      Eigen::MatrixXd G = Eigen::MatrixXd::Zero(nc, nt);                // g per θ
+      Eigen::MatrixXd G = Eigen::MatrixXd::Zero(nc, nt);               // g per θ
       for (int c = 0; c < nc; ++c) G.row(c) = fs.params[c].scale * B.row(c);
       F.K = G * Kt;
       F.cov_gain = G * Mi * G.transpose();
@@ -684,14 +698,15 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
   R.covariance_scale = std::max(1.0, R.sigma2_hat);
   R.misfit = R.dof > 0 && R.chi2 > ChiSquareQuantile(0.999, R.dof);
   if (R.misfit)
-    R.warnings.push_back("misfit: chi2 " + Fmt("%.1f", R.chi2) + " beyond its 99.9 % quantile (" + std::to_string(R.dof) +
-                         " dof); the intervals are scaled by sigma2_hat " + Fmt("%.2f", R.sigma2_hat) +
-                         " (the deviation shape, or the model, does not match the data)");
+    R.warnings.push_back("misfit: chi2 " + Fmt("%.1f", R.chi2) + " beyond its 99.9 % quantile (" +
+                         std::to_string(R.dof) + " dof); the intervals are scaled by sigma2_hat " +
+                         Fmt("%.2f", R.sigma2_hat) + " (the deviation shape, or the model, does not match the data)");
   Eigen::JacobiSVD<Eigen::MatrixXd> svd(J);
   R.singular_values = svd.singularValues();
   int rank = 0;
   const Eigen::MatrixXd Ct = PinvSym(J.transpose() * J, &rank) * R.covariance_scale;
-  if (rank < nt) R.warnings.push_back("the whitened Jacobian has rank " + std::to_string(rank) + " of " + std::to_string(nt));
+  if (rank < nt)
+    R.warnings.push_back("the whitened Jacobian has rank " + std::to_string(rank) + " of " + std::to_string(nt));
   const Eigen::MatrixXd Cx = B * Ct * B.transpose();
   const std::vector<double> x = xof(th);
   R.cylinders.resize(nc);
@@ -726,7 +741,8 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
       double sc = 0.0, vs = 0.0;
       for (int j = 0; j < nc; ++j) {
         sc += a[j] * fs.params[o + j].FromX(x[o + j]);
-        for (int i = 0; i < nc; ++i) vs += a[j] * a[i] * fs.params[o + j].scale * fs.params[o + i].scale * Cx(o + j, o + i);
+        for (int i = 0; i < nc; ++i)
+          vs += a[j] * a[i] * fs.params[o + j].scale * fs.params[o + i].scale * Cx(o + j, o + i);
       }
       e.shift_contrast = sc;
       e.shift_contrast_sd = std::sqrt(std::max(0.0, vs));
@@ -753,9 +769,11 @@ void AnalysePoint(PointWork& w, PointCylinders* out, std::mutex* log_mu) {
       // Gauge-free comparison: both in the same gauge already (same B).
       const double d = std::abs(gf[c] - g[c]);
       R.fast.max_abs_diff = std::max(R.fast.max_abs_diff, d);
-      if (R.cylinders[c].gain_sd > 0) R.fast.max_diff_sigmas = std::max(R.fast.max_diff_sigmas, d / R.cylinders[c].gain_sd);
+      if (R.cylinders[c].gain_sd > 0)
+        R.fast.max_diff_sigmas = std::max(R.fast.max_diff_sigmas, d / R.cylinders[c].gain_sd);
     }
-    R.fast.decision = Decide(gf, R.fast.cov_gain, S.alpha, S.misfire_work_fraction, w.trace_work, w.share, S.spread_pct / 100.0, &w.fuel);
+    R.fast.decision = Decide(gf, R.fast.cov_gain, S.alpha, S.misfire_work_fraction, w.trace_work, w.share,
+                             S.spread_pct / 100.0, &w.fuel);
   }
   R.ok = true;
   R.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -775,29 +793,37 @@ CylindersResult RunCylinders(const CylindersSpec& spec) {
   const EngineModel& m = base.engine.model;
   const int nc = spec.cylinders;
   out.constraints.push_back("fixed at the calibrated engine's values (" + spec.engine_source +
-                            "): every parameter but the cylinder gains" + std::string(spec.estimate_shift ? " and shifts" : "") +
-                            " and the pressure scale" + (spec.estimate_shift ? " and shift" : ""));
+                            "): every parameter but the cylinder gains" +
+                            std::string(spec.estimate_shift ? " and shifts" : "") + " and the pressure scale" +
+                            (spec.estimate_shift ? " and shift" : ""));
   out.constraints.push_back(
       "each cylinder's pressure = p_ref - D + (1 + g_c) D, D " +
-      std::string(spec.shape == "fuel"
-                      ? "the combustion model's pressure increment of a fuel change at the point's speed and load, "
-                        "scaled to the reference's work (the trace's own combustion part where no load fraction is stated)"
-                      : "the trace's combustion part (the trace minus its compression mirrored over the expansion stroke)") +
+      std::string(
+          spec.shape == "fuel"
+              ? "the combustion model's pressure increment of a fuel change at the point's speed and load, "
+                "scaled to the reference's work (the trace's own combustion part where no load fraction is stated)"
+              : "the trace's combustion part (the trace minus its compression mirrored over the expansion stroke)") +
       ": g_c scales what a fuel offset moves, not the compression (registry: the split engine's cylinder.<n+" +
       std::to_string(nc) + ">.pressure_gain)");
-  out.constraints.push_back("a common gain of all cylinders is nearly the pressure scale (exactly so for a gain on the whole trace, s(1 + g_c) p_ref)" +
-                            std::string(spec.estimate_shift ? "; a common shift is the pressure shift" : "") +
-                            ": the scale" + (spec.estimate_shift ? " and shift are" : " is") + " fitted with the gains");
+  out.constraints.push_back(
+      "a common gain of all cylinders is nearly the pressure scale (exactly so for a gain on the whole trace, s(1 + "
+      "g_c) p_ref)" +
+      std::string(spec.estimate_shift ? "; a common shift is the pressure shift" : "") + ": the scale" +
+      (spec.estimate_shift ? " and shift are" : " is") + " fitted with the gains");
   if (spec.gauge == "measured_cylinder")
-    out.constraints.push_back("gauge: the measured cylinder's gain" + std::string(spec.estimate_shift ? " and shift" : "") +
+    out.constraints.push_back("gauge: the measured cylinder's gain" +
+                              std::string(spec.estimate_shift ? " and shift" : "") +
                               " = 0 (the reference trace is its own pressure); the pressure scale has the point's "
-                              "systematic_scale_rel as prior" + (spec.estimate_shift ? ", the shift its systematic_deg" : ""));
+                              "systematic_scale_rel as prior" +
+                              (spec.estimate_shift ? ", the shift its systematic_deg" : ""));
   else
-    out.constraints.push_back("gauge: the gains sum to 0" + std::string(spec.estimate_shift ? " (the shifts too)" : "") +
+    out.constraints.push_back("gauge: the gains sum to 0" +
+                              std::string(spec.estimate_shift ? " (the shifts too)" : "") +
                               "; the pressure scale takes the point's mean level relative to the reference, no prior");
-  out.constraints.push_back("a balanced engine's cylinders scatter by spread_pct = " + Fmt("%g", spec.spread_pct) +
-                            " % of indicated work (1 sigma, independent): added to each gain's variance in the test, the "
-                            "selection and the named offsets' intervals");
+  out.constraints.push_back(
+      "a balanced engine's cylinders scatter by spread_pct = " + Fmt("%g", spec.spread_pct) +
+      " % of indicated work (1 sigma, independent): added to each gain's variance in the test, the "
+      "selection and the named offsets' intervals");
   out.constraints.push_back("decided on gauge-free quantities only: the chi2 of 'all gains equal' (" +
                             std::to_string(nc - 1) + " dof) and each cylinder's work relative to the others");
   std::optional<PressureSet> ref;  // the reference point's trace, replicated
@@ -832,7 +858,8 @@ CylindersResult RunCylinders(const CylindersSpec& spec) {
     if (spec.shape == "fuel") {
       PointCylinders& R0 = out.points[k];
       if (w.data.load_fraction < 0) {
-        R0.warnings.push_back("no load_fraction: the deviation shape is the mirrored combustion part, not the fuel increment");
+        R0.warnings.push_back(
+            "no load_fraction: the deviation shape is the mirrored combustion part, not the fuel increment");
       } else {
         // The combustion model's pressure increment of a fuel change at this point's speed
         // and load, about the fuel whose work is the reference's: d p / d ln m_f, scaled
@@ -917,10 +944,16 @@ json DecisionJson(const Decision& d) {
     }
     named.push_back(n);
   }
-  json j = {{"imbalanced", d.imbalanced}, {"chi2", d.statistic},       {"dof", d.dof},
-            {"threshold", d.threshold},   {"p", d.p},                  {"named", named},
-            {"chi2_remaining", d.remaining}, {"balanced_gain", d.balanced_gain},
-            {"balanced_work_J", d.balanced_work_J}, {"summary", d.summary}};
+  json j = {{"imbalanced", d.imbalanced},
+            {"chi2", d.statistic},
+            {"dof", d.dof},
+            {"threshold", d.threshold},
+            {"p", d.p},
+            {"named", named},
+            {"chi2_remaining", d.remaining},
+            {"balanced_gain", d.balanced_gain},
+            {"balanced_work_J", d.balanced_work_J},
+            {"summary", d.summary}};
   j["balanced_fuel_mg"] = d.fuel_ok ? json(d.balanced_fuel_mg) : json(nullptr);
   return j;
 }
@@ -942,10 +975,12 @@ json CylindersJson(const CylindersSpec& spec, const CylindersResult& r) {
   j["shape"] = spec.shape;
   j["misfire_work_fraction"] = spec.misfire_work_fraction;
   j["constraints"] = r.constraints;
-  j["note"] = "gain g_c: p_c = s (1 + g_c) p_ref(phi - delta - delta_c) + ...; contrast: (1 + g_k) / mean_{j != k}(1 + g_j) - 1 "
-              "(work relative to the other cylinders, gauge-free); intervals 95 %, covariance scaled by max(1, sigma2_hat); "
-              "work_pct relative to the unnamed cylinders; fuel through the combustion model (model/combustion.h) at the "
-              "point's speed and load fraction";
+  j["note"] =
+      "gain g_c: p_c = s (1 + g_c) p_ref(phi - delta - delta_c) + ...; contrast: (1 + g_k) / mean_{j != k}(1 + g_j) - "
+      "1 "
+      "(work relative to the other cylinders, gauge-free); intervals 95 %, covariance scaled by max(1, sigma2_hat); "
+      "work_pct relative to the unnamed cylinders; fuel through the combustion model (model/combustion.h) at the "
+      "point's speed and load fraction";
   json pts = json::array();
   for (const PointCylinders& p : r.points) {
     json q = {{"point", p.point}, {"file", p.file}, {"ok", p.ok}};
@@ -969,13 +1004,14 @@ json CylindersJson(const CylindersSpec& spec, const CylindersResult& r) {
     q["covariance_scale"] = p.covariance_scale;
     q["misfit"] = p.misfit;
     q["pressure_scale"] = {{"value", p.pressure_scale}, {"sd", p.pressure_scale_sd}};
-    if (spec.estimate_shift) q["pressure_shift_deg"] = {{"value", p.pressure_shift / kDeg}, {"sd", p.pressure_shift_sd / kDeg}};
+    if (spec.estimate_shift)
+      q["pressure_shift_deg"] = {{"value", p.pressure_shift / kDeg}, {"sd", p.pressure_shift_sd / kDeg}};
     json cyl = json::array();
     for (const CylinderEstimate& e : p.cylinders) {
       json c = {{"cylinder", e.cylinder},
                 {"name", "cylinder." + std::to_string(e.cylinder) + ".pressure_gain"},
-                {"split_registry", "cylinder." + std::to_string(e.cylinder + static_cast<int>(p.cylinders.size())) +
-                                       ".pressure_gain"},
+                {"split_registry",
+                 "cylinder." + std::to_string(e.cylinder + static_cast<int>(p.cylinders.size())) + ".pressure_gain"},
                 {"gain", e.gain},
                 {"gain_sd", e.gain_sd},
                 {"gain_ci95", {e.gain - kZ95 * e.gain_sd, e.gain + kZ95 * e.gain_sd}},
@@ -998,7 +1034,8 @@ json CylindersJson(const CylindersSpec& spec, const CylindersResult& r) {
       cov.push_back(row);
     }
     q["gain_covariance"] = cov;
-    q["singular_values"] = std::vector<double>(p.singular_values.data(), p.singular_values.data() + p.singular_values.size());
+    q["singular_values"] =
+        std::vector<double>(p.singular_values.data(), p.singular_values.data() + p.singular_values.size());
     q["decision"] = DecisionJson(p.decision);
     if (p.fast.ok) {
       q["fast_path"] = {{"orders", p.fast.orders},
@@ -1042,16 +1079,19 @@ std::string CylindersSummaryText(const CylindersSpec& spec, const CylindersResul
     for (size_t c = 0; c < p.cylinders.size(); ++c) {
       const CylinderEstimate& e = p.cylinders[c];
       char b[256];
-      std::snprintf(b, sizeof b, "  %3d  %+8.4f  %8.4f   %+8.2f             [%+7.2f, %+7.2f]", e.cylinder, e.gain, e.gain_sd,
-                    100 * e.contrast, 100 * (e.contrast - kZ95 * e.contrast_sd), 100 * (e.contrast + kZ95 * e.contrast_sd));
+      std::snprintf(b, sizeof b, "  %3d  %+8.4f  %8.4f   %+8.2f             [%+7.2f, %+7.2f]", e.cylinder, e.gain,
+                    e.gain_sd, 100 * e.contrast, 100 * (e.contrast - kZ95 * e.contrast_sd),
+                    100 * (e.contrast + kZ95 * e.contrast_sd));
       os << b;
-      if (spec.estimate_shift) os << Fmt("   %+8.3f", e.shift_contrast / kDeg) << Fmt(" +- %.3f", kZ95 * e.shift_contrast_sd / kDeg);
+      if (spec.estimate_shift)
+        os << Fmt("   %+8.3f", e.shift_contrast / kDeg) << Fmt(" +- %.3f", kZ95 * e.shift_contrast_sd / kDeg);
       if (p.fast.ok) os << Fmt("   %+8.4f", p.fast.gains[c]);
       os << "\n";
     }
     os << "  decision: " << p.decision.summary << "\n";
-    if (p.decision.fuel_ok) os << "  balanced cylinders: " << Fmt("%.0f", p.decision.balanced_work_J) << " J, "
-                               << Fmt("%.1f", p.decision.balanced_fuel_mg) << " mg fuel equivalent\n";
+    if (p.decision.fuel_ok)
+      os << "  balanced cylinders: " << Fmt("%.0f", p.decision.balanced_work_J) << " J, "
+         << Fmt("%.1f", p.decision.balanced_fuel_mg) << " mg fuel equivalent\n";
     if (p.fast.ok)
       os << "  fast path (orders 0.5.." << Fmt("%g", spec.max_order) << "): " << p.fast.decision.summary
          << "; max |g_fast - g| " << Fmt("%.4f", p.fast.max_abs_diff) << " (" << Fmt("%.2f", p.fast.max_diff_sigmas)

@@ -42,11 +42,10 @@
 // is one small matrix K from a cycle's samples to the gains: θ = K (speed − speed₀).
 #pragma once
 
-#include <string>
-#include <vector>
-
 #include <Eigen/Dense>
 #include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
 
 #include "estimator/fit.h"
 
@@ -54,26 +53,26 @@ namespace flywheel {
 
 struct CylindersSpec {
   std::string name, file, description;
-  FitSpec fit;                        // split engine (calibrated), points, instruments, solver
-  int cylinders = 0;                  // of the engine (the split engine has twice as many)
-  std::string engine_source;          // engine config, or "fit.json (engine X)"
-  std::vector<std::string> calibrated; // "name = value" applied from a fit.json
+  FitSpec fit;                          // split engine (calibrated), points, instruments, solver
+  int cylinders = 0;                    // of the engine (the split engine has twice as many)
+  std::string engine_source;            // engine config, or "fit.json (engine X)"
+  std::vector<std::string> calibrated;  // "name = value" applied from a fit.json
   // Reference pressure: "own" (each point's own measured cylinder) or a point dataset
   // whose measured trace (a balanced point) every point uses.
   std::string reference = "own";
   std::string reference_file;
-  std::string gauge;                  // "measured_cylinder" or "mean"
+  std::string gauge;  // "measured_cylinder" or "mean"
   bool estimate_shift = false;
   // Shape of a cylinder's deviation: "fuel" (the combustion model's pressure increment of
   // a fuel change at the point's speed and load) or "mirror" (the measured trace's own
   // combustion part: the trace minus its compression mirrored over the expansion stroke).
   std::string shape = "fuel";
-  double alpha = 0.01;                // false-alarm probability of the balanced test
+  double alpha = 0.01;  // false-alarm probability of the balanced test
   // The balanced engine's cylinder-to-cylinder spread of indicated work [% , 1 sigma]:
   // cylinder tolerances and the cycle-to-cycle variation left in the averaged cycles.
   double spread_pct = 1.0;
   double misfire_work_fraction = 0.2;
-  double max_order = 6.0;             // fast path orders 0.5 … max_order
+  double max_order = 6.0;  // fast path orders 0.5 … max_order
   int max_iterations = 20;
   int threads = 2;
   bool fast_path = true;
@@ -92,8 +91,8 @@ struct FuelMap {
 };
 
 struct NamedCylinder {
-  int cylinder = 0;                   // 1-based
-  double delta = 0.0, delta_sd = 0.0; // gain offset relative to the unnamed cylinders
+  int cylinder = 0;                                                // 1-based
+  double delta = 0.0, delta_sd = 0.0;                              // gain offset relative to the unnamed cylinders
   double work_pct = 0.0, work_pct_low = 0.0, work_pct_high = 0.0;  // % of their work
   bool fuel_ok = false;
   double fuel_mg = 0.0, fuel_mg_low = 0.0, fuel_mg_high = 0.0;
@@ -101,16 +100,16 @@ struct NamedCylinder {
 };
 
 struct Decision {
-  double statistic = 0.0;             // χ² of "all gains equal"
+  double statistic = 0.0;  // χ² of "all gains equal"
   int dof = 0;
-  double threshold = 0.0;             // its (1 − α) quantile
+  double threshold = 0.0;  // its (1 − α) quantile
   double p = 1.0;
   bool imbalanced = false;
   std::vector<NamedCylinder> named;
-  std::vector<double> remaining;      // χ² left after each named cylinder
-  double balanced_gain = 0.0;         // mean gain of the unnamed cylinders (gauge)
+  std::vector<double> remaining;  // χ² left after each named cylinder
+  double balanced_gain = 0.0;     // mean gain of the unnamed cylinders (gauge)
   bool fuel_ok = false;
-  double balanced_fuel_mg = 0.0;      // the unnamed cylinders' equivalent fuel
+  double balanced_fuel_mg = 0.0;  // the unnamed cylinders' equivalent fuel
   double balanced_work_J = 0.0;
   std::string summary;
 };
@@ -118,8 +117,8 @@ struct Decision {
 struct CylinderEstimate {
   int cylinder = 0;
   double gain = 0.0, gain_sd = 0.0;
-  double contrast = 0.0, contrast_sd = 0.0;        // work vs mean of the others, relative
-  double shift = 0.0, shift_sd = 0.0;              // [rad]
+  double contrast = 0.0, contrast_sd = 0.0;  // work vs mean of the others, relative
+  double shift = 0.0, shift_sd = 0.0;        // [rad]
   double shift_contrast = 0.0, shift_contrast_sd = 0.0;
 };
 
@@ -127,22 +126,22 @@ struct FastPath {
   bool ok = false;
   std::string error;
   int orders = 0, samples = 0;
-  Eigen::MatrixXd K;                  // gains × stacked samples: g = K (speed − speed0)
-  Eigen::VectorXd speed0;             // stacked simulated speeds at the balanced model [rad/s]
-  Eigen::MatrixXd cov_gain;           // of the gains (no sigma scaling)
-  std::vector<double> gains, gain_sd; // the estimate at this point's measured speeds
+  Eigen::MatrixXd K;                   // gains × stacked samples: g = K (speed − speed0)
+  Eigen::VectorXd speed0;              // stacked simulated speeds at the balanced model [rad/s]
+  Eigen::MatrixXd cov_gain;            // of the gains (no sigma scaling)
+  std::vector<double> gains, gain_sd;  // the estimate at this point's measured speeds
   Decision decision;
-  double max_abs_diff = 0.0;          // max_c |g_fast − g_nonlinear|
-  double max_diff_sigmas = 0.0;       // max_c |g_fast − g_nonlinear| / sd_nonlinear
+  double max_abs_diff = 0.0;     // max_c |g_fast − g_nonlinear|
+  double max_diff_sigmas = 0.0;  // max_c |g_fast − g_nonlinear| / sd_nonlinear
 };
 
 struct PointCylinders {
   std::string point, file;
   bool ok = false;
   std::string error;
-  int measured_cylinder = 0;          // 1-based
+  int measured_cylinder = 0;  // 1-based
   double speed_rpm = 0.0, load_fraction = -1.0;
-  int cycles_averaged = 1;            // cycles behind the first signal's means (its "cycles")
+  int cycles_averaged = 1;  // cycles behind the first signal's means (its "cycles")
   bool converged = false;
   int iterations = 0, evaluations = 0;
   double chi2 = 0.0, chi2_start = 0.0;
@@ -152,8 +151,8 @@ struct PointCylinders {
   double pressure_scale = 1.0, pressure_scale_sd = 0.0;
   double pressure_shift = 0.0, pressure_shift_sd = 0.0;
   std::vector<CylinderEstimate> cylinders;
-  Eigen::MatrixXd cov_gain;           // of g (gauge)
-  Eigen::VectorXd singular_values;    // of the whitened Jacobian in the free coordinates
+  Eigen::MatrixXd cov_gain;         // of g (gauge)
+  Eigen::VectorXd singular_values;  // of the whitened Jacobian in the free coordinates
   Decision decision;
   FastPath fast;
   double seconds = 0.0;
@@ -180,7 +179,6 @@ Decision Decide(const Eigen::VectorXd& g, const Eigen::MatrixXd& cov, double alp
 // increment: the fuel-increment shape (trace 0 = in − increment, trace 1 = increment);
 // null: the mirrored split.
 PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const PeriodicHermite* increment);
-
 
 // The fast path's gains from one set of stacked samples [rad/s].
 Eigen::VectorXd FastEstimate(const FastPath& f, const Eigen::VectorXd& speed);

@@ -34,41 +34,43 @@ std::string Fmt(const char* f, double v) {
 }
 
 // The engine config's layer rule (io/config.h), an entry added twice kept once.
-json MergeOverlay(const json& a, const json& b) { return MergeConfigLayer(a, b, true); }
+json MergeOverlay(const json& a, const json& b) {
+  return MergeConfigLayer(a, b, true);
+}
 
 // ---------------------------------------------------------------------------
 // The candidate library
 // ---------------------------------------------------------------------------
 struct GridPoint {
   std::string label;
-  std::map<std::string, double> values;   // registry values [SI]
+  std::map<std::string, double> values;  // registry values [SI]
 };
 
 struct Entry {
   std::string name, cls, applies, method = "score";
-  json overlay = json::object();           // adds the effect (score: at its null)
-  std::vector<std::string> params;          // registry names freed in a refit
-  std::map<std::string, double> values;     // registry values the overlay starts at (refit start)
-  std::vector<GridPoint> grid;              // structural: effect shapes for the sup-score
-  std::map<std::string, std::string> bodies;   // instrument → body (encoder mount)
-  std::string error;                           // method "not_evaluated": why
+  json overlay = json::object();              // adds the effect (score: at its null)
+  std::vector<std::string> params;            // registry names freed in a refit
+  std::map<std::string, double> values;       // registry values the overlay starts at (refit start)
+  std::vector<GridPoint> grid;                // structural: effect shapes for the sup-score
+  std::map<std::string, std::string> bodies;  // instrument → body (encoder mount)
+  std::string error;                          // method "not_evaluated": why
 };
 
 // The current model of the selection: what has been added to the baseline.
 struct State {
   json overlay = json::object();
-  std::map<std::string, double> values;                 // registry values by name (fitted, shared)
-  std::vector<FreeParameter> free;                      // in the spec's order
-  std::map<std::string, double> x_shared;               // coordinate by name
-  std::map<std::pair<std::string, int>, double> x_pp;   // (name, point index) → coordinate
+  std::map<std::string, double> values;                // registry values by name (fitted, shared)
+  std::vector<FreeParameter> free;                     // in the spec's order
+  std::map<std::string, double> x_shared;              // coordinate by name
+  std::map<std::pair<std::string, int>, double> x_pp;  // (name, point index) → coordinate
   std::map<std::string, std::string> bodies;
   std::set<std::string> added;
   FitResult fit;
 };
 
-const char* kClasses[] = {"driveline",      "encoder_mount", "damper_law", "sensor_offset",
-                          "aux_torque",     "cylinder_deviation", "conrod", "friction",
-                          "turbo_compound", "clutch_stage",  "parameter_error"};
+const char* kClasses[] = {"driveline",      "encoder_mount",      "damper_law",     "sensor_offset",
+                          "aux_torque",     "cylinder_deviation", "conrod",         "friction",
+                          "turbo_compound", "clutch_stage",       "parameter_error"};
 
 bool IsClass(const std::string& s) {
   for (const char* c : kClasses)
@@ -135,14 +137,12 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     const std::string host = m.masses[m.encoder_mass].name;
     e.applies = "instrument " + inst + "'s body " + body + " (taken as rigid on " + host + ")";
     const std::string el = "diag_mount_" + inst;
-    const double jd = 0.02;   // a measurement disc's inertia [kg m²]: only the mount's frequency shapes the signal
-    e.overlay = {{"masses", json::array({{{"name", body}, {"inertia", jd}}})},
-                 {"elements", json::array({{{"name", el},
-                                            {"from", host},
-                                            {"to", body},
-                                            {"stiffness", 1e5},
-                                            {"damping", 1.0},
-                                            {"null", "rigid"}}})}};
+    const double jd = 0.02;  // a measurement disc's inertia [kg m²]: only the mount's frequency shapes the signal
+    e.overlay = {
+        {"masses", json::array({{{"name", body}, {"inertia", jd}}})},
+        {"elements",
+         json::array(
+             {{{"name", el}, {"from", host}, {"to", body}, {"stiffness", 1e5}, {"damping", 1.0}, {"null", "rigid"}}})}};
     e.params = {"element." + el + ".stiffness", "element." + el + ".damping"};
     e.bodies[inst] = body;
     for (double f : {250.0, 350.0, 500.0, 800.0}) {
@@ -163,7 +163,8 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     e.name = "damper_law." + el.name;
     e.cls = "damper_law";
     e.applies = "element " + el.name;
-    e.overlay = {{"elements", json::array({{{"name", el.name}, {"law", {{"type", "nonlinear_damper"}, {"k2", 0.0}, {"c2", 0.0}}}}})}};
+    e.overlay = {{"elements", json::array({{{"name", el.name},
+                                            {"law", {{"type", "nonlinear_damper"}, {"k2", 0.0}, {"c2", 0.0}}}}})}};
     e.params = {"element." + el.name + ".k2", "element." + el.name + ".c2"};
     e.values = {{e.params[0], 0.0}, {e.params[1], 0.0}};
     L.push_back(e);
@@ -203,7 +204,8 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       e.name = nm;
       e.cls = "aux_torque";
       e.applies = "mass " + mass + ", order " + OrderTag(order);
-      e.overlay = {{"extensions", json::array({{{"type", "aux_torque"}, {"name", x}, {"mass", mass}, {"order", order}}})}};
+      e.overlay = {
+          {"extensions", json::array({{{"type", "aux_torque"}, {"name", x}, {"mass", mass}, {"order", order}}})}};
       e.params = {"aux." + x + ".cos", "aux." + x + ".sin"};
       e.values = {{e.params[0], 0.0}, {e.params[1], 0.0}};
       L.push_back(e);
@@ -217,7 +219,8 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     e.name = nm;
     e.cls = "cylinder_deviation";
     e.applies = "cylinder " + std::to_string(c);
-    e.params = {"cylinder." + std::to_string(c) + ".pressure_gain", "cylinder." + std::to_string(c) + ".pressure_shift"};
+    e.params = {"cylinder." + std::to_string(c) + ".pressure_gain",
+                "cylinder." + std::to_string(c) + ".pressure_shift"};
     L.push_back(e);
   }
   if (nc > 1 && !st.added.count("cylinder_deviation.gains")) {
@@ -240,7 +243,9 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
       e.name = "conrod";
       e.cls = "conrod";
       e.applies = "every cylinder's connecting rod";
-      e.overlay = {{"extensions", json::array({{{"type", "conrod_dynamic"}, {"rod_mass", mr}, {"cog_fraction", a},
+      e.overlay = {{"extensions", json::array({{{"type", "conrod_dynamic"},
+                                                {"rod_mass", mr},
+                                                {"cog_fraction", a},
                                                 {"rod_inertia", mr * a * (1.0 - a) * l * l}}})}};
       e.params = {"conrod.inertia_excess"};
       e.values = {{"conrod.inertia_excess", 0.0}};
@@ -249,8 +254,8 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     }
   }
   // Friction beyond viscous, and a turbo-compound torque.
-  if (FamilyData<FrictionFamily>(m).coulomb < 0 && !st.added.count("friction.coulomb") && !st.added.count("friction.quadratic") &&
-      !st.added.count("friction.piston")) {
+  if (FamilyData<FrictionFamily>(m).coulomb < 0 && !st.added.count("friction.coulomb") &&
+      !st.added.count("friction.quadratic") && !st.added.count("friction.piston")) {
     const json ov = {{"extensions", json::array({{{"type", "friction"}}})}};
     for (const auto& [nm, ps] : std::vector<std::pair<std::string, std::vector<std::string>>>{
              {"friction.coulomb", {"friction.coulomb"}},
@@ -289,9 +294,10 @@ std::vector<Entry> BuildLibrary(const FitSpec& S, const State& st) {
     const ParameterInfo& info = reg.info(i);
     const std::string& n = info.name;
     if (freed.count(i) || abs_damping.count(i)) continue;
-    const bool structural = n.rfind("mass.", 0) == 0 || n.rfind("geometry.", 0) == 0 || n.rfind("pressure.", 0) == 0 ||
-                            (n.rfind("element.", 0) == 0 &&
-                             (n.size() > 10 && (n.substr(n.size() - 10) == ".stiffness" || n.substr(n.size() - 8) == ".damping")));
+    const bool structural =
+        n.rfind("mass.", 0) == 0 || n.rfind("geometry.", 0) == 0 || n.rfind("pressure.", 0) == 0 ||
+        (n.rfind("element.", 0) == 0 &&
+         (n.size() > 10 && (n.substr(n.size() - 10) == ".stiffness" || n.substr(n.size() - 8) == ".damping")));
     if (!structural || n.find("diag_") != std::string::npos) continue;
     if (info.param == Parametrisation::kLog && !(S.engine.params[i] > 0)) continue;
     if (st.added.count("parameter_error." + n)) continue;
@@ -383,8 +389,7 @@ void AbsorbFit(const FitSpec& S, const FitResult& R, State* st) {
     st->values[f.name] = f.FromX(R.x[i]);
   }
   for (size_t k = 0; k < L.fit_points.size(); ++k)
-    for (int j = 0; j < npp; ++j)
-      st->x_pp[{S.params[L.per_point[j]].name, L.fit_points[k]}] = R.x[ns + k * npp + j];
+    for (int j = 0; j < npp; ++j) st->x_pp[{S.params[L.per_point[j]].name, L.fit_points[k]}] = R.x[ns + k * npp + j];
   st->fit = R;
 }
 
@@ -441,7 +446,8 @@ Eigen::MatrixXd Unwhiten(const SpeedSamples& s, bool whiten) {
   Eigen::MatrixXd A = Eigen::MatrixXd::Zero(m, m);
   // r_0 = w_0, r_k = c w_k + ρ r_{k−1}.
   for (int k = 0; k < m; ++k) {
-    if (k == 0) A(0, 0) = 1.0;
+    if (k == 0)
+      A(0, 0) = 1.0;
     else {
       A.row(k) = rho * A.row(k - 1);
       A(k, k) = c;
@@ -456,7 +462,7 @@ struct BlockData {
   std::string point, instrument;
   int point_index = -1;
   bool holdout = false;
-  int offset = 0, size = 0;      // rows in the fit's (or the held-out) residual
+  int offset = 0, size = 0;  // rows in the fit's (or the held-out) residual
 };
 
 // One augmented evaluation at the current fit: every block's whitened residual, the
@@ -464,12 +470,12 @@ struct BlockData {
 struct Evaluated {
   bool ok = false;
   std::string error;
-  Eigen::VectorXd r;             // fit rows: blocks, then priors
-  Eigen::MatrixXd J, Z;          // fit rows × coordinates, × extra directions
-  Eigen::VectorXd rh;            // held-out rows
+  Eigen::VectorXd r;     // fit rows: blocks, then priors
+  Eigen::MatrixXd J, Z;  // fit rows × coordinates, × extra directions
+  Eigen::VectorXd rh;    // held-out rows
   Eigen::MatrixXd Jh, Zh;
-  Eigen::MatrixXd U;             // orthonormal basis of range(J)
-  Eigen::MatrixXd Sigma;         // (JᵀJ)⁺ [x]
+  Eigen::MatrixXd U;      // orthonormal basis of range(J)
+  Eigen::MatrixXd Sigma;  // (JᵀJ)⁺ [x]
   int block_rows = 0;
   std::vector<BlockData> blocks;
 };
@@ -560,7 +566,7 @@ GapMap ComputeGap(const FitSpec& S, const Evaluated& E, double alpha) {
     const int mb = d.size;
     const Eigen::MatrixXd A = Unwhiten(s, S.whiten);
     Eigen::VectorXd w = d.holdout ? E.rh.segment(d.offset, mb) : E.r.segment(d.offset, mb);
-    const Eigen::VectorXd e = A * w;   // rpm
+    const Eigen::VectorXd e = A * w;  // rpm
     // Noise covariance of the block's speed residual [rpm²].
     Eigen::MatrixXd C = A * A.transpose();
     GapBlock gb{d.point, d.instrument, d.holdout};
@@ -583,7 +589,7 @@ GapMap ComputeGap(const FitSpec& S, const Evaluated& E, double alpha) {
     // Orders.
     for (int o2 = 1; o2 <= 24; ++o2) {
       const double order = 0.5 * o2;
-      if (2 * order >= 0.5 * mb) break;   // two periods per 720° per order; below Nyquist
+      if (2 * order >= 0.5 * mb) break;  // two periods per 720° per order; below Nyquist
       Eigen::MatrixXd F(2, mb);
       for (int k = 0; k < mb; ++k) {
         F(0, k) = 2.0 / mb * std::cos(order * s.angle[k]);
@@ -658,7 +664,7 @@ GapMap ComputeGap(const FitSpec& S, const Evaluated& E, double alpha) {
   // Group by order, strongest orders first.
   std::map<double, std::vector<const GapCell*>> by;
   for (const GapCell* c : sig) by[c->order].push_back(c);
-  std::vector<std::pair<double, double>> rank;   // (best chi2, order)
+  std::vector<std::pair<double, double>> rank;  // (best chi2, order)
   for (auto& [o, v] : by) {
     double best = 0;
     for (auto* c : v) best = std::max(best, c->chi2);
@@ -749,11 +755,14 @@ double LargestPrincipalCosine(const Eigen::MatrixXd& U, const Eigen::MatrixXd& A
 // Config
 // ---------------------------------------------------------------------------
 namespace {
-const char* kFamilies[] = {"driveline", "encoder_mount", "damper_law", "clutch_stage", "sensor_offset", "aux",
-                           "aux_torque", "cylinder_deviation", "conrod", "friction", "turbo_compound", "parameter_error"};
+const char* kFamilies[] = {"driveline",     "encoder_mount", "damper_law",     "clutch_stage",
+                           "sensor_offset", "aux",           "aux_torque",     "cylinder_deviation",
+                           "conrod",        "friction",      "turbo_compound", "parameter_error"};
 
 // Entries of the library that a request selects (an entry name, or a class label).
-bool Selects(const std::string& req, const Entry& e) { return req == e.name || req == e.cls; }
+bool Selects(const std::string& req, const Entry& e) {
+  return req == e.name || req == e.cls;
+}
 }  // namespace
 
 DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campaign) {
@@ -797,7 +806,8 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
       if (!v.is_string()) h.Fail("[" + std::to_string(i) + "]", "a point name of the fit's data", Describe(v));
       bool found = false;
       for (const auto& p : D.fit.points) found |= p.name == v.get<std::string>();
-      if (!found) h.Fail("[" + std::to_string(i) + "]", "a point of the fit's data", "\"" + v.get<std::string>() + "\"");
+      if (!found)
+        h.Fail("[" + std::to_string(i) + "]", "a point of the fit's data", "\"" + v.get<std::string>() + "\"");
       names.insert(v.get<std::string>());
     }
     for (auto& p : D.fit.points) p.holdout = names.count(p.name) > 0;
@@ -808,13 +818,16 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
   D.alpha = root.Number("alpha", 0.01);
   if (!(D.alpha > 0.0 && D.alpha <= 0.5)) root.Fail("alpha", "a probability in (0, 0.5]", Fmt("%g", D.alpha));
   D.max_effects = root.Integer("max_effects", 3);
-  if (D.max_effects < 0 || D.max_effects > 10) root.Fail("max_effects", "an integer 0 .. 10", std::to_string(D.max_effects));
+  if (D.max_effects < 0 || D.max_effects > 10)
+    root.Fail("max_effects", "an integer 0 .. 10", std::to_string(D.max_effects));
   D.refit_classes = root.Integer("refit_classes", 3);
-  if (D.refit_classes < 1 || D.refit_classes > 11) root.Fail("refit_classes", "an integer 1 .. 11", std::to_string(D.refit_classes));
+  if (D.refit_classes < 1 || D.refit_classes > 11)
+    root.Fail("refit_classes", "an integer 1 .. 11", std::to_string(D.refit_classes));
   if (root.Has("candidates")) {
     const json& c = j.at("candidates");
     if (c.is_string()) {
-      if (c.get<std::string>() != "all") root.Fail("candidates", "\"all\" or a list of entry names", "\"" + c.get<std::string>() + "\"");
+      if (c.get<std::string>() != "all")
+        root.Fail("candidates", "\"all\" or a list of entry names", "\"" + c.get<std::string>() + "\"");
     } else if (c.is_array()) {
       JsonNode cn = root.Child("candidates");
       State st;
@@ -822,7 +835,8 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
       for (size_t i = 0; i < cn.ArraySize(); ++i) {
         JsonNode e = cn.At(i);
         std::string nm;
-        if (e.json().is_string()) nm = e.json().get<std::string>();
+        if (e.json().is_string())
+          nm = e.json().get<std::string>();
         else if (e.json().is_object()) {
           e.ExpectObject({"name", "note"});
           nm = e.String("name");
@@ -864,21 +878,21 @@ namespace {
 struct Scored {
   Entry entry;
   CandidateResult res;
-  Eigen::MatrixXd Zf;          // fit-row columns (score) or the best grid direction (structural)
-  std::shared_ptr<FitSpec> refit_spec;   // the refit, kept for the selection
+  Eigen::MatrixXd Zf;                   // fit-row columns (score) or the best grid direction (structural)
+  std::shared_ptr<FitSpec> refit_spec;  // the refit, kept for the selection
   std::shared_ptr<FitResult> refit;
 };
 
-double Chi2Of(const FitResult& R) { return 2.0 * R.final_cost; }
+double Chi2Of(const FitResult& R) {
+  return 2.0 * R.final_cost;
+}
 
 }  // namespace
 
 Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   Diagnosis out;
   const auto t_all = std::chrono::steady_clock::now();
-  auto say = [&](const std::string& s) {
-    ReportProgress(D.on_progress, D.progress, "diagnose", s);
-  };
+  auto say = [&](const std::string& s) { ReportProgress(D.on_progress, D.progress, "diagnose", s); };
   double t_base = 0, t_gap = 0, t_score = 0, t_refit = 0;
   // Stage 1: the baseline.
   auto t0 = std::chrono::steady_clock::now();
@@ -917,7 +931,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   AbsorbFit(base, R, &st);
   st.free = base.params;
   out.initial_chi2 = Chi2Of(R);
-  std::map<std::string, double> base_sig;   // significant baseline cells: key → χ²
+  std::map<std::string, double> base_sig;  // significant baseline cells: key → χ²
   for (int step = 0;; ++step) {
     DiagnosisStep S;
     S.step = step;
@@ -944,7 +958,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     // entries that use it). cols[c] are entry c's columns of E.Z.
     struct Augmented {
       std::unique_ptr<FitSpec> spec;
-      std::unique_ptr<FitProblem> problem;   // E's blocks point into it
+      std::unique_ptr<FitProblem> problem;  // E's blocks point into it
       Evaluated E;
       std::vector<std::vector<int>> cols;
       std::string error;
@@ -995,13 +1009,15 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       std::vector<size_t> plain;
       std::map<std::string, std::vector<size_t>> families;
       for (size_t c : score_entries) {
-        if (lib[c].overlay.empty()) plain.push_back(c);
-        else families[lib[c].cls].push_back(c);
+        if (lib[c].overlay.empty())
+          plain.push_back(c);
+        else
+          families[lib[c].cls].push_back(c);
       }
       Augmented base_eval = augment(plain);
       if (!base_eval.E.ok) {
-        out.message = "the augmented sensitivity evaluation failed at step " + std::to_string(step) + ": " +
-                      base_eval.error;
+        out.message =
+            "the augmented sensitivity evaluation failed at step " + std::to_string(step) + ": " + base_eval.error;
         return out;
       }
       const Eigen::VectorXd r0 = base_eval.E.r;
@@ -1011,8 +1027,8 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         const double dr = (g.E.r.head(B.block_rows) - r0.head(B.block_rows)).norm();
         if (dr > 1e-3 * r0n + 1e-6)
           out.warnings.push_back("step " + std::to_string(step) + ": with " + lib[members[0]].cls +
-                                 " candidates added at their null the residual moves by " + Fmt("%.3g", dr) +
-                                 " (of " + Fmt("%.3g", r0n) + "): the null is not the current model");
+                                 " candidates added at their null the residual moves by " + Fmt("%.3g", dr) + " (of " +
+                                 Fmt("%.3g", r0n) + "): the null is not the current model");
         const int off = static_cast<int>(B.Z.cols()), ne = static_cast<int>(g.E.Z.cols());
         Eigen::MatrixXd Z(B.Z.rows(), off + ne), Zh(B.Zh.rows(), off + ne);
         Z << B.Z, g.E.Z;
@@ -1139,8 +1155,10 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     int n_sig = 0;
     for (const auto& x : sc) n_sig += x.res.p_adjusted < D.alpha;
     say("step " + std::to_string(step) + ": " + std::to_string(sc.size()) + " candidates scored, " +
-        std::to_string(n_sig) + " significant" + (sc.empty() ? "" : "; best " + sc[0].res.name + " (" + sc[0].res.cls +
-        ", p_adj " + Fmt("%.2g", sc[0].res.p_adjusted) + ")"));
+        std::to_string(n_sig) + " significant" +
+        (sc.empty() ? ""
+                    : "; best " + sc[0].res.name + " (" + sc[0].res.cls + ", p_adj " +
+                          Fmt("%.2g", sc[0].res.p_adjusted) + ")"));
     if (step == 0) out.significant_gap = S.gap.significant > 0 || n_sig > 0;
     // Classes that cannot be told apart: principal angles between the top candidates.
     {
@@ -1156,8 +1174,10 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
           ind.a = top[a]->res.name;
           ind.b = top[b]->res.name;
           ind.cosine = cs;
-          ind.reason = "their sensitivity subspaces, with the fitted parameters projected out, nearly coincide on "
-                       "this data (largest principal cosine " + Fmt("%.3f", cs) + ")";
+          ind.reason =
+              "their sensitivity subspaces, with the fitted parameters projected out, nearly coincide on "
+              "this data (largest principal cosine " +
+              Fmt("%.3f", cs) + ")";
           // Which existing point, alone, separates them best (the same machinery restricted
           // to that point's rows)?
           double best = 1.0;
@@ -1187,7 +1207,8 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
                            "): weight or repeat measurements at its operating conditions";
           else
             ind.proposal = "no measured point separates them (best single point " + where + ", cosine " +
-                           Fmt("%.2f", best) + "); measure at another load at the same speeds (a pressure-borne "
+                           Fmt("%.2f", best) +
+                           "); measure at another load at the same speeds (a pressure-borne "
                            "effect scales with load, a mechanical one does not) or measure a second cylinder's pressure"
                            " — not checked: no such point in the data";
           S.indistinguishable.push_back(ind);
@@ -1344,25 +1365,54 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
 // ---------------------------------------------------------------------------
 namespace {
 json CellJson(const GapCell& c) {
-  return {{"point", c.point}, {"instrument", c.instrument}, {"holdout", c.holdout}, {"kind", c.kind},
-          {c.kind == "order" ? "order" : "start_deg", c.order}, {"cos_rpm", c.cos_rpm}, {"sin_rpm", c.sin_rpm},
-          {"amplitude_rpm", c.amplitude_rpm}, {"floor_rpm", c.floor_rpm}, {"chi2", c.chi2}, {"dof", c.dof},
-          {"p", c.p}, {"p_adjusted", c.p_adjusted}};
+  return {{"point", c.point},
+          {"instrument", c.instrument},
+          {"holdout", c.holdout},
+          {"kind", c.kind},
+          {c.kind == "order" ? "order" : "start_deg", c.order},
+          {"cos_rpm", c.cos_rpm},
+          {"sin_rpm", c.sin_rpm},
+          {"amplitude_rpm", c.amplitude_rpm},
+          {"floor_rpm", c.floor_rpm},
+          {"chi2", c.chi2},
+          {"dof", c.dof},
+          {"p", c.p},
+          {"p_adjusted", c.p_adjusted}};
 }
 json CandJson(const CandidateResult& c) {
-  json j = {{"name", c.name}, {"class", c.cls}, {"applies", c.applies}, {"method", c.method},
-            {"parameters", c.params}, {"dof", c.dof}, {"score", c.score}, {"p", c.p}, {"p_adjusted", c.p_adjusted},
-            {"holdout_score", c.holdout_score}, {"holdout_p", c.holdout_p}};
+  json j = {{"name", c.name},
+            {"class", c.cls},
+            {"applies", c.applies},
+            {"method", c.method},
+            {"parameters", c.params},
+            {"dof", c.dof},
+            {"score", c.score},
+            {"p", c.p},
+            {"p_adjusted", c.p_adjusted},
+            {"holdout_score", c.holdout_score},
+            {"holdout_p", c.holdout_p}};
   if (!c.grid_best.empty()) j["grid_best"] = c.grid_best;
   if (c.refitted) {
-    json r = {{"ok", c.refit_ok}, {"chi2", c.refit_chi2}, {"lr", c.lr}, {"lr_p", c.lr_p},
-              {"lr_p_adjusted", c.lr_p_adjusted}, {"delta_aic", c.delta_aic}, {"delta_bic", c.delta_bic},
-              {"holdout_chi2_before", c.holdout_chi2_before}, {"holdout_chi2_after", c.holdout_chi2_after},
-              {"iterations", c.refit_iterations}, {"converged", c.refit_converged}, {"message", c.refit_message}};
+    json r = {{"ok", c.refit_ok},
+              {"chi2", c.refit_chi2},
+              {"lr", c.lr},
+              {"lr_p", c.lr_p},
+              {"lr_p_adjusted", c.lr_p_adjusted},
+              {"delta_aic", c.delta_aic},
+              {"delta_bic", c.delta_bic},
+              {"holdout_chi2_before", c.holdout_chi2_before},
+              {"holdout_chi2_after", c.holdout_chi2_after},
+              {"iterations", c.refit_iterations},
+              {"converged", c.refit_converged},
+              {"message", c.refit_message}};
     json est = json::array();
     for (const auto& e : c.estimates)
-      est.push_back({{"name", e.name}, {"unit", e.unit}, {"value", e.value}, {"ci_low", e.ci_low},
-                     {"ci_high", e.ci_high}, {"sd", e.sd_value}});
+      est.push_back({{"name", e.name},
+                     {"unit", e.unit},
+                     {"value", e.value},
+                     {"ci_low", e.ci_low},
+                     {"ci_high", e.ci_high},
+                     {"sd", e.sd_value}});
     r["estimates"] = est;
     j["refit"] = r;
   } else {
@@ -1386,17 +1436,28 @@ json DiagnosisJson(const DiagnoseSpec& spec, const Diagnosis& d) {
   j["max_effects"] = spec.max_effects;
   if (!d.steps.empty()) {
     const DiagnosisStep& b = d.steps.front();
-    j["baseline"] = {{"converged", b.converged}, {"chi2", b.chi2}, {"dof", b.dof},
-                     {"chi2_per_dof", b.dof > 0 ? b.chi2 / b.dof : 0.0}, {"holdout_chi2", b.holdout_chi2},
+    j["baseline"] = {{"converged", b.converged},
+                     {"chi2", b.chi2},
+                     {"dof", b.dof},
+                     {"chi2_per_dof", b.dof > 0 ? b.chi2 / b.dof : 0.0},
+                     {"holdout_chi2", b.holdout_chi2},
                      {"wall_seconds", d.fit_wall_seconds}};
     json cells = json::array(), windows = json::array(), blocks = json::array();
     for (const auto& c : b.gap.orders) cells.push_back(CellJson(c));
     for (const auto& c : b.gap.windows) windows.push_back(CellJson(c));
     for (const auto& g : b.gap.blocks)
-      blocks.push_back({{"point", g.point}, {"instrument", g.instrument}, {"holdout", g.holdout}, {"chi2", g.chi2},
-                        {"dof", g.dof}, {"chi2_per_dof", g.dof > 0 ? g.chi2 / g.dof : 0.0}, {"p", g.p}});
-    j["gap"] = {{"summary", b.gap.summary}, {"significant_cells", b.gap.significant}, {"cells", cells},
-                {"windows", windows}, {"points", blocks}};
+      blocks.push_back({{"point", g.point},
+                        {"instrument", g.instrument},
+                        {"holdout", g.holdout},
+                        {"chi2", g.chi2},
+                        {"dof", g.dof},
+                        {"chi2_per_dof", g.dof > 0 ? g.chi2 / g.dof : 0.0},
+                        {"p", g.p}});
+    j["gap"] = {{"summary", b.gap.summary},
+                {"significant_cells", b.gap.significant},
+                {"cells", cells},
+                {"windows", windows},
+                {"points", blocks}};
     json cands = json::array();
     for (const auto& c : b.candidates) cands.push_back(CandJson(c));
     j["candidates"] = cands;
@@ -1404,9 +1465,15 @@ json DiagnosisJson(const DiagnoseSpec& spec, const Diagnosis& d) {
   json steps = json::array();
   for (size_t k = 0; k < d.steps.size(); ++k) {
     const DiagnosisStep& s = d.steps[k];
-    json st = {{"step", s.step}, {"chi2", s.chi2}, {"dof", s.dof}, {"holdout_chi2", s.holdout_chi2},
-               {"converged", s.converged}, {"gap_summary", s.gap.summary}, {"significant_cells", s.gap.significant},
-               {"winner", s.winner}, {"stop_reason", s.stop_reason}};
+    json st = {{"step", s.step},
+               {"chi2", s.chi2},
+               {"dof", s.dof},
+               {"holdout_chi2", s.holdout_chi2},
+               {"converged", s.converged},
+               {"gap_summary", s.gap.summary},
+               {"significant_cells", s.gap.significant},
+               {"winner", s.winner},
+               {"stop_reason", s.stop_reason}};
     json cands = json::array();
     for (const auto& c : s.candidates)
       if (c.refitted || c.p_adjusted < spec.alpha) cands.push_back(CandJson(c));
@@ -1441,9 +1508,9 @@ json DiagnosisJson(const DiagnoseSpec& spec, const Diagnosis& d) {
     classes.push_back(c);
   }
   j["selected"] = sel;
-  j["verdict"] = {{"significant_gap", d.significant_gap}, {"classes", classes}, {"initial_chi2", d.initial_chi2},
-                  {"final_chi2", d.final_chi2}, {"final_dof", d.final_dof},
-                  {"fraction_explained", d.fraction_explained}};
+  j["verdict"] = {
+      {"significant_gap", d.significant_gap}, {"classes", classes},       {"initial_chi2", d.initial_chi2},
+      {"final_chi2", d.final_chi2},           {"final_dof", d.final_dof}, {"fraction_explained", d.fraction_explained}};
   j["timings"] = d.timings;
   j["timings"]["fit_wall_s"] = d.fit_wall_seconds;
   return j;
@@ -1456,8 +1523,8 @@ std::string DiagnosisGapCsv(const Diagnosis& d) {
   for (const auto& s : d.steps)
     for (const auto& c : s.gap.orders)
       os << s.step << "," << c.point << "," << c.instrument << "," << (c.holdout ? 1 : 0) << "," << c.order << ","
-         << c.cos_rpm << "," << c.sin_rpm << "," << c.amplitude_rpm << "," << c.floor_rpm << "," << c.chi2 << ","
-         << c.p << "," << c.p_adjusted << "\n";
+         << c.cos_rpm << "," << c.sin_rpm << "," << c.amplitude_rpm << "," << c.floor_rpm << "," << c.chi2 << "," << c.p
+         << "," << c.p_adjusted << "\n";
   return os.str();
 }
 
@@ -1482,7 +1549,8 @@ std::string DiagnosisCandidatesCsv(const Diagnosis& d) {
 std::string DiagnosisStepsCsv(const Diagnosis& d) {
   std::ostringstream os;
   os.precision(9);
-  os << "step,effect,class,chi2_before,chi2_after,ratio,holdout_chi2_before,holdout_chi2_after,significant_cells_before,"
+  os << "step,effect,class,chi2_before,chi2_after,ratio,holdout_chi2_before,holdout_chi2_after,significant_cells_"
+        "before,"
         "significant_cells_after\n";
   for (size_t k = 0; k + 1 < d.steps.size(); ++k) {
     const auto& s = d.steps[k];

@@ -27,10 +27,9 @@
 
 #include <functional>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "estimator/fit.h"
 #include "estimator/progress.h"
@@ -39,13 +38,13 @@ namespace flywheel {
 
 struct DiagnoseSpec {
   std::string file, name, description;
-  FitSpec fit;                               // the baseline fit
-  std::vector<std::string> candidates;       // requested entry names or class labels; empty: all
-  double alpha = 0.01;                       // family-wise false-alarm probability
+  FitSpec fit;                          // the baseline fit
+  std::vector<std::string> candidates;  // requested entry names or class labels; empty: all
+  double alpha = 0.01;                  // family-wise false-alarm probability
   int max_effects = 3;
-  int refit_classes = 3;                     // classes refitted per step (at least 3)
+  int refit_classes = 3;  // classes refitted per step (at least 3)
   bool progress = true;
-  ProgressCallback on_progress;   // one line per stage / refit
+  ProgressCallback on_progress;  // one line per stage / refit
 };
 
 // Loads a flywheel-diagnose/1 config. `campaign` (if not empty) replaces the fit config's
@@ -56,10 +55,10 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
 struct GapCell {
   std::string point, instrument;
   bool holdout = false;
-  std::string kind;          // "order", "window_60", "firing_interval"
-  double order = 0.0;        // order, or the window's start [deg]
-  double cos_rpm = 0.0, sin_rpm = 0.0, amplitude_rpm = 0.0;   // orders; windows: rms [rpm]
-  double floor_rpm = 0.0;    // rms amplitude of noise alone in this cell [rpm]
+  std::string kind;                                          // "order", "window_60", "firing_interval"
+  double order = 0.0;                                        // order, or the window's start [deg]
+  double cos_rpm = 0.0, sin_rpm = 0.0, amplitude_rpm = 0.0;  // orders; windows: rms [rpm]
+  double floor_rpm = 0.0;                                    // rms amplitude of noise alone in this cell [rpm]
   double chi2 = 0.0, dof = 0.0, p = 1.0, p_adjusted = 1.0;
 };
 struct GapBlock {
@@ -70,23 +69,23 @@ struct GapBlock {
 struct GapMap {
   std::vector<GapCell> orders, windows;
   std::vector<GapBlock> blocks;
-  std::string summary;       // where the gap lies, one sentence
-  int significant = 0;       // order cells significant after Holm
+  std::string summary;  // where the gap lies, one sentence
+  int significant = 0;  // order cells significant after Holm
 };
 
 struct CandidateResult {
-  std::string name, cls, applies, method;    // method: "score" | "sup_score_grid" | "not_evaluated" (why: refit_message)
+  std::string name, cls, applies, method;  // method: "score" | "sup_score_grid" | "not_evaluated" (why: refit_message)
   std::vector<std::string> params;
   int dof = 0;
   double score = 0.0, p = 1.0, p_adjusted = 1.0;
   double holdout_score = 0.0, holdout_p = 1.0;
-  std::string grid_best;                     // structural: the grid point that gave the sup
+  std::string grid_best;  // structural: the grid point that gave the sup
   bool refitted = false, refit_ok = false;
   double refit_chi2 = 0.0, lr = 0.0, lr_p = 1.0, lr_p_adjusted = 1.0, delta_aic = 0.0, delta_bic = 0.0;
   double holdout_chi2_before = 0.0, holdout_chi2_after = 0.0;
   int refit_iterations = 0;
   bool refit_converged = false;
-  std::vector<EstimateRow> estimates;        // the candidate's own parameters after the refit
+  std::vector<EstimateRow> estimates;  // the candidate's own parameters after the refit
   std::string refit_message;
 };
 
@@ -102,9 +101,9 @@ struct DiagnosisStep {
   bool converged = false;
   double chi2 = 0.0, dof = 0.0, holdout_chi2 = 0.0;
   GapMap gap;
-  std::vector<CandidateResult> candidates;   // sorted: refitted first by refit rank, then by p
+  std::vector<CandidateResult> candidates;  // sorted: refitted first by refit rank, then by p
   std::vector<Indistinguishable> indistinguishable;
-  std::string winner;                        // empty: nothing added at this step
+  std::string winner;  // empty: nothing added at this step
   std::string stop_reason;
 };
 
@@ -112,13 +111,13 @@ struct Diagnosis {
   bool ok = false;
   std::string message;
   std::vector<std::string> warnings;
-  std::vector<DiagnosisStep> steps;          // step 0: the baseline; step k: after k effects
-  std::vector<std::pair<std::string, std::string>> selected;   // (name, class), in order
-  bool significant_gap = false;              // the baseline's gap is significant
+  std::vector<DiagnosisStep> steps;                           // step 0: the baseline; step k: after k effects
+  std::vector<std::pair<std::string, std::string>> selected;  // (name, class), in order
+  bool significant_gap = false;                               // the baseline's gap is significant
   double initial_chi2 = 0.0, final_chi2 = 0.0, final_dof = 0.0;
-  double fraction_explained = 0.0;           // of the baseline's significant order cells' χ²
-  std::map<std::string, double> timings;     // seconds per stage
-  double fit_wall_seconds = 0.0;             // the baseline fit's own wall time
+  double fraction_explained = 0.0;        // of the baseline's significant order cells' χ²
+  std::map<std::string, double> timings;  // seconds per stage
+  double fit_wall_seconds = 0.0;          // the baseline fit's own wall time
 };
 
 Diagnosis RunDiagnosis(const DiagnoseSpec& spec);

@@ -1,5 +1,8 @@
 #include "estimator/fit.h"
-#include "estimator/fit_problem.h"
+
+#include <ceres/ceres.h>
+#include <ceres/covariance.h>
+#include <ceres/evaluation_callback.h>
 
 #include <algorithm>
 #include <atomic>
@@ -10,10 +13,7 @@
 #include <mutex>
 #include <sstream>
 
-#include <ceres/ceres.h>
-#include <ceres/covariance.h>
-#include <ceres/evaluation_callback.h>
-
+#include "estimator/fit_problem.h"
 #include "estimator/stats.h"
 #include "model/orders.h"
 
@@ -47,8 +47,7 @@ FitLayout MakeLayout(const FitSpec& spec) {
   return L;
 }
 
-std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& L, const std::vector<double>& x,
-                             int point) {
+std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& L, const std::vector<double>& x, int point) {
   std::vector<double> p = spec.engine.params;
   for (size_t s = 0; s < L.shared.size(); ++s) {
     const FreeParameter& f = spec.params[L.shared[s]];
@@ -76,8 +75,8 @@ SpeedBlock::SpeedBlock(const FitSpec& spec, int point, int signal)
   samples_ = fp.signals[signal];
   const int body = model_.mass_index(samples_.body);
   if (body < 0)
-    throw InputError(fp.file, "speed[" + std::to_string(signal) + "].body",
-                     "a mass of engine '" + model_.name + "'", "\"" + samples_.body + "\"");
+    throw InputError(fp.file, "speed[" + std::to_string(signal) + "].body", "a mass of engine '" + model_.name + "'",
+                     "\"" + samples_.body + "\"");
   // The instrument's body is the encoder: mark passage times are states at its angles.
   model_.encoder_mass = body;
   model_.Finalize();
@@ -220,8 +219,8 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     Eigen::MatrixXd J(n, nx);
     for (int j = 0; j < n; ++j) {
       const double dt = samples_.interval / sim_[j];
-      const Eigen::RowVectorXd ddt = ps.dstates[ib_[j]].row(it) + kb_[j] * ps.d_cycle_time -
-                                     ps.dstates[ia_[j]].row(it) - ka_[j] * ps.d_cycle_time;
+      const Eigen::RowVectorXd ddt =
+          ps.dstates[ib_[j]].row(it) + kb_[j] * ps.d_cycle_time - ps.dstates[ia_[j]].row(it) - ka_[j] * ps.d_cycle_time;
       // r = (meas − Δθ/Δt)/σ  →  ∂r/∂x = Δθ/(Δt² σ) ∂Δt/∂x
       J.row(j) = (samples_.interval / (dt * dt * samples_.sigma[j])) * ddt;
     }
@@ -325,7 +324,7 @@ class BlockCost : public ceres::CostFunction {
       ++sh_->failed;
       std::lock_guard<std::mutex> lk(sh_->mu);
       sh_->last_failure = fp_.spec().points[block_->point()].name + "/" + block_->samples().instrument + ": " + err;
-      return false;   // Ceres rejects the step and shrinks the trust region
+      return false;  // Ceres rejects the step and shrinks the trust region
     }
     const int m = block_->num_residuals();
     for (int k = 0; k < m; ++k) residuals[k] = r[k];
@@ -415,8 +414,8 @@ BlockReport Report(const FitSpec& spec, SpeedBlock& b, const Eigen::VectorXd& w,
   const auto& s = b.samples();
   // The samples are uniform over the cycle (interval means, one per interval): the
   // order amplitudes do not depend on where the grid starts.
-  const OrderSpectrum spec_e = ComputeOrders(std::vector<double>(e.data(), e.data() + e.size()), 1,
-                                             std::min(12.0, 0.25 * R.samples));
+  const OrderSpectrum spec_e =
+      ComputeOrders(std::vector<double>(e.data(), e.data() + e.size()), 1, std::min(12.0, 0.25 * R.samples));
   for (const auto& c : spec_e.orders) {
     R.orders.push_back(c.order);
     R.order_residual_rpm.push_back(c.amplitude);
@@ -462,10 +461,10 @@ std::string Combination(const FitSpec& spec, const FitLayout& L, const Eigen::Ve
       const int slot = (i - ns) / npp, j = (i - ns) % npp;
       nm = spec.params[L.per_point[j]].name + "@" + spec.points[L.fit_points[slot]].name;
     }
-    const bool lg = (i < ns ? spec.params[L.shared[i]] : spec.params[L.per_point[(i - ns) % npp]]).param ==
-                    Parametrisation::kLog;
-    os << (k ? (c[k].first < 0 ? " - " : " + ") : (c[k].first < 0 ? "-" : "")) << std::fixed
-       << std::abs(c[k].first) << "*" << (lg ? "log(" + nm + ")" : nm);
+    const bool lg =
+        (i < ns ? spec.params[L.shared[i]] : spec.params[L.per_point[(i - ns) % npp]]).param == Parametrisation::kLog;
+    os << (k ? (c[k].first < 0 ? " - " : " + ") : (c[k].first < 0 ? "-" : "")) << std::fixed << std::abs(c[k].first)
+       << "*" << (lg ? "log(" + nm + ")" : nm);
   }
   return os.str();
 }
@@ -512,7 +511,8 @@ std::vector<std::string> RemapFitPressures(FitSpec* S, const std::vector<double>
       const PeriodicHermite& now = fp.op.pressure.traces[0];
       const PeriodicHermite& next = op.pressure.traces[0];
       if (now.y().size() == next.y().size())
-        for (size_t j = 0; j < now.y().size(); ++j) *max_change = std::max(*max_change, std::abs(now.y()[j] - next.y()[j]));
+        for (size_t j = 0; j < now.y().size(); ++j)
+          *max_change = std::max(*max_change, std::abs(now.y()[j] - next.y()[j]));
       else
         *max_change = std::numeric_limits<double>::infinity();
       fp.op.pressure = op.pressure;
@@ -545,7 +545,8 @@ FitResult RunFit(const FitSpec& spec) {
   auto keep = [](const FitSpec& s, FitResult* r) {
     r->pressure_mapping = s.pressure_mapping;
     r->mapped_pressure.clear();
-    for (const FitPoint& fp : s.points) r->mapped_pressure.push_back(fp.measured_pressure.traces.empty() ? PressureSet{} : fp.op.pressure);
+    for (const FitPoint& fp : s.points)
+      r->mapped_pressure.push_back(fp.measured_pressure.traces.empty() ? PressureSet{} : fp.op.pressure);
   };
   keep(spec, &R);
   if (!mapped || spec.pressure_remaps <= 0 || !R.ran || R.x.empty()) return R;
@@ -561,8 +562,9 @@ FitResult RunFit(const FitSpec& spec) {
     }
     if (change < spec.pressure_mapping_tolerance) break;
     if (spec.block_service && !spec.block_service->RemapPressures(R.x)) {
-      R.warnings.push_back("the pressure's mapping to the throw's angle was not redone at the estimate (the block "
-                           "service cannot remap); the result stands on the mapping at the start values");
+      R.warnings.push_back(
+          "the pressure's mapping to the throw's angle was not redone at the estimate (the block "
+          "service cannot remap); the result stands on the mapping at the start values");
       break;
     }
     next.start_x = R.x;
@@ -720,8 +722,9 @@ FitResult RunFitPass(const FitSpec& spec) {
     return R;
   }
   if (R.failed_evaluations > 0)
-    R.warnings.push_back(std::to_string(R.failed_evaluations) +
-                         " simulation(s) failed during the fit and their steps were rejected; last: " + sh.last_failure);
+    R.warnings.push_back(
+        std::to_string(R.failed_evaluations) +
+        " simulation(s) failed during the fit and their steps were rejected; last: " + sh.last_failure);
   // Final coordinates.
   R.x.assign(xs.begin(), xs.end());
   R.x.insert(R.x.end(), xpp.begin(), xpp.end());
@@ -753,8 +756,8 @@ FitResult RunFitPass(const FitSpec& spec) {
     const double smax = R.singular_values.size() ? R.singular_values[0] : 0.0;
     for (int i = 0; i < R.singular_values.size(); ++i)
       if (R.singular_values[i] <= 1e-6 * smax)
-        R.undetermined.push_back(Combination(spec, L, svd.matrixV().col(i)) +
-                                 " (singular value " + std::to_string(R.singular_values[i]) + ")");
+        R.undetermined.push_back(Combination(spec, L, svd.matrixV().col(i)) + " (singular value " +
+                                 std::to_string(R.singular_values[i]) + ")");
   } else {
     R.warnings.push_back("the Jacobian at the solution could not be evaluated");
   }
@@ -812,13 +815,13 @@ FitResult RunFitPass(const FitSpec& spec) {
     if (e.x - lx <= tol) e.at_bound = "lower";
     if (ux - e.x <= tol) e.at_bound = "upper";
     if (!e.at_bound.empty())
-      R.warnings.push_back(e.label() + " is at its " + e.at_bound +
-                           " bound: its interval is not meaningful");
+      R.warnings.push_back(e.label() + " is at its " + e.at_bound + " bound: its interval is not meaningful");
     R.estimates.push_back(e);
   };
   for (int i = 0; i < ns; ++i) add_row(i, L.shared[i], "");
   for (size_t k = 0; k < L.fit_points.size(); ++k)
-    for (int j = 0; j < npp; ++j) add_row(ns + static_cast<int>(k) * npp + j, L.per_point[j], spec.points[L.fit_points[k]].name);
+    for (int j = 0; j < npp; ++j)
+      add_row(ns + static_cast<int>(k) * npp + j, L.per_point[j], spec.points[L.fit_points[k]].name);
   // Correlated groups: the connected sets of estimates linked by |correlation| > 0.95,
   // each reported once with the combination its data determine least (the principal
   // direction of its block of the covariance, in x, normalised).
@@ -865,8 +868,9 @@ FitResult RunFitPass(const FitSpec& spec) {
       std::string names;
       for (int a = 0; a < k; ++a) names += (a ? ", " : "") + R.estimates[mem[a]].label();
       char b[96];
-      std::snprintf(b, sizeof b, " are correlated (|r| up to %.4f); sd of the least determined combination %.3g: ",
-                    rmax, std::sqrt(std::max(0.0, es.eigenvalues()[k - 1])));
+      std::snprintf(b, sizeof b,
+                    " are correlated (|r| up to %.4f); sd of the least determined combination %.3g: ", rmax,
+                    std::sqrt(std::max(0.0, es.eigenvalues()[k - 1])));
       R.warnings.push_back("estimates " + names + b + Combination(spec, L, v));
     }
   }

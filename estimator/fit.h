@@ -17,33 +17,32 @@
 // parallel (num_threads), each block with its own CVODES workspaces.
 #pragma once
 
+#include <Eigen/Dense>
 #include <functional>
 #include <map>
 #include <memory>
 #include <string>
 #include <vector>
 
-#include <Eigen/Dense>
-
-#include "io/config.h"
-#include "io/errors.h"
 #include "estimator/pressure_mapping.h"
 #include "estimator/progress.h"
+#include "io/config.h"
+#include "io/errors.h"
 #include "model/sensitivity.h"
 
 namespace flywheel {
 
 struct FreeParameter {
   std::string name;
-  int index = -1;               // registry index
+  int index = -1;  // registry index
   Parametrisation param = Parametrisation::kLog;
-  double scale = 1.0;           // linear: x = value / scale
+  double scale = 1.0;  // linear: x = value / scale
   bool per_point = false;
-  double initial = 0.0;         // start value [SI]
+  double initial = 0.0;             // start value [SI]
   double lower = 0.0, upper = 0.0;  // bounds [SI]
   bool has_prior = false;
-  double prior_value = 0.0;     // [SI]
-  double prior_sigma = 0.0;     // in x (log: relative spread; linear: in units of scale)
+  double prior_value = 0.0;  // [SI]
+  double prior_sigma = 0.0;  // in x (log: relative spread; linear: in units of scale)
   std::string unit;
 
   double ToX(double v) const { return param == Parametrisation::kLog ? std::log(v) : v / scale; }
@@ -58,15 +57,15 @@ FreeParameter FreeParameterFor(const EngineConfig& engine, int registry_index);
 // One instrument's angle-domain samples at one point (interval means at mid-angles).
 struct SpeedSamples {
   std::string instrument, body;
-  double interval = 0.0;            // [rad]
-  std::vector<double> angle;        // mid-angles [rad], body's angle, 0 = TDC cylinder 1
-  std::vector<double> speed, sigma; // [rad/s]
+  double interval = 0.0;             // [rad]
+  std::vector<double> angle;         // mid-angles [rad], body's angle, 0 = TDC cylinder 1
+  std::vector<double> speed, sigma;  // [rad/s]
   double lag1 = 0.0;
 };
 
 struct FitPoint {
   std::string name, file;
-  OperatingPoint op;                // pressure and load; mean speed from the samples
+  OperatingPoint op;  // pressure and load; mean speed from the samples
   std::vector<SpeedSamples> signals;
   bool holdout = false;
   // The measured pressure's cylinder (1-based; 0: none) and the body whose tooth times put
@@ -82,11 +81,11 @@ struct FitPoint {
 // spread over MPI ranks; estimator/block_server.h does the evaluating). One outcome per
 // block, in FitProblem order: the fitted blocks, then (report) the held-out ones.
 struct BlockOutcome {
-  bool evaluated = false;       // false: a coordinate was not finite, the block was not run
+  bool evaluated = false;  // false: a coordinate was not finite, the block was not run
   bool ok = false;
   std::string error;
-  Eigen::VectorXd residual, simulated;   // whitened; simulated interval means [rad/s]
-  Eigen::MatrixXd jacobian;              // columns: the block's coordinates (empty without)
+  Eigen::VectorXd residual, simulated;  // whitened; simulated interval means [rad/s]
+  Eigen::MatrixXd jacobian;             // columns: the block's coordinates (empty without)
   double friction_scale = 0.0;
   double total_cycle_equivalents = 0.0;  // the block's totals after this evaluation
   long residual_solves = 0, jacobian_solves = 0;
@@ -107,12 +106,12 @@ class BlockService {
 
 struct FitSpec {
   std::string name, file, description;
-  std::string campaign;                  // data.campaign, resolved (empty for data.files)
+  std::string campaign;  // data.campaign, resolved (empty for data.files)
   EngineConfig engine;
   SolverOptions solver;
   std::vector<FreeParameter> params;
   std::vector<FitPoint> points;
-  Balance balance = Balance::kFriction;   // friction by energy balance, or none (fitted)
+  Balance balance = Balance::kFriction;  // friction by energy balance, or none (fitted)
   // Instruments whose data body the engine lacks, taken as rigidly on its encoder mass
   // ("unmodelled_bodies": "rigid"): instrument → the data's body name.
   std::map<std::string, std::string> unmodelled_bodies;
@@ -143,8 +142,8 @@ struct FitSpec {
   // iterations: a fit that reaches it stops unconverged and says so.
   double max_seconds = 0.0;
   double function_tolerance = 1e-5, gradient_tolerance = 1e-10, parameter_tolerance = 1e-8;
-  bool progress = true;                   // one line per iteration on stderr (without on_progress)
-  ProgressCallback on_progress;           // one line per iteration (estimator/progress.h)
+  bool progress = true;          // one line per iteration on stderr (without on_progress)
+  ProgressCallback on_progress;  // one line per iteration (estimator/progress.h)
   // Each block starts its periodic solve from its previous solution instead of the
   // harmonic start (options.warm_start; the result agrees within the periodic tolerances).
   bool warm_start = true;
@@ -166,12 +165,10 @@ struct FitSpec {
 // Coordinates of the fit: shared parameters first, then per-point parameters for each
 // fitted (non-held-out) point in order.
 struct FitLayout {
-  std::vector<int> shared;                // indices into spec.params
-  std::vector<int> per_point;             // indices into spec.params
-  std::vector<int> fit_points;            // indices into spec.points
-  int num_coordinates() const {
-    return static_cast<int>(shared.size() + per_point.size() * fit_points.size());
-  }
+  std::vector<int> shared;      // indices into spec.params
+  std::vector<int> per_point;   // indices into spec.params
+  std::vector<int> fit_points;  // indices into spec.points
+  int num_coordinates() const { return static_cast<int>(shared.size() + per_point.size() * fit_points.size()); }
 };
 FitLayout MakeLayout(const FitSpec& spec);
 
@@ -183,13 +180,13 @@ class SpeedBlock {
   const SpeedSamples& samples() const { return samples_; }
   const EngineModel& model() const { return model_; }
   int point() const { return point_; }
-  int signal() const { return signal_; }   // index into the point's signals
+  int signal() const { return signal_; }  // index into the point's signals
   double mean_speed() const { return op_.mean_speed; }
 
   // Residuals (whitened) at registry values p; with directions, the Jacobian
   // (num_residuals × directions) too. Returns false with *error on a numerical failure.
-  bool Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs,
-                Eigen::VectorXd* residual, Eigen::MatrixXd* jacobian, std::string* error);
+  bool Evaluate(const std::vector<double>& p, const std::vector<ParameterDirection>* dirs, Eigen::VectorXd* residual,
+                Eigen::MatrixXd* jacobian, std::string* error);
   // After a successful Evaluate: simulated interval means [rad/s], unwhitened
   // residuals (measured − simulated) [rad/s], the periodic solution.
   const Eigen::VectorXd& simulated() const { return sim_; }
@@ -210,8 +207,8 @@ class SpeedBlock {
   EngineModel model_;
   OperatingPoint op_;
   SpeedSamples samples_;
-  std::vector<double> angles_;                // unique mark angles in [0, 4π], 4π last
-  std::vector<int> ia_, ib_, ka_, kb_;        // per sample: angle index and wraps of each mark
+  std::vector<double> angles_;          // unique mark angles in [0, 4π], 4π last
+  std::vector<int> ia_, ib_, ka_, kb_;  // per sample: angle index and wraps of each mark
   std::unique_ptr<CycleIntegrator> cycle_;
   std::unique_ptr<SensitivityIntegrator> sens_;
   // The spec's solver settings; where the first periodic solve chose fixed RK4 steps
@@ -219,7 +216,7 @@ class SpeedBlock {
   // residual is a smooth function of the parameters and the discrete scheme's
   // sensitivities are its exact derivative.
   SolverOptions solver_;
-  PeriodicStart last_start_;                  // the last periodic solution, to start the next from
+  PeriodicStart last_start_;  // the last periodic solution, to start the next from
   // Two cached evaluations: the last one with a Jacobian and the last without (Ceres
   // evaluates a trial point, then the Jacobian at an accepted one; the final report
   // and the covariance ask again at the solution, which may not be the last trial).
@@ -228,11 +225,11 @@ class SpeedBlock {
     std::vector<double> p;
     PeriodicResult pss;
     Eigen::VectorXd residual, sim;
-    Eigen::MatrixXd jac;                                   // empty without a Jacobian
+    Eigen::MatrixXd jac;  // empty without a Jacobian
     std::vector<std::vector<std::pair<int, double>>> dirs;
   };
   Cached with_jac_, without_jac_;
-  const Cached* current_ = nullptr;                        // the entry last returned
+  const Cached* current_ = nullptr;  // the entry last returned
   PeriodicResult none_;
   Eigen::VectorXd sim_;
   double cycle_eq_ = 0.0, total_cycle_eq_ = 0.0;
@@ -240,15 +237,15 @@ class SpeedBlock {
 };
 
 struct EstimateRow {
-  std::string name, unit, point;        // point empty for shared parameters
-  int param = -1;                        // index into spec.params
+  std::string name, unit, point;  // point empty for shared parameters
+  int param = -1;                 // index into spec.params
   double initial = 0.0, value = 0.0, x = 0.0;
-  double sd_x = 0.0;                     // standard deviation in x (σ̂²-scaled)
-  double ci_low = 0.0, ci_high = 0.0;    // 95 % interval [SI] (x ± 1.96 sd_x mapped)
-  double sd_value = 0.0;                 // linearised [SI]
-  std::string at_bound;                  // "lower", "upper" or empty
+  double sd_x = 0.0;                   // standard deviation in x (σ̂²-scaled)
+  double ci_low = 0.0, ci_high = 0.0;  // 95 % interval [SI] (x ± 1.96 sd_x mapped)
+  double sd_value = 0.0;               // linearised [SI]
+  std::string at_bound;                // "lower", "upper" or empty
   bool has_prior = false;
-  std::string label() const { return point.empty() ? name : name + "@" + point; }   // name@point
+  std::string label() const { return point.empty() ? name : name + "@" + point; }  // name@point
 };
 
 struct BlockReport {
@@ -257,51 +254,51 @@ struct BlockReport {
   bool ok = false;
   std::string error;
   int samples = 0;
-  double chi2 = 0.0;                     // Σ w² (whitened)
+  double chi2 = 0.0;  // Σ w² (whitened)
   double rms_whitened = 0.0;
   double rms_rpm = 0.0, max_abs_rpm = 0.0;
   double mean_speed_rpm = 0.0, friction_scale = 0.0;
-  std::vector<double> orders, order_residual_rpm;   // amplitude of the residual's orders
+  std::vector<double> orders, order_residual_rpm;        // amplitude of the residual's orders
   std::vector<double> window_start_deg, window_rms_rpm;  // per 60° crank-angle window
   std::vector<double> theta_deg, measured_rpm, simulated_rpm, sigma_rpm, residual_rpm;
 };
 
 // Where a row of the fit's residual vector comes from.
 struct ResidualRow {
-  int point = -1;    // index into spec.points (for a per-point prior: its point; else −1)
-  int signal = -1;   // index into the point's signals (−1 for a prior)
-  int sample = -1;   // sample within the signal (−1 for a prior)
-  int prior = -1;    // index into spec.params for a prior row, else −1
+  int point = -1;   // index into spec.points (for a per-point prior: its point; else −1)
+  int signal = -1;  // index into the point's signals (−1 for a prior)
+  int sample = -1;  // sample within the signal (−1 for a prior)
+  int prior = -1;   // index into spec.params for a prior row, else −1
   bool is_prior() const { return prior >= 0; }
 };
 
 struct FitResult {
-  bool ran = false;                      // the solver ran (false: could not start)
+  bool ran = false;  // the solver ran (false: could not start)
   bool converged = false;
   std::string message, termination;
   int iterations = 0;
-  double initial_cost = 0.0, final_cost = 0.0;   // ½ Σ r² (Ceres convention)
+  double initial_cost = 0.0, final_cost = 0.0;  // ½ Σ r² (Ceres convention)
   double wall_seconds = 0.0;
-  long failed_evaluations = 0;           // simulations that failed inside the fit
+  long failed_evaluations = 0;  // simulations that failed inside the fit
   // Work of the optimisation (fitted blocks, summed; the final report excluded):
   // cycle-equivalents (a cycle with N_s sensitivity directions counts 1 + N_s) and the
   // block evaluations that integrated, without and with a Jacobian.
   double cycle_equivalents = 0.0;
   long residual_solves = 0, jacobian_solves = 0;
   int num_residuals = 0, num_coordinates = 0, dof = 0;
-  double sigma2_hat = 0.0;               // Σ r² / (m − n)
-  double covariance_scale = 0.0;         // what the covariance was scaled by
-  std::string sigma_scaling;             // "stated" (max(1, σ̂²)) or "estimated" (σ̂²)
-  double chi2_limit = 0.0;               // 99.9 % quantile of χ² with dof degrees of freedom
-  bool misfit = false;                   // χ² beyond it, overall or in a block
+  double sigma2_hat = 0.0;        // Σ r² / (m − n)
+  double covariance_scale = 0.0;  // what the covariance was scaled by
+  std::string sigma_scaling;      // "stated" (max(1, σ̂²)) or "estimated" (σ̂²)
+  double chi2_limit = 0.0;        // 99.9 % quantile of χ² with dof degrees of freedom
+  bool misfit = false;            // χ² beyond it, overall or in a block
   std::vector<EstimateRow> estimates;
   Eigen::MatrixXd covariance_x, correlation;
   bool covariance_ok = false;
-  Eigen::VectorXd singular_values;       // of the whitened Jacobian in x
-  std::vector<std::string> undetermined; // combinations of x the data cannot determine
+  Eigen::VectorXd singular_values;        // of the whitened Jacobian in x
+  std::vector<std::string> undetermined;  // combinations of x the data cannot determine
   std::vector<std::string> warnings;
-  std::vector<BlockReport> blocks;       // fitted blocks, then held-out ones
-  std::vector<double> x;                 // final coordinates
+  std::vector<BlockReport> blocks;  // fitted blocks, then held-out ones
+  std::vector<double> x;            // final coordinates
   // The optimiser's cost (½ Σ r²) after each iteration (0: the start) and whether its step
   // was accepted (HTML report, issue 12).
   std::vector<double> cost_history;
@@ -340,8 +337,7 @@ FitResult RunFit(const FitSpec& spec);
 
 // Registry values for coordinates x (layout order), for point `point` (per-point
 // parameters of a held-out point stay at their initial values).
-std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& layout, const std::vector<double>& x,
-                             int point);
+std::vector<double> ValuesAt(const FitSpec& spec, const FitLayout& layout, const std::vector<double>& x, int point);
 
 // Simulated interval-mean speeds of every signal of every point at registry values
 // (for synthesising campaigns from a known truth): replaces each sample's speed.

@@ -1,12 +1,12 @@
 #include "estimator/fit_config.h"
-#include "estimator/pressure_mapping.h"
 
 #include <cmath>
 #include <cstdio>
-#include <map>
 #include <filesystem>
+#include <map>
 #include <set>
 
+#include "estimator/pressure_mapping.h"
 #include "io/dataset.h"
 #include "io/json_reader.h"
 
@@ -32,7 +32,7 @@ void AddPressureNuisances(FitSpec* S, double sys_offset, double sys_scale_rel, d
   const EngineModel& m = S->engine.model;
   struct N {
     const char* name;
-    double sigma;     // SI (offset Pa, shift rad) or relative (scale)
+    double sigma;  // SI (offset Pa, shift rad) or relative (scale)
     bool per_point;
   };
   for (const N& n : {N{"pressure.offset", sys_offset, true}, N{"pressure.scale", sys_scale_rel, false},
@@ -69,9 +69,8 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   FitSpec S;
   S.file = file;
   JsonNode root(j, file, "");
-  root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments",
-                     "friction", "parameters", "options", "unmodelled_bodies", "sigma",
-                     "pressure_uncertainty", "pressure_angle"});
+  root.ExpectObject({"format", "name", "description", "note", "engine", "solver", "data", "instruments", "friction",
+                     "parameters", "options", "unmodelled_bodies", "sigma", "pressure_uncertainty", "pressure_angle"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-fit/1") root.Fail("format", "\"flywheel-fit/1\"", "\"" + fmt + "\"");
   S.name = root.String("name");
@@ -87,15 +86,21 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   S.solver.pss_tol_angle = 1e-8;
   if (root.Has("solver")) {
     const auto& sj = root.json().at("solver");
-    if (sj.is_string()) S.solver = LoadSolverOptions(ResolvePath(file, sj.get<std::string>()));
-    else if (sj.is_object()) S.solver = ParseSolverOptions(sj, file + " (solver)");
-    else root.Fail("solver", "a solver file name or an object of solver settings", Describe(sj));
+    if (sj.is_string())
+      S.solver = LoadSolverOptions(ResolvePath(file, sj.get<std::string>()));
+    else if (sj.is_object())
+      S.solver = ParseSolverOptions(sj, file + " (solver)");
+    else
+      root.Fail("solver", "a solver file name or an object of solver settings", Describe(sj));
   }
   // Friction.
   const std::string fr = root.String("friction", "energy_balance");
-  if (fr == "energy_balance") S.balance = Balance::kFriction;
-  else if (fr == "fitted") S.balance = Balance::kNone;
-  else root.Fail("friction", "\"energy_balance\" or \"fitted\"", "\"" + fr + "\"");
+  if (fr == "energy_balance")
+    S.balance = Balance::kFriction;
+  else if (fr == "fitted")
+    S.balance = Balance::kNone;
+  else
+    root.Fail("friction", "\"energy_balance\" or \"fitted\"", "\"" + fr + "\"");
   // Instruments.
   std::set<std::string> instruments = {"s6"};
   if (root.Has("instruments")) {
@@ -115,7 +120,11 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   // Data.
   JsonNode data = root.Child("data");
   data.ExpectObject({"campaign", "points", "holdout", "files", "holdout_files", "note"});
-  struct Src { std::string file, name; bool holdout; bool named = true; };
+  struct Src {
+    std::string file, name;
+    bool holdout;
+    bool named = true;
+  };
   std::vector<Src> srcs;
   if (data.Has("campaign")) {
     const std::string cf = ResolvePath(file, data.String("campaign"));
@@ -167,9 +176,12 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
   for (const Src& s : srcs) {
     named.push_back(s.named);
     const PointDataset d = ReadPoint(s.file);
-    if (!d.engine.empty() && d.engine != m.name) other_engine[d.engine] += (other_engine[d.engine].empty() ? "" : ", ") + d.name;
+    if (!d.engine.empty() && d.engine != m.name)
+      other_engine[d.engine] += (other_engine[d.engine].empty() ? "" : ", ") + d.name;
     for (const FitPoint& q : S.points)
-      if (q.name == d.name) throw InputError(s.file, "name", "a point name not used by another point of the fit", "\"" + d.name + "\" again");
+      if (q.name == d.name)
+        throw InputError(s.file, "name", "a point name not used by another point of the fit",
+                         "\"" + d.name + "\" again");
     if (!s.holdout) {
       if (d.pressure.empty() || d.pressure[0].systematic <= 0.0) sys_all = false;
       if (!d.pressure.empty()) {
@@ -200,18 +212,20 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
                          "a mass of engine '" + m.name + "' (the instrument's marks must be on a modelled body)",
                          "\"" + x.body + "\"");
       for (double sg : x.sigma)
-        if (!(sg > 0.0)) throw InputError(s.file, "speed (instrument " + x.instrument + ").sigma_rpm", "positive values", "a value <= 0");
+        if (!(sg > 0.0))
+          throw InputError(s.file, "speed (instrument " + x.instrument + ").sigma_rpm", "positive values",
+                           "a value <= 0");
       if (!(std::abs(x.lag1) < 1.0))
         throw InputError(s.file, "speed (instrument " + x.instrument + ").lag1_correlation", "a value in (-1, 1)",
                          std::to_string(x.lag1));
       fp.signals.push_back(x);
     }
-    if (fp.signals.empty())
-      throw InputError(s.file, "speed", "a signal of the fit's instruments", "none of them");
+    if (fp.signals.empty()) throw InputError(s.file, "speed", "a signal of the fit's instruments", "none of them");
     S.points.push_back(fp);
   }
   for (const auto& [eng, pts] : other_engine)
-    S.load_warnings.push_back("points recorded on engine '" + eng + "' are fitted with engine '" + m.name + "': " + pts);
+    S.load_warnings.push_back("points recorded on engine '" + eng + "' are fitted with engine '" + m.name +
+                              "': " + pts);
   // Parameters.
   JsonNode ps = root.Child("parameters");
   if (ps.ArraySize() == 0) root.Fail("parameters", "at least one free parameter", "an empty list");
@@ -222,22 +236,27 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     const std::string name = p.String("name");
     const int index = m.registry.Find(name);
     if (index < 0)
-      p.Fail("name", "a parameter of engine '" + m.name + "' (flywheel print-config ENGINE lists them)", "\"" + name + "\"");
+      p.Fail("name", "a parameter of engine '" + m.name + "' (flywheel print-config ENGINE lists them)",
+             "\"" + name + "\"");
     if (!seen.insert(name).second) p.Fail("name", "each parameter once", "\"" + name + "\" again");
     const ParameterInfo& info = m.registry.info(index);
     FreeParameter f = FreeParameterFor(S.engine, index);
     f.lower = p.Number("lower", info.lower);
     f.upper = p.Number("upper", info.upper);
-    if (!(f.upper > f.lower)) p.Fail("upper", "a value above lower (" + std::to_string(f.lower) + ")", std::to_string(f.upper));
-    if (f.param == Parametrisation::kLog && !(f.upper > 0)) p.Fail("upper", "a positive bound (log-parametrised)", std::to_string(f.upper));
+    if (!(f.upper > f.lower))
+      p.Fail("upper", "a value above lower (" + std::to_string(f.lower) + ")", std::to_string(f.upper));
+    if (f.param == Parametrisation::kLog && !(f.upper > 0))
+      p.Fail("upper", "a positive bound (log-parametrised)", std::to_string(f.upper));
     if (p.Has("initial")) f.initial = p.Number("initial");
     if (p.Has("initial_factor")) {
       if (p.Has("initial")) p.Fail("initial_factor", "either initial or initial_factor", "both");
       f.initial *= p.Positive("initial_factor");
     }
     if (!(f.initial >= f.lower && f.initial <= f.upper))
-      p.Fail("initial", "a start within [" + std::to_string(f.lower) + ", " + std::to_string(f.upper) + "]", std::to_string(f.initial));
-    if (f.param == Parametrisation::kLog && !(f.initial > 0)) p.Fail("initial", "a positive start (log-parametrised)", std::to_string(f.initial));
+      p.Fail("initial", "a start within [" + std::to_string(f.lower) + ", " + std::to_string(f.upper) + "]",
+             std::to_string(f.initial));
+    if (f.param == Parametrisation::kLog && !(f.initial > 0))
+      p.Fail("initial", "a positive start (log-parametrised)", std::to_string(f.initial));
     f.per_point = p.Bool("per_point", false);
     if (p.Has("prior")) {
       JsonNode pr = p.Child("prior");
@@ -245,7 +264,8 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
       f.has_prior = true;
       f.prior_value = pr.Number("value", S.engine.params[f.index]);
       if (f.param == Parametrisation::kLog) {
-        if (!pr.Has("sigma_rel")) pr.Fail("sigma_rel", "the prior's relative spread (log-parametrised parameter)", "missing");
+        if (!pr.Has("sigma_rel"))
+          pr.Fail("sigma_rel", "the prior's relative spread (log-parametrised parameter)", "missing");
         f.prior_sigma = pr.Positive("sigma_rel");
         if (!(f.prior_value > 0)) pr.Fail("value", "a positive value", std::to_string(f.prior_value));
       } else {
@@ -262,12 +282,16 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
     S.pressure_nuisance = pu == "nuisance";
     const std::string pa = root.String("pressure_angle", "throw");
     if (pa != "throw" && pa != "timebase")
-      root.Fail("pressure_angle", "\"throw\" (the pressure mapped to the measured throw's own angle) or \"timebase\"", "\"" + pa + "\"");
+      root.Fail("pressure_angle", "\"throw\" (the pressure mapped to the measured throw's own angle) or \"timebase\"",
+                "\"" + pa + "\"");
     S.pressure_angle = pa == "throw" ? FitSpec::PressureAngle::kThrow : FitSpec::PressureAngle::kTimebase;
     const std::string sg = root.String("sigma", "stated");
-    if (sg == "stated") S.sigma = FitSpec::Sigma::kStated;
-    else if (sg == "estimated") S.sigma = FitSpec::Sigma::kEstimated;
-    else root.Fail("sigma", "\"stated\" or \"estimated\"", "\"" + sg + "\"");
+    if (sg == "stated")
+      S.sigma = FitSpec::Sigma::kStated;
+    else if (sg == "estimated")
+      S.sigma = FitSpec::Sigma::kEstimated;
+    else
+      root.Fail("sigma", "\"stated\" or \"estimated\"", "\"" + sg + "\"");
   }
   if (S.pressure_nuisance) AddPressureNuisances(&S, sys_offset, sys_scale, sys_phase, sys_all);
   if (S.balance == Balance::kFriction)
@@ -353,7 +377,9 @@ void MapFitPressures(FitSpec* S) {
   for (const std::string& w : RemapFitPressures(S, {}, &change)) S->load_warnings.push_back(w);
 }
 
-FitSpec LoadFitSpec(const std::string& path) { return ParseFitSpec(ReadJsonFile(path), path); }
+FitSpec LoadFitSpec(const std::string& path) {
+  return ParseFitSpec(ReadJsonFile(path), path);
+}
 
 FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign, const std::string& points,
                             const std::string& holdout) {
@@ -379,11 +405,11 @@ FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign
       throw InputError(campaign, "--campaign", "a campaign index (campaign.json)", "no such file");
     data = {{"campaign", std::filesystem::absolute(campaign).string()}};
   } else if (!data.is_object() || !data.contains("campaign")) {
-    throw InputError(path, "data.campaign", "a campaign for --points/--holdout to choose from (or --campaign)",
-                     "none");
+    throw InputError(path, "data.campaign", "a campaign for --points/--holdout to choose from (or --campaign)", "none");
   }
   if (!points.empty()) data["points"] = names(points);
-  if (!holdout.empty()) data["holdout"] = names(holdout);
+  if (!holdout.empty())
+    data["holdout"] = names(holdout);
   else if (!points.empty() && data.contains("holdout")) {
     // Keep only the held-out points not now fitted.
     nlohmann::json keep = nlohmann::json::array();
@@ -395,7 +421,9 @@ FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign
   return ParseFitSpec(j, path);
 }
 
-CheckSpec LoadCheckSpec(const std::string& path) { return ParseCheckSpec(ReadJsonFile(path), path); }
+CheckSpec LoadCheckSpec(const std::string& path) {
+  return ParseCheckSpec(ReadJsonFile(path), path);
+}
 
 CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path) {
   CheckSpec C;
@@ -436,10 +464,12 @@ CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path) {
       cp.truth = p.Number("truth");
       cp.max_rel_error = p.Has("max_rel_error") ? p.Positive("max_rel_error") : -1.0;
       cp.max_sigmas = p.Has("max_sigmas") ? p.Positive("max_sigmas") : -1.0;
-      if (cp.max_rel_error < 0 && cp.max_sigmas < 0) p.Fail("max_rel_error", "max_rel_error and/or max_sigmas", "neither");
+      if (cp.max_rel_error < 0 && cp.max_sigmas < 0)
+        p.Fail("max_rel_error", "max_rel_error and/or max_sigmas", "neither");
       C.parameters.push_back(cp);
     }
-    if (C.parameters.empty()) t.Fail("parameters", "at least one parameter check, or no \"parameters\" key", "an empty array");
+    if (C.parameters.empty())
+      t.Fail("parameters", "at least one parameter check, or no \"parameters\" key", "an empty array");
   }
   if (C.max_chi2_per_dof < 0 && C.max_rms_rpm < 0 && C.max_holdout_rms_rpm < 0 && C.parameters.empty())
     t.Fail("", "at least one threshold (max_chi2_per_dof, max_rms_rpm, max_holdout_rms_rpm or parameters)",

@@ -38,19 +38,19 @@ std::vector<SpeedSamples> SamplesFromPoint(const PointDataset& d);
 struct CheckParameter {
   std::string name;
   double truth = 0.0;
-  double max_rel_error = -1.0;   // |est − truth| / |truth| (or / scale where truth = 0)
-  double max_sigmas = -1.0;      // |est − truth| / sd
+  double max_rel_error = -1.0;  // |est − truth| / |truth| (or / scale where truth = 0)
+  double max_sigmas = -1.0;     // |est − truth| / sd
 };
 struct CheckSpec {
   std::string name, file;
   FitSpec fit;
-  double max_chi2_per_dof = -1.0;       // fitted blocks, whitened
+  double max_chi2_per_dof = -1.0;         // fitted blocks, whitened
   double max_global_chi2_per_dof = -1.0;  // the whole fit: 2 cost / (m − n), priors included
   // Every fitted block's residual orders, each amplitude over its white-noise unit
   // σ_rms·√(2/N) (the std of a DFT amplitude's components for N samples of std σ).
   double max_order_sigmas = -1.0;
-  double max_rms_rpm = -1.0;            // every fitted block
-  double max_holdout_rms_rpm = -1.0;    // every held-out block
+  double max_rms_rpm = -1.0;          // every fitted block
+  double max_holdout_rms_rpm = -1.0;  // every held-out block
   bool require_convergence = true;
   std::vector<CheckParameter> parameters;
 };

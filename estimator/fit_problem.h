@@ -11,11 +11,10 @@
 // sensitivity solve as the coordinates: one forward-sensitivity cycle per block serves all.
 #pragma once
 
+#include <Eigen/Dense>
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
 
 #include "estimator/fit.h"
 
@@ -51,12 +50,12 @@ class FitProblem {
 
   struct Evaluation {
     bool ok = false;
-    std::string error;                   // the first failure: "point/instrument: message"
-    Eigen::VectorXd residual;            // whitened, stacked
-    Eigen::MatrixXd jacobian;            // rows × num_coordinates (empty without)
-    Eigen::MatrixXd extra;               // rows × extra directions (empty without)
+    std::string error;         // the first failure: "point/instrument: message"
+    Eigen::VectorXd residual;  // whitened, stacked
+    Eigen::MatrixXd jacobian;  // rows × num_coordinates (empty without)
+    Eigen::MatrixXd extra;     // rows × extra directions (empty without)
     std::vector<ResidualRow> rows;
-    std::vector<int> block_offset;       // first row of each evaluated block
+    std::vector<int> block_offset;         // first row of each evaluated block
     std::vector<const SpeedBlock*> block;  // the evaluated blocks, in row order
   };
   // Evaluates the fitted blocks (and the held-out ones after them when `holdout`) at x.
@@ -64,8 +63,7 @@ class FitProblem {
   // solve (a Jacobian is then computed even if want_jacobian is false). Blocks run on up to
   // `threads` threads, each block with its own workspaces.
   Evaluation Evaluate(const std::vector<double>& x, bool want_jacobian,
-                      const std::vector<ParameterDirection>& extra = {}, bool holdout = false,
-                      int threads = 1) const;
+                      const std::vector<ParameterDirection>& extra = {}, bool holdout = false, int threads = 1) const;
 
  private:
   const FitSpec& spec_;

@@ -21,13 +21,13 @@ double Lagrange4(const std::vector<double>& v, double h, double a) {
   const double t = u - i;
   auto at = [&](int k) { return v[((k % n) + n) % n]; };
   const double ym = at(i - 1), y0 = at(i), y1 = at(i + 1), y2 = at(i + 2);
-  return -t * (t - 1) * (t - 2) / 6.0 * ym + (t + 1) * (t - 1) * (t - 2) / 2.0 * y0 -
-         (t + 1) * t * (t - 2) / 2.0 * y1 + (t + 1) * t * (t - 1) / 6.0 * y2;
+  return -t * (t - 1) * (t - 2) / 6.0 * ym + (t + 1) * (t - 1) * (t - 2) / 2.0 * y0 - (t + 1) * t * (t - 2) / 2.0 * y1 +
+         (t + 1) * t * (t - 1) / 6.0 * y2;
 }
 }  // namespace
 
-bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& params, OperatingPoint* op,
-                        int trace, int cylinder, int timebase, const SolverOptions& opt, PressureMapping* info,
+bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& params, OperatingPoint* op, int trace,
+                        int cylinder, int timebase, const SolverOptions& opt, PressureMapping* info,
                         std::string* error) {
   const PeriodicHermite& T = op->pressure.traces.at(trace);
   const Cylinder& cy = model.cylinders.at(cylinder);

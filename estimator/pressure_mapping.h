@@ -24,20 +24,20 @@ namespace flywheel {
 
 struct PressureMapping {
   std::string point;
-  int cylinder = 0;                   // 1-based, the measured cylinder
+  int cylinder = 0;  // 1-based, the measured cylinder
   std::string throw_mass, timebase_mass;
   double twist_mean = 0.0, twist_min = 0.0, twist_max = 0.0;  // w over the cycle [rad]
   double max_change = 0.0, rms_change = 0.0;                  // |P − T| on the table grid [Pa]
   bool mapped = false;
-  std::string note;                   // why not, where not mapped
+  std::string note;  // why not, where not mapped
 };
 
 // Remaps trace `trace` of op.pressure (own angle of `cylinder`, 0-based) from the angle of
 // mass `timebase` to the angle of the cylinder's throw, along the periodic solution of
 // `model` at `params` and `op`. On a failed solve returns false with *error set and leaves
 // op untouched.
-bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& params, OperatingPoint* op,
-                        int trace, int cylinder, int timebase, const SolverOptions& opt, PressureMapping* info,
+bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& params, OperatingPoint* op, int trace,
+                        int cylinder, int timebase, const SolverOptions& opt, PressureMapping* info,
                         std::string* error);
 
 }  // namespace flywheel

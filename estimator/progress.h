@@ -13,8 +13,10 @@ namespace flywheel {
 using ProgressCallback = std::function<void(const std::string& line)>;
 
 inline void ReportProgress(const ProgressCallback& cb, bool on, const char* stage, const std::string& line) {
-  if (cb) cb(line);
-  else if (on) std::fprintf(stderr, "%s: %s\n", stage, line.c_str());
+  if (cb)
+    cb(line);
+  else if (on)
+    std::fprintf(stderr, "%s: %s\n", stage, line.c_str());
 }
 
 }  // namespace flywheel

@@ -19,11 +19,20 @@ std::string XmlEscape(const std::string& s) {
   std::string o;
   for (char c : s) {
     switch (c) {
-      case '<': o += "&lt;"; break;
-      case '>': o += "&gt;"; break;
-      case '&': o += "&amp;"; break;
-      case '"': o += "&quot;"; break;
-      default: o += c;
+      case '<':
+        o += "&lt;";
+        break;
+      case '>':
+        o += "&gt;";
+        break;
+      case '&':
+        o += "&amp;";
+        break;
+      case '"':
+        o += "&quot;";
+        break;
+      default:
+        o += c;
     }
   }
   return o;
@@ -50,15 +59,18 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   j["work"] = {{"cycle_equivalents", r.cycle_equivalents},
                {"block_residual_solves", r.residual_solves},
                {"block_jacobian_solves", r.jacobian_solves},
-               {"note", "summed over the fitted blocks during the optimisation; a cycle with N_s "
-                        "sensitivity directions counts 1 + N_s; cache hits integrate nothing"}};
+               {"note",
+                "summed over the fitted blocks during the optimisation; a cycle with N_s "
+                "sensitivity directions counts 1 + N_s; cache hits integrate nothing"}};
   j["num_residuals"] = r.num_residuals;
   j["num_coordinates"] = r.num_coordinates;
   j["dof"] = r.dof;
   j["sigma2_hat"] = r.sigma2_hat;
-  j["sigma_scaling"] = {{"mode", r.sigma_scaling}, {"covariance_scale", r.covariance_scale},
-                        {"note", "stated: the covariance is scaled by max(1, sigma2_hat) (the stated sigma is a floor); "
-                                 "estimated: by sigma2_hat"}};
+  j["sigma_scaling"] = {{"mode", r.sigma_scaling},
+                        {"covariance_scale", r.covariance_scale},
+                        {"note",
+                         "stated: the covariance is scaled by max(1, sigma2_hat) (the stated sigma is a floor); "
+                         "estimated: by sigma2_hat"}};
   j["chi2_limit_999"] = r.chi2_limit;
   j["misfit"] = r.misfit;
   j["pressure_uncertainty"] = {
@@ -71,28 +83,45 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   {
     json pm = json::array();
     for (const PressureMapping& m : r.pressure_mapping)
-      pm.push_back({{"point", m.point}, {"cylinder", m.cylinder}, {"throw", m.throw_mass}, {"timebase", m.timebase_mass},
-                    {"mapped", m.mapped}, {"twist_mean_deg", m.twist_mean * 180 / M_PI},
-                    {"twist_min_deg", m.twist_min * 180 / M_PI}, {"twist_max_deg", m.twist_max * 180 / M_PI},
-                    {"max_change_bar", m.max_change / 1e5}, {"rms_change_bar", m.rms_change / 1e5}, {"note", m.note}});
+      pm.push_back({{"point", m.point},
+                    {"cylinder", m.cylinder},
+                    {"throw", m.throw_mass},
+                    {"timebase", m.timebase_mass},
+                    {"mapped", m.mapped},
+                    {"twist_mean_deg", m.twist_mean * 180 / M_PI},
+                    {"twist_min_deg", m.twist_min * 180 / M_PI},
+                    {"twist_max_deg", m.twist_max * 180 / M_PI},
+                    {"max_change_bar", m.max_change / 1e5},
+                    {"rms_change_bar", m.rms_change / 1e5},
+                    {"note", m.note}});
     j["pressure_angle"] = {
         {"mode", spec.pressure_angle == FitSpec::PressureAngle::kThrow ? "throw" : "timebase"},
         {"remaps", r.pressure_remaps},
         {"last_change_bar", r.pressure_mapping_change / 1e5},
         {"points", pm},
-        {"note", "throw: each point's measured pressure is moved from its timebase body's angle (the Rotec disc's) to "
-                 "the measured throw's own angle along the periodic solution, at the start values and again at the "
-                 "estimate until it moves less than 0.005 bar; max_change_bar is the move against the pressure as "
-                 "measured"}};
+        {"note",
+         "throw: each point's measured pressure is moved from its timebase body's angle (the Rotec disc's) to "
+         "the measured throw's own angle along the periodic solution, at the start values and again at the "
+         "estimate until it moves less than 0.005 bar; max_change_bar is the move against the pressure as "
+         "measured"}};
   }
-  j["note"] = "cost = 1/2 sum of squared whitened residuals (priors included); sd and intervals in the "
-              "fit coordinate x (log p or p/scale), scaled by covariance_scale (sigma_scaling); ci95 = x +- 1.96 sd "
-              "mapped to values";
+  j["note"] =
+      "cost = 1/2 sum of squared whitened residuals (priors included); sd and intervals in the "
+      "fit coordinate x (log p or p/scale), scaled by covariance_scale (sigma_scaling); ci95 = x +- 1.96 sd "
+      "mapped to values";
   json est = json::array();
   for (const auto& e : r.estimates)
-    est.push_back({{"name", e.name}, {"point", e.point}, {"unit", e.unit}, {"initial", e.initial}, {"value", e.value},
-                   {"x", e.x}, {"sd_x", e.sd_x}, {"sd_value", e.sd_value}, {"ci95", {e.ci_low, e.ci_high}},
-                   {"at_bound", e.at_bound}, {"prior", e.has_prior}});
+    est.push_back({{"name", e.name},
+                   {"point", e.point},
+                   {"unit", e.unit},
+                   {"initial", e.initial},
+                   {"value", e.value},
+                   {"x", e.x},
+                   {"sd_x", e.sd_x},
+                   {"sd_value", e.sd_value},
+                   {"ci95", {e.ci_low, e.ci_high}},
+                   {"at_bound", e.at_bound},
+                   {"prior", e.has_prior}});
   j["estimates"] = est;
   json corr = json::array();
   for (int i = 0; i < r.correlation.rows(); ++i) {
@@ -111,7 +140,7 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
   json bl = json::array();
   for (const auto& b : r.blocks) {
     json x = {{"point", b.point}, {"instrument", b.instrument}, {"body", b.body}, {"holdout", b.holdout},
-              {"ok", b.ok}, {"samples", b.samples}};
+              {"ok", b.ok},       {"samples", b.samples}};
     if (!b.ok) {
       x["error"] = b.error;
     } else {
@@ -125,8 +154,11 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
       x["residual_order_amplitude_rpm"] = b.order_residual_rpm;
       x["window_start_deg"] = b.window_start_deg;
       x["window_rms_rpm"] = b.window_rms_rpm;
-      x["trace"] = {{"theta_deg", b.theta_deg}, {"measured_rpm", b.measured_rpm}, {"simulated_rpm", b.simulated_rpm},
-                    {"sigma_rpm", b.sigma_rpm}, {"residual_rpm", b.residual_rpm}};
+      x["trace"] = {{"theta_deg", b.theta_deg},
+                    {"measured_rpm", b.measured_rpm},
+                    {"simulated_rpm", b.simulated_rpm},
+                    {"sigma_rpm", b.sigma_rpm},
+                    {"residual_rpm", b.residual_rpm}};
     }
     bl.push_back(x);
   }
@@ -149,16 +181,20 @@ std::string FitPointsCsv(const FitResult& r) {
   o << "point,instrument,holdout,ok,samples,chi2,rms_whitened,rms_rpm,max_abs_rpm,mean_speed_rpm,friction_scale";
   const BlockReport* any = nullptr;
   for (const auto& b : r.blocks)
-    if (b.ok) { any = &b; break; }
+    if (b.ok) {
+      any = &b;
+      break;
+    }
   if (any)
     for (double n : any->orders) o << ",order_" << Num(n) << "_rpm";
   o << "\n";
   for (const auto& b : r.blocks) {
-    o << b.point << "," << b.instrument << "," << (b.holdout ? 1 : 0) << "," << (b.ok ? 1 : 0) << "," << b.samples << ","
-      << Num(b.chi2) << "," << Num(b.rms_whitened) << "," << Num(b.rms_rpm) << "," << Num(b.max_abs_rpm) << ","
+    o << b.point << "," << b.instrument << "," << (b.holdout ? 1 : 0) << "," << (b.ok ? 1 : 0) << "," << b.samples
+      << "," << Num(b.chi2) << "," << Num(b.rms_whitened) << "," << Num(b.rms_rpm) << "," << Num(b.max_abs_rpm) << ","
       << Num(b.mean_speed_rpm) << "," << Num(b.friction_scale);
     if (any)
-      for (size_t k = 0; k < any->orders.size(); ++k) o << "," << (k < b.order_residual_rpm.size() ? Num(b.order_residual_rpm[k]) : "");
+      for (size_t k = 0; k < any->orders.size(); ++k)
+        o << "," << (k < b.order_residual_rpm.size() ? Num(b.order_residual_rpm[k]) : "");
     o << "\n";
   }
   return o.str();
@@ -196,8 +232,9 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
       std::snprintf(b, sizeof b,
                     "pressure angle: %s cylinder %d moved from %s's angle to %s's (twist %.3f deg mean, %.3f to %.3f; "
                     "pressure moved up to %.3f bar, %.4f rms)\n",
-                    m.point.c_str(), m.cylinder, m.timebase_mass.c_str(), m.throw_mass.c_str(), m.twist_mean * 180 / M_PI,
-                    m.twist_min * 180 / M_PI, m.twist_max * 180 / M_PI, m.max_change / 1e5, m.rms_change / 1e5);
+                    m.point.c_str(), m.cylinder, m.timebase_mass.c_str(), m.throw_mass.c_str(),
+                    m.twist_mean * 180 / M_PI, m.twist_min * 180 / M_PI, m.twist_max * 180 / M_PI, m.max_change / 1e5,
+                    m.rms_change / 1e5);
     else
       std::snprintf(b, sizeof b, "pressure angle: %s not mapped (%s)\n", m.point.c_str(), m.note.c_str());
     o << b;
@@ -207,7 +244,8 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
                   r.pressure_mapping_change / 1e5);
     o << b;
   }
-  std::snprintf(b, sizeof b, "%-44s %14s %14s %12s  %-29s %s\n", "parameter", "initial", "estimate", "sd", "95 % interval", "");
+  std::snprintf(b, sizeof b, "%-44s %14s %14s %12s  %-29s %s\n", "parameter", "initial", "estimate", "sd",
+                "95 % interval", "");
   o << b;
   for (const auto& e : r.estimates) {
     char ci[64];
@@ -222,8 +260,8 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
     o << "\n";
   }
   for (const auto& u : r.undetermined) o << "undetermined: " << u << "\n";
-  std::snprintf(b, sizeof b, "%-22s %-6s %5s %8s %10s %10s %10s  %s\n", "point", "instr", "role", "samples", "rms [rpm]",
-                "chi2/n", "max [rpm]", "largest residual orders [rpm]");
+  std::snprintf(b, sizeof b, "%-22s %-6s %5s %8s %10s %10s %10s  %s\n", "point", "instr", "role", "samples",
+                "rms [rpm]", "chi2/n", "max [rpm]", "largest residual orders [rpm]");
   o << b;
   for (const auto& bl : r.blocks) {
     if (!bl.ok) {
@@ -232,7 +270,8 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
     }
     std::vector<size_t> idx(bl.orders.size());
     for (size_t k = 0; k < idx.size(); ++k) idx[k] = k;
-    std::sort(idx.begin(), idx.end(), [&](size_t a, size_t c) { return bl.order_residual_rpm[a] > bl.order_residual_rpm[c]; });
+    std::sort(idx.begin(), idx.end(),
+              [&](size_t a, size_t c) { return bl.order_residual_rpm[a] > bl.order_residual_rpm[c]; });
     std::string ord;
     for (size_t k = 0; k < std::min<size_t>(3, idx.size()); ++k) {
       char t[48];
@@ -240,8 +279,8 @@ std::string FitSummaryText(const FitSpec& spec, const FitResult& r) {
       ord += t;
     }
     std::snprintf(b, sizeof b, "%-22s %-6s %5s %8d %10.4f %10.3f %10.3f  %s\n", bl.point.c_str(), bl.instrument.c_str(),
-                  bl.holdout ? "held" : "fit", bl.samples, bl.rms_rpm, bl.chi2 / std::max(1, bl.samples), bl.max_abs_rpm,
-                  ord.c_str());
+                  bl.holdout ? "held" : "fit", bl.samples, bl.rms_rpm, bl.chi2 / std::max(1, bl.samples),
+                  bl.max_abs_rpm, ord.c_str());
     o << b;
   }
   for (const auto& w : r.warnings) o << "warning: " << w << "\n";
@@ -308,7 +347,8 @@ std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r)
       rms += !bl.holdout;
       held += bl.holdout;
     }
-    if (c.max_chi2_per_dof > 0 && chi2 == 0) out.push_back({"chi2_per_sample", false, "not evaluated: no fitted block"});
+    if (c.max_chi2_per_dof > 0 && chi2 == 0)
+      out.push_back({"chi2_per_sample", false, "not evaluated: no fitted block"});
     if (c.max_rms_rpm > 0 && rms == 0) out.push_back({"rms", false, "not evaluated: no fitted block"});
     if (c.max_holdout_rms_rpm > 0 && held == 0)
       out.push_back({"holdout_rms", false, "not evaluated: no held-out block was simulated"});
@@ -325,8 +365,8 @@ std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r)
       const FreeParameter& f = c.fit.params[e->param];
       const double den = cp.truth != 0.0 ? std::abs(cp.truth) : f.scale;
       const double v = std::abs(e->value - cp.truth) / den;
-      std::snprintf(b, sizeof b, "estimate %.8g, truth %.8g: relative error %.3g (threshold %.3g)", e->value, cp.truth, v,
-                    cp.max_rel_error);
+      std::snprintf(b, sizeof b, "estimate %.8g, truth %.8g: relative error %.3g (threshold %.3g)", e->value, cp.truth,
+                    v, cp.max_rel_error);
       out.push_back({"recovery[" + cp.name + "]", v <= cp.max_rel_error, b});
     }
     if (cp.max_sigmas > 0) {

@@ -2,10 +2,9 @@
 // their JUnit-style XML.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
@@ -27,9 +26,9 @@ void WriteFitOutputs(const std::string& dir, const FitSpec& spec, const FitResul
                      const std::vector<std::pair<std::string, std::string>>& extra = {});
 
 struct CheckOutcome {
-  std::string name;       // e.g. "chi2_per_dof[1500rpm_100pct/s6]"
+  std::string name;  // e.g. "chi2_per_dof[1500rpm_100pct/s6]"
   bool passed = false;
-  std::string detail;     // measured value against threshold
+  std::string detail;  // measured value against threshold
 };
 std::vector<CheckOutcome> EvaluateChecks(const CheckSpec& c, const FitResult& r);
 std::string JUnitXml(const CheckSpec& c, const FitResult& r, const std::vector<CheckOutcome>& o);

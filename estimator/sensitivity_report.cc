@@ -5,12 +5,12 @@
 #include <chrono>
 #include <cmath>
 #include <exception>
-#include <mutex>
-#include <thread>
 #include <limits>
+#include <mutex>
 #include <numeric>
 #include <sstream>
 #include <stdexcept>
+#include <thread>
 
 namespace flywheel {
 
@@ -40,7 +40,9 @@ bool GlobMatch(const std::string& pat, const std::string& s) {
   return p == pat.size();
 }
 
-double PeakToPeak(const Eigen::VectorXd& v) { return v.size() ? v.maxCoeff() - v.minCoeff() : 0.0; }
+double PeakToPeak(const Eigen::VectorXd& v) {
+  return v.size() ? v.maxCoeff() - v.minCoeff() : 0.0;
+}
 
 // The encoder body's speed [rpm] on the grid and its derivatives with respect to the
 // directions (columns), with their order coefficients (a: cosine, b: sine parts).
@@ -48,7 +50,8 @@ struct EncoderOrders {
   Eigen::VectorXd w, a, b;
   Eigen::MatrixXd dw, da, db;
 };
-EncoderOrders EncoderSpeedOrders(const EngineModel& m, const PeriodicSensitivity& R, const std::vector<double>& orders) {
+EncoderOrders EncoderSpeedOrders(const EngineModel& m, const PeriodicSensitivity& R,
+                                 const std::vector<double>& orders) {
   const int iw = m.omega_index(m.encoder_mass);
   const int M = static_cast<int>(R.dstates.size()), nx = static_cast<int>(R.d_cycle_time.size());
   EncoderOrders E;
@@ -74,12 +77,13 @@ nlohmann::json Num(double v) {
   return v;
 }
 
-std::vector<double> ToStd(const Eigen::VectorXd& v) { return std::vector<double>(v.data(), v.data() + v.size()); }
+std::vector<double> ToStd(const Eigen::VectorXd& v) {
+  return std::vector<double>(v.data(), v.data() + v.size());
+}
 
 }  // namespace
 
-std::vector<SensitivityCoordinate> SensitivityCoordinates(const EngineConfig& engine,
-                                                          const std::vector<int>& indices) {
+std::vector<SensitivityCoordinate> SensitivityCoordinates(const EngineConfig& engine, const std::vector<int>& indices) {
   const ParameterRegistry& reg = engine.model.registry;
   std::vector<int> idx = indices;
   if (idx.empty()) {
@@ -165,13 +169,11 @@ void RankSensitivities(PointSensitivity* p) {
   }
   P.ranking.resize(nx);
   std::iota(P.ranking.begin(), P.ranking.end(), 0);
-  std::stable_sort(P.ranking.begin(), P.ranking.end(),
-                   [&](int x, int y) { return P.norm_rpm[x] > P.norm_rpm[y]; });
+  std::stable_sort(P.ranking.begin(), P.ranking.end(), [&](int x, int y) { return P.norm_rpm[x] > P.norm_rpm[y]; });
 }
 
 PointSensitivity ComputePointSensitivity(const EngineConfig& engine, const OperatingPoint& op,
-                                         const SolverOptions& solver,
-                                         const std::vector<SensitivityCoordinate>& coords,
+                                         const SolverOptions& solver, const std::vector<SensitivityCoordinate>& coords,
                                          const SensitivityOptions& opt) {
   const EngineModel& m = engine.model;
   PointSensitivity P;
@@ -252,8 +254,7 @@ std::vector<PointSensitivity> ComputePointSensitivities(
 }
 
 IdentifiabilitySummary AnalyseIdentifiability(const std::vector<PointSensitivity>& points, int num_weakest,
-                                              int max_pairs, double similarity_threshold,
-                                              double weak_fraction) {
+                                              int max_pairs, double similarity_threshold, double weak_fraction) {
   IdentifiabilitySummary S;
   S.similarity_threshold = similarity_threshold;
   S.weak_fraction = weak_fraction;
@@ -294,7 +295,8 @@ IdentifiabilitySummary AnalyseIdentifiability(const std::vector<PointSensitivity
     if (S.singular_values[k] <= weak_fraction * smax) ++S.weak;
   }
   const int computed = static_cast<int>(S.singular_values.size());
-  const int listed = std::min(computed, std::max(num_weakest, std::min(12, S.numerically_null - S.structurally_null + 3)));
+  const int listed =
+      std::min(computed, std::max(num_weakest, std::min(12, S.numerically_null - S.structurally_null + 3)));
   for (int k = computed - 1; k >= computed - listed; --k) {
     IdentifiabilitySummary::Combination c;
     c.sigma = S.singular_values[k];
@@ -335,8 +337,7 @@ std::vector<PerturbationCase> ThesisPerturbations(const EngineModel& m) {
   };
   single("pressure_offset_-5bar", "pressure.offset -5 bar", "pressure.offset", false, -5e5);
   single("pressure_scale_+10%", "pressure.scale x1.1", "pressure.scale", true, 0.1);
-  single("pressure_shift_+1deg", "pressure.shift +1 deg (trace 1 deg later)", "pressure.shift", false,
-         M_PI / 180.0);
+  single("pressure_shift_+1deg", "pressure.shift +1 deg (trace 1 deg later)", "pressure.shift", false, M_PI / 180.0);
   auto group = [&](const std::string& name, const std::string& desc, const std::string& prefix,
                    const std::string& suffix, double amount) {
     PerturbationCase c{name, desc, {}};
@@ -357,9 +358,8 @@ std::vector<PerturbationCase> ThesisPerturbations(const EngineModel& m) {
 }
 
 PerturbationStudy RunPerturbationStudy(const EngineConfig& engine, const OperatingPoint& op,
-                                       const SolverOptions& solver,
-                                       const std::vector<PerturbationCase>& cases, double max_order,
-                                       double angle_step) {
+                                       const SolverOptions& solver, const std::vector<PerturbationCase>& cases,
+                                       double max_order, double angle_step) {
   const EngineModel& m = engine.model;
   const ParameterRegistry& reg = m.registry;
   PerturbationStudy St;
@@ -434,8 +434,8 @@ PerturbationStudy RunPerturbationStudy(const EngineConfig& engine, const Operati
       const std::complex<double> dl = O.linear.c[k] - St.nominal.c[k];
       num += std::norm(dl - dn);
       den += std::norm(dn);
-      O.order_relative_error[k] = std::abs(dn) > 0 ? std::abs(dl - dn) / std::abs(dn)
-                                                    : (std::abs(dl) > 0 ? HUGE_VAL : 0.0);
+      O.order_relative_error[k] =
+          std::abs(dn) > 0 ? std::abs(dl - dn) / std::abs(dn) : (std::abs(dl) > 0 ? HUGE_VAL : 0.0);
     }
     O.relative_error = den > 0 ? std::sqrt(num / den) : (num > 0 ? HUGE_VAL : 0.0);
     O.change_rms_rpm = std::sqrt(den / no);
@@ -462,13 +462,15 @@ nlohmann::json SummaryJson(const SpeedSummary& s, const std::vector<double>& ord
   return j;
 }
 
-const char* BalanceKey(Balance b) { return b == Balance::kLoad ? "load_torque" : "friction_scale"; }
+const char* BalanceKey(Balance b) {
+  return b == Balance::kLoad ? "load_torque" : "friction_scale";
+}
 
 }  // namespace
 
 nlohmann::json SensitivityJson(const EngineConfig& engine, const std::vector<SensitivityCoordinate>& coords,
-                               const std::vector<PointSensitivity>& points,
-                               const IdentifiabilitySummary* ident, const PerturbationStudy* study) {
+                               const std::vector<PointSensitivity>& points, const IdentifiabilitySummary* ident,
+                               const PerturbationStudy* study) {
   using nlohmann::json;
   json j;
   j["engine"] = engine.model.name;
@@ -479,8 +481,11 @@ nlohmann::json SensitivityJson(const EngineConfig& engine, const std::vector<Sen
       "derivatives in rpm per unit coordinate: x = ln p (log) or x = p / scale (linear)";
   json pc = json::array();
   for (const auto& c : coords)
-    pc.push_back({{"name", c.name}, {"unit", c.unit}, {"value", c.value},
-                  {"coordinate", c.log ? "log" : "linear"}, {"dp_dx", c.step}});
+    pc.push_back({{"name", c.name},
+                  {"unit", c.unit},
+                  {"value", c.value},
+                  {"coordinate", c.log ? "log" : "linear"},
+                  {"dp_dx", c.step}});
   j["parameters"] = pc;
   json pts = json::array();
   for (const auto& p : points) {
@@ -569,8 +574,10 @@ nlohmann::json SensitivityJson(const EngineConfig& engine, const std::vector<Sen
         for (auto [i, v] : O.dx) dx.push_back({{"parameter", engine.model.registry.info(i).name}, {"dx", v}});
         c["dx"] = dx;
         c["ok"] = O.status.ok;
-        if (!O.status.ok) c["message"] = O.status.message;
-        else c["nonlinear"] = SummaryJson(O.nonlinear, S.orders, bk);
+        if (!O.status.ok)
+          c["message"] = O.status.message;
+        else
+          c["nonlinear"] = SummaryJson(O.nonlinear, S.orders, bk);
         c["linear"] = SummaryJson(O.linear, S.orders, bk);
         if (O.status.ok) {
           c["relative_error"] = Num(O.relative_error);

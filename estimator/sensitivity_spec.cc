@@ -42,7 +42,7 @@ std::string Printf(const char* fmt, double a, double b = 0.0) {
 }
 
 OperatingPoint PointFromCampaign(const CampaignEntry& e, int num_cylinders) {
-  const PointDataset d = ReadPoint(e.file);   // (its speed_rpm is checked positive there)
+  const PointDataset d = ReadPoint(e.file);  // (its speed_rpm is checked positive there)
   OperatingPoint op = OperatingPointFromDataset(d, num_cylinders);
   op.name = e.name;
   return op;
@@ -63,12 +63,15 @@ std::string Coordinate(const SensitivityCoordinate& c, const ParameterInfo& info
 
 void PrintPoint(std::string* o, const EngineConfig& eng, const std::vector<SensitivityCoordinate>& coords,
                 const PointSensitivity& p, int top, double seconds) {
-  const char* bal = p.balance == Balance::kLoad ? "d_load_Nm" : p.balance == Balance::kFriction ? "d_friction" : "d_mean_rpm";
-  Appendf(o, "\npoint %s: %.1f rpm, load %.1f N m, friction scale %.5g (%s balance); p2p %.3f rpm; %.1f cycles, %.2f s\n",
-              p.point.c_str(), p.mean_speed_rpm, p.load_torque, p.friction_scale, BalanceName(p.balance),
-              p.peak_to_peak_rpm, p.cycle_equivalents, seconds);
+  const char* bal = p.balance == Balance::kLoad       ? "d_load_Nm"
+                    : p.balance == Balance::kFriction ? "d_friction"
+                                                      : "d_mean_rpm";
+  Appendf(o,
+          "\npoint %s: %.1f rpm, load %.1f N m, friction scale %.5g (%s balance); p2p %.3f rpm; %.1f cycles, %.2f s\n",
+          p.point.c_str(), p.mean_speed_rpm, p.load_torque, p.friction_scale, BalanceName(p.balance),
+          p.peak_to_peak_rpm, p.cycle_equivalents, seconds);
   Appendf(o, "%5s %-38s %-10s %-16s %11s %6s %6s %12s\n", "rank", "parameter", "unit", "coordinate", "norm_rpm",
-              "order", "share", bal);
+          "order", "share", bal);
   const int n = static_cast<int>(p.ranking.size());
   int shown = 0;
   std::vector<int> zero;
@@ -82,9 +85,9 @@ void PrintPoint(std::string* o, const EngineConfig& eng, const std::vector<Sensi
     ++shown;
     const ParameterInfo& info = eng.model.registry.info(coords[j].index);
     const double dbal = p.balance == Balance::kNone ? p.d_mean_rpm[j] : p.d_balance[j];
-    Appendf(o, "%5d %-38s %-10s %-16s %11.4g %6s %6.2f %12.4g\n", r + 1, coords[j].name.c_str(),
-                info.unit.c_str(), Coordinate(coords[j], info).c_str(), p.norm_rpm[j],
-                OrderLabel(p.orders[p.dominant[j]]).c_str(), p.dominant_share[j], dbal);
+    Appendf(o, "%5d %-38s %-10s %-16s %11.4g %6s %6.2f %12.4g\n", r + 1, coords[j].name.c_str(), info.unit.c_str(),
+            Coordinate(coords[j], info).c_str(), p.norm_rpm[j], OrderLabel(p.orders[p.dominant[j]]).c_str(),
+            p.dominant_share[j], dbal);
   }
   const int rest = n - static_cast<int>(zero.size()) - shown;
   if (rest > 0) {
@@ -102,21 +105,22 @@ void PrintPoint(std::string* o, const EngineConfig& eng, const std::vector<Sensi
   }
 }
 
-void PrintIdentifiability(std::string* o, const std::vector<SensitivityCoordinate>& coords, const IdentifiabilitySummary& I,
-                          int points, int orders) {
+void PrintIdentifiability(std::string* o, const std::vector<SensitivityCoordinate>& coords,
+                          const IdentifiabilitySummary& I, int points, int orders) {
   Appendf(o, "\nidentifiability: stacked Jacobian of %d point(s) x %d orders x (cos, sin) = %d rows, %d columns\n",
-              points, orders, I.rows, I.columns);
+          points, orders, I.rows, I.columns);
   if (I.singular_values.size() == 0) {
     Appendf(o, "  no column with effect\n");
     return;
   }
   const double smax = I.singular_values[0];
-  Appendf(o, "  singular values: max %.4g rpm, smallest computed %.3g rpm; %d numerically null (<= 1e-7 max)",
-              smax, I.singular_values[I.singular_values.size() - 1], I.numerically_null);
+  Appendf(o, "  singular values: max %.4g rpm, smallest computed %.3g rpm; %d numerically null (<= 1e-7 max)", smax,
+          I.singular_values[I.singular_values.size() - 1], I.numerically_null);
   Appendf(o, ", %d weak (<= %.0e max)\n", I.weak, I.weak_fraction);
   if (I.structurally_null)
-    Appendf(o, "  %d rows < %zu columns with effect: at least %d directions are invisible here (add points or orders)\n",
-                I.rows, I.columns_used.size(), I.structurally_null);
+    Appendf(o,
+            "  %d rows < %zu columns with effect: at least %d directions are invisible here (add points or orders)\n",
+            I.rows, I.columns_used.size(), I.structurally_null);
   if (!I.zero_columns.empty()) Appendf(o, "  %zu column(s) with no effect left out\n", I.zero_columns.size());
   Appendf(o, "  weakest combinations (right singular vectors, largest weight +1, weights >= 0.005):\n");
   for (const auto& c : I.weakest) {
@@ -125,7 +129,7 @@ void PrintIdentifiability(std::string* o, const std::vector<SensitivityCoordinat
     Appendf(o, "\n");
   }
   Appendf(o, "  nearly parallel columns (|cos| > %.2f): %d pair(s)%s\n", I.similarity_threshold, I.similar_total,
-              I.similar_total > static_cast<int>(I.similar.size()) ? ", the closest:" : "");
+          I.similar_total > static_cast<int>(I.similar.size()) ? ", the closest:" : "");
   for (const auto& pr : I.similar)
     Appendf(o, "    %+.5f  %s ~ %s\n", pr.cosine, coords[pr.a].name.c_str(), coords[pr.b].name.c_str());
 }
@@ -133,7 +137,7 @@ void PrintIdentifiability(std::string* o, const std::vector<SensitivityCoordinat
 void PrintStudy(std::string* o, const PerturbationStudy& S) {
   const bool load = S.balance == Balance::kLoad;
   Appendf(o, "\nperturbation study at %s (%s balance re-solved; linear = nominal + Jacobian.dx)\n", S.point.c_str(),
-              BalanceName(S.balance));
+          BalanceName(S.balance));
   Appendf(o, "%-26s %10s %8s", "case", load ? "load_Nm" : "friction", "p2p_rpm");
   for (double n : S.orders) Appendf(o, " %6s", ("A" + OrderLabel(n)).c_str());
   Appendf(o, " %8s\n", "lin_err");
@@ -146,13 +150,16 @@ void PrintStudy(std::string* o, const PerturbationStudy& S) {
   row("nominal", S.nominal, -1);
   for (const auto& O : S.outcomes) {
     Appendf(o, "%s (%s)\n", O.pert.name.c_str(), O.pert.description.c_str());
-    if (O.status.ok) row("  re-simulated", O.nonlinear, -1);
-    else Appendf(o, "  re-simulated: failed: %s\n", O.status.message.c_str());
+    if (O.status.ok)
+      row("  re-simulated", O.nonlinear, -1);
+    else
+      Appendf(o, "  re-simulated: failed: %s\n", O.status.message.c_str());
     row("  linear", O.linear, O.status.ok ? O.relative_error : -1);
   }
-  Appendf(o, "amplitudes A_n [rpm] of the %s speed; lin_err = |dc_lin - dc_sim| / |dc_sim| over the complex\n"
-              "coefficients c_n of orders %s..%s (phase included)\n",
-              "encoder body's", OrderLabel(S.orders.front()).c_str(), OrderLabel(S.orders.back()).c_str());
+  Appendf(o,
+          "amplitudes A_n [rpm] of the %s speed; lin_err = |dc_lin - dc_sim| / |dc_sim| over the complex\n"
+          "coefficients c_n of orders %s..%s (phase included)\n",
+          "encoder body's", OrderLabel(S.orders.front()).c_str(), OrderLabel(S.orders.back()).c_str());
 }
 
 }  // namespace
@@ -218,8 +225,9 @@ SensitivitySpec LoadSensitivitySpec(const SensitivityRequest& r) {
   }
   if (ops.empty()) {
     if (eng.default_operating_point.empty())
-      throw std::invalid_argument("no operating point: give an operating point file or a campaign (the engine config "
-                                  "names no default_operating_point)");
+      throw std::invalid_argument(
+          "no operating point: give an operating point file or a campaign (the engine config "
+          "names no default_operating_point)");
     ops.push_back(LoadOperatingPoint(eng.default_operating_point, nc));
   }
   // The perturbation study's point: the named one, else the thesis's 1900 rpm, failing
@@ -292,8 +300,8 @@ SensitivityResult RunSensitivityAnalysis(const SensitivitySpec& spec) {
     const auto cases = ThesisPerturbations(spec.engine.model);
     say("perturbation study at " + spec.study_point.name + ": " + std::to_string(cases.size()) + " cases");
     const auto t0 = std::chrono::steady_clock::now();
-    R.study = RunPerturbationStudy(spec.engine, spec.study_point, spec.solver, cases,
-                                   std::min(6.0, spec.options.max_order));
+    R.study =
+        RunPerturbationStudy(spec.engine, spec.study_point, spec.solver, cases, std::min(6.0, spec.options.max_order));
     say("perturbation study done, " +
         Printf("%.2f s", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()));
     if (!R.study.status.ok) {
@@ -320,8 +328,9 @@ std::string SensitivitySummaryText(const SensitivitySpec& spec, const Sensitivit
   Appendf(o, "sensitivity of the %s speed's orders 0.5..%s of %s to %zu parameter(s)\n",
           m.masses[m.encoder_mass].name.c_str(), OrderLabel(R.points[0].orders.back()).c_str(), m.name.c_str(),
           spec.coords.size());
-  Appendf(o, "coordinates: log = per unit ln p (about per 100 %%), /scale = per registry scale; norm = "
-             "sqrt(sum_n d_cos^2 + d_sin^2) [rpm]; order = the dominant one, share = its part of norm^2\n");
+  Appendf(o,
+          "coordinates: log = per unit ln p (about per 100 %%), /scale = per registry scale; norm = "
+          "sqrt(sum_n d_cos^2 + d_sin^2) [rpm]; order = the dominant one, share = its part of norm^2\n");
   for (size_t k = 0; k < R.points.size(); ++k) PrintPoint(o, spec.engine, spec.coords, R.points[k], top, R.seconds[k]);
   PrintIdentifiability(o, spec.coords, R.identifiability, static_cast<int>(R.points.size()),
                        static_cast<int>(R.points[0].orders.size()));

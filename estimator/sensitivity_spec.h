@@ -15,16 +15,16 @@ namespace flywheel {
 // What a user asks for, by file and name (the `flywheel sensitivity` options).
 struct SensitivityRequest {
   std::string engine_file;
-  std::vector<std::string> op_files;      // operating-point files
-  std::string campaign_file;              // a campaign index (optional)
+  std::vector<std::string> op_files;  // operating-point files
+  std::string campaign_file;          // a campaign index (optional)
   // Campaign points by name; {"all"}: every point; empty: the full-load point of each speed.
   std::vector<std::string> points;
-  std::vector<std::string> params;        // registry names with '*' wildcards; empty: all
+  std::vector<std::string> params;  // registry names with '*' wildcards; empty: all
   double max_order = 12.0;
   bool perturbation_study = false;
-  std::string study_point;                // implies the study; empty: the default point
-  std::string solver_file;                // empty: built-in settings
-  int threads = 0;                        // 0: one per core
+  std::string study_point;  // implies the study; empty: the default point
+  std::string solver_file;  // empty: built-in settings
+  int threads = 0;          // 0: one per core
 };
 
 // What to compute, resolved.
@@ -36,9 +36,9 @@ struct SensitivitySpec {
   std::vector<OperatingPoint> points;
   bool study = false;
   OperatingPoint study_point;
-  int threads = 1;                        // resolved (≥ 1, ≤ the number of points)
-  bool progress = true;                   // lines on stderr when no callback is set
-  ProgressCallback on_progress;           // one line per point and per stage
+  int threads = 1;               // resolved (≥ 1, ≤ the number of points)
+  bool progress = true;          // lines on stderr when no callback is set
+  ProgressCallback on_progress;  // one line per point and per stage
 };
 
 // Resolves a request: loads the engine, the solver settings and the operating points
@@ -52,12 +52,12 @@ SensitivitySpec LoadSensitivitySpec(const SensitivityRequest& request);
 
 struct SensitivityResult {
   bool ok = false;
-  std::string failed_at;                  // not ok: "point NAME", "perturbation NAME", ...
+  std::string failed_at;  // not ok: "point NAME", "perturbation NAME", ...
   SimStatus failure;
-  std::vector<PointSensitivity> points;   // in the spec's order
-  std::vector<double> seconds;            // wall time per point [s]
+  std::vector<PointSensitivity> points;  // in the spec's order
+  std::vector<double> seconds;           // wall time per point [s]
   IdentifiabilitySummary identifiability;
-  PerturbationStudy study;                // spec.study only
+  PerturbationStudy study;  // spec.study only
 };
 
 // The points on spec.threads threads, the identifiability of their stacked Jacobian and,

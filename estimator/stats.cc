@@ -39,7 +39,9 @@ double GammaQ(double a, double x) {
   return std::exp(-x + a * std::log(x) - lg) * h;
 }
 
-double ChiSquareSf(double x, double k) { return x <= 0.0 ? 1.0 : GammaQ(0.5 * k, 0.5 * x); }
+double ChiSquareSf(double x, double k) {
+  return x <= 0.0 ? 1.0 : GammaQ(0.5 * k, 0.5 * x);
+}
 
 double ChiSquareQuantile(double q, double k) {
   double lo = 0.0, hi = std::max(1.0, k);
@@ -69,15 +71,14 @@ double KsUniformStatistic(std::vector<double> u) {
   std::sort(u.begin(), u.end());
   const double n = static_cast<double>(u.size());
   double d = 0.0;
-  for (size_t i = 0; i < u.size(); ++i)
-    d = std::max({d, (i + 1) / n - u[i], u[i] - i / n});
+  for (size_t i = 0; i < u.size(); ++i) d = std::max({d, (i + 1) / n - u[i], u[i] - i / n});
   return d;
 }
 
 double KsPValue(double d, int n) {
   const double sn = std::sqrt(static_cast<double>(n));
   const double t = (sn + 0.12 + 0.11 / sn) * d;
-  if (t < 0.2) return 1.0;   // Q_KS(0.2) = 1 − 1e-22: the series does not converge numerically below
+  if (t < 0.2) return 1.0;  // Q_KS(0.2) = 1 − 1e-22: the series does not converge numerically below
   double sum = 0.0;
   for (int j = 1; j <= 100; ++j) sum += 2.0 * ((j % 2) ? 1.0 : -1.0) * std::exp(-2.0 * j * j * t * t);
   return std::clamp(sum, 0.0, 1.0);

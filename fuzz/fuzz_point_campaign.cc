@@ -26,7 +26,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string text(reinterpret_cast<const char*>(data + 1), size - 1);
   try {
     if (data[0] % 2 == 0) {
-      const flywheel::PointDataset d = flywheel::PointFromJson(flywheel::ParseJsonText(text, "point.json"), "point.json");
+      const flywheel::PointDataset d =
+          flywheel::PointFromJson(flywheel::ParseJsonText(text, "point.json"), "point.json");
       flywheel::OperatingPointFromDataset(d, 6);
     } else {
       const std::string f = CampaignDir() + "/campaign.json";

@@ -7,8 +7,8 @@
 
 #include "fuzz/fuzz_util.h"
 #include "io/config.h"
-#include "io/errors.h"
 #include "io/dataset.h"
+#include "io/errors.h"
 
 namespace {
 const flywheel::EngineConfig& Engine() {

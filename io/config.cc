@@ -19,9 +19,12 @@ namespace fs = std::filesystem;
 
 const char* BalanceName(Balance b) {
   switch (b) {
-    case Balance::kFriction: return "friction";
-    case Balance::kLoad: return "load";
-    case Balance::kNone: return "none";
+    case Balance::kFriction:
+      return "friction";
+    case Balance::kLoad:
+      return "load";
+    case Balance::kNone:
+      return "none";
   }
   return "?";
 }
@@ -58,8 +61,10 @@ ParameterInfo LinearParam(const std::string& name, const std::string& unit, doub
 void SetDefault(ParameterRegistry* reg, int idx, double v, const JsonNode& node, const std::string& key) {
   ParameterInfo& info = reg->mutable_info(idx);
   if (!(v >= info.lower && v <= info.upper))
-    node.Fail(key, "a value within [" + std::to_string(info.lower) + ", " + std::to_string(info.upper) +
-                       "] (bounds of " + info.name + ")", std::to_string(v));
+    node.Fail(key,
+              "a value within [" + std::to_string(info.lower) + ", " + std::to_string(info.upper) + "] (bounds of " +
+                  info.name + ")",
+              std::to_string(v));
   info.default_value = v;
 }
 
@@ -93,8 +98,10 @@ void ParseElementLaw(const JsonNode& ej, const std::string& file, int e, EngineM
       if (!ys.json()[i].is_number()) ys.Fail("[" + std::to_string(i) + "]", "a number", Describe(ys.json()[i]));
       x.push_back(xs.json()[i].get<double>() * kDeg);
       y.push_back(ys.json()[i].get<double>());
-      if (i > 0 && !(x[i] > x[i - 1])) xs.Fail("[" + std::to_string(i) + "]", "increasing deflections", std::to_string(x[i] / kDeg));
-      if (i > 0 && !(y[i] >= y[i - 1])) ys.Fail("[" + std::to_string(i) + "]", "non-decreasing torques (a monotone curve)", std::to_string(y[i]));
+      if (i > 0 && !(x[i] > x[i - 1]))
+        xs.Fail("[" + std::to_string(i) + "]", "increasing deflections", std::to_string(x[i] / kDeg));
+      if (i > 0 && !(y[i] >= y[i - 1]))
+        ys.Fail("[" + std::to_string(i) + "]", "non-decreasing torques (a monotone curve)", std::to_string(y[i]));
     }
     spec.linearise_at_torque = law.Number("linearise_at_torque", 0.0);
     SetStagedLaw(model, e, spec);
@@ -129,17 +136,20 @@ void ParseExtension(const JsonNode& xj, const FindMass& find_mass, EngineModel* 
     xj.ExpectObject({"type", "rod_mass", "cog_fraction", "rod_inertia", "note"});
     if (m->cylinders.empty()) xj.Fail("type", "an engine with cylinders", "none");
     const double mr = xj.Positive("rod_mass"), a = xj.Number("cog_fraction");
-    if (!(a > 0.0 && a < 1.0)) xj.Fail("cog_fraction", "a fraction in (0, 1) of the rod length from the big end", std::to_string(a));
+    if (!(a > 0.0 && a < 1.0))
+      xj.Fail("cog_fraction", "a fraction in (0, 1) of the rod length from the big end", std::to_string(a));
     const double jr = xj.Positive("rod_inertia");
     const double l = reg.info(m->geometry.conrod_length).default_value;
     const double mb = reg.info(m->geometry.rotating_mass).default_value;
     const double ma = reg.info(m->geometry.reciprocating_mass).default_value;
     if (std::abs(mb - (1.0 - a) * mr) > 1e-6 * std::max(1.0, mb))
-      xj.Fail("rod_mass", "geometry.rotating_mass = (1 - cog_fraction) * rod_mass = " +
-                              std::to_string((1.0 - a) * mr) + " kg (the statically equivalent split)",
+      xj.Fail("rod_mass",
+              "geometry.rotating_mass = (1 - cog_fraction) * rod_mass = " + std::to_string((1.0 - a) * mr) +
+                  " kg (the statically equivalent split)",
               "rotating_mass " + std::to_string(mb) + " kg");
-    if (!(ma > a * mr)) xj.Fail("rod_mass", "geometry.reciprocating_mass > cog_fraction * rod_mass (piston mass > 0)",
-                                "reciprocating_mass " + std::to_string(ma) + " kg");
+    if (!(ma > a * mr))
+      xj.Fail("rod_mass", "geometry.reciprocating_mass > cog_fraction * rod_mass (piston mass > 0)",
+              "reciprocating_mass " + std::to_string(ma) + " kg");
     AddDynamicConrod(m, ConrodSpec{ConrodInertiaExcess(mr, a, jr, l)});
   } else if (type == "aux_torque") {
     xj.ExpectObject({"type", "name", "mass", "order", "cos_amplitude", "sin_amplitude", "note"});
@@ -200,9 +210,8 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
   EngineConfig cfg;
   cfg.file = file;
   JsonNode root(j, file, "");
-  root.ExpectObject({"name", "description", "note", "geometry", "masses", "elements", "cylinders",
-                     "firing_order", "firing_interval_deg", "load_mass", "encoder_mass",
-                     "default_operating_point", "extensions"});
+  root.ExpectObject({"name", "description", "note", "geometry", "masses", "elements", "cylinders", "firing_order",
+                     "firing_interval_deg", "load_mass", "encoder_mass", "default_operating_point", "extensions"});
   EngineModel& m = cfg.model;
   m.name = root.String("name");
   ValidateName(root, "name", m.name);
@@ -251,12 +260,14 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     ValidateName(ej, "name", el.name);
     if (el_names.count(el.name)) ej.Fail("name", "a unique element name", "a duplicate \"" + el.name + "\"");
     el_names.insert(el.name);
-    if (el.from == el.to) ej.Fail("to", "a mass other than \"from\" (an element joins two masses)",
-                                  "the same mass \"" + m.masses[el.to].name + "\"");
+    if (el.from == el.to)
+      ej.Fail("to", "a mass other than \"from\" (an element joins two masses)",
+              "the same mass \"" + m.masses[el.to].name + "\"");
     const double k = ej.NonNegative("stiffness", -1.0);
     if (k < 0) ej.Fail("stiffness", "a required stiffness >= 0 [N m/rad]", "nothing");
     const double c = ej.NonNegative("damping", 0.0);
-    if (k == 0.0 && c == 0.0) ej.Fail("stiffness", "stiffness or damping > 0 (an element that transmits nothing)", "both zero");
+    if (k == 0.0 && c == 0.0)
+      ej.Fail("stiffness", "stiffness or damping > 0 (an element that transmits nothing)", "both zero");
     el.ratio = ej.Number("ratio", 1.0);
     const std::string frame = ej.String("frame", "from");
     if (frame != "from" && frame != "to")
@@ -285,20 +296,20 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
     const double bore = g.Positive("bore"), stroke = g.Positive("stroke");
     const double len = g.Positive("conrod_length");
     if (!(len > 0.5 * stroke))
-      g.Fail("conrod_length", "a connecting rod longer than the crank radius " +
-                                  std::to_string(0.5 * stroke) + " m", Describe(g.json()["conrod_length"]));
+      g.Fail("conrod_length", "a connecting rod longer than the crank radius " + std::to_string(0.5 * stroke) + " m",
+             Describe(g.json()["conrod_length"]));
     const double ma = g.Positive("reciprocating_mass");
     const double mb = g.NonNegative("rotating_mass", 0.0);
     m.geometry.bore = reg.Add(LogParam("geometry.bore", "m", bore, "cylinder bore"));
     m.geometry.stroke = reg.Add(LogParam("geometry.stroke", "m", stroke, "stroke (2 x crank radius)"));
     m.geometry.conrod_length = reg.Add(LogParam("geometry.conrod_length", "m", len, "connecting-rod length"));
-    m.geometry.reciprocating_mass = reg.Add(LogParam("geometry.reciprocating_mass", "kg", ma,
-                                                     "reciprocating mass m_A per cylinder"));
-    m.geometry.rotating_mass = reg.Add(LinearParam("geometry.rotating_mass", "kg", mb, 0.0, 1e3,
-                                                   std::max(mb, 1.0), "rotating mass m_B per cylinder at crank-pin radius"));
+    m.geometry.reciprocating_mass =
+        reg.Add(LogParam("geometry.reciprocating_mass", "kg", ma, "reciprocating mass m_A per cylinder"));
+    m.geometry.rotating_mass = reg.Add(LinearParam("geometry.rotating_mass", "kg", mb, 0.0, 1e3, std::max(mb, 1.0),
+                                                   "rotating mass m_B per cylinder at crank-pin radius"));
     m.pressure.scale = reg.Add(LogParam("pressure.scale", "-", 1.0, "scale of every cylinder's pressure"));
-    m.pressure.offset = reg.Add(LinearParam("pressure.offset", "Pa", 0.0, -50e5, 50e5, 1e5,
-                                            "offset added to every cylinder's pressure"));
+    m.pressure.offset = reg.Add(
+        LinearParam("pressure.offset", "Pa", 0.0, -50e5, 50e5, 1e5, "offset added to every cylinder's pressure"));
     m.pressure.shift = reg.Add(LinearParam("pressure.shift", "rad", 0.0, -10 * kDeg, 10 * kDeg, kDeg,
                                            "crank-angle delay of every cylinder's pressure"));
     JsonNode fo = root.Child("firing_order");
@@ -310,8 +321,8 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
       const auto& v = fo.json()[k];
       if (!v.is_number_integer() || v.get<int>() < 1 || v.get<int>() > static_cast<int>(nc) ||
           slot[v.get<int>() - 1] >= 0)
-        fo.Fail("[" + std::to_string(k) + "]",
-                "a cylinder number 1.." + std::to_string(nc) + " not used before", Describe(v));
+        fo.Fail("[" + std::to_string(k) + "]", "a cylinder number 1.." + std::to_string(nc) + " not used before",
+                Describe(v));
       slot[v.get<int>() - 1] = static_cast<int>(k);
     }
     const double interval = root.Number("firing_interval_deg", 720.0 / nc);
@@ -330,8 +341,8 @@ EngineConfig ParseEngineConfig(const nlohmann::json& j, const std::string& file)
       AddCylinderDeviationEntries(&m, static_cast<int>(c));
     }
   } else if (root.Has("geometry")) {
-    root.Child("geometry").ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass",
-                                         "rotating_mass", "note"});
+    root.Child("geometry")
+        .ExpectObject({"bore", "stroke", "conrod_length", "reciprocating_mass", "rotating_mass", "note"});
   }
   if (root.Has("extensions")) {
     JsonNode ex = root.Child("extensions");
@@ -362,7 +373,9 @@ static nlohmann::json MergeBase(const nlohmann::json& j, const std::string& path
   // A base's default operating point is relative to the base's folder.
   if (merged.contains("default_operating_point") && merged["default_operating_point"].is_string())
     merged["default_operating_point"] =
-        fs::absolute(ResolvePath(bpath, merged["default_operating_point"].get<std::string>())).lexically_normal().string();
+        fs::absolute(ResolvePath(bpath, merged["default_operating_point"].get<std::string>()))
+            .lexically_normal()
+            .string();
   nlohmann::json layer = j;
   layer.erase("base");
   return MergeConfigLayer(std::move(merged), layer);
@@ -371,8 +384,8 @@ static nlohmann::json MergeBase(const nlohmann::json& j, const std::string& path
 nlohmann::json MergeConfigLayer(nlohmann::json merged, const nlohmann::json& layer, bool skip_identical) {
   if (!merged.is_object()) merged = nlohmann::json::object();
   for (auto it = layer.begin(); it != layer.end(); ++it) {
-    const bool append = (it.key() == "masses" || it.key() == "elements" || it.key() == "cylinders" ||
-                         it.key() == "extensions");
+    const bool append =
+        (it.key() == "masses" || it.key() == "elements" || it.key() == "cylinders" || it.key() == "extensions");
     if (append && it.value().is_array() && (!merged.contains(it.key()) || merged[it.key()].is_array())) {
       if (!merged.contains(it.key())) merged[it.key()] = nlohmann::json::array();
       // An entry whose "name" matches one of the base's updates that entry (keys merged);
@@ -412,11 +425,17 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
   std::istringstream f(ReadInputFile(o.file, "a readable pressure trace file", kMaxTextFileBytes));
   double angle_factor = o.angle_unit == "deg" ? 1.0 : 180.0 / M_PI;  // to degrees
   double pu;
-  if (o.pressure_unit == "Pa") pu = 1.0;
-  else if (o.pressure_unit == "kPa") pu = 1e3;
-  else if (o.pressure_unit == "bar") pu = 1e5;
-  else if (o.pressure_unit == "MPa") pu = 1e6;
-  else throw InputError(o.config_file, o.key_path + ".pressure_unit", "Pa, kPa, bar or MPa", "\"" + o.pressure_unit + "\"");
+  if (o.pressure_unit == "Pa")
+    pu = 1.0;
+  else if (o.pressure_unit == "kPa")
+    pu = 1e3;
+  else if (o.pressure_unit == "bar")
+    pu = 1e5;
+  else if (o.pressure_unit == "MPa")
+    pu = 1e6;
+  else
+    throw InputError(o.config_file, o.key_path + ".pressure_unit", "Pa, kPa, bar or MPa",
+                     "\"" + o.pressure_unit + "\"");
   if (o.closure != "none" && o.closure != "mean" && o.closure != "drift")
     throw InputError(o.config_file, o.key_path + ".closure", "none, mean or drift", "\"" + o.closure + "\"");
   // A field is a number only if strtod reads all of it (surrounding blanks allowed).
@@ -453,8 +472,7 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
       throw InputError(o.file, "line " + std::to_string(lineno), "finite numbers", "\"" + line + "\"");
     pts.push_back({x * angle_factor, y * pu * o.scale});
   }
-  if (pts.size() < 4)
-    throw InputError(o.file, "", "at least 4 samples (angle, pressure)", std::to_string(pts.size()));
+  if (pts.size() < 4) throw InputError(o.file, "", "at least 4 samples (angle, pressure)", std::to_string(pts.size()));
   for (size_t i = 1; i < pts.size(); ++i)
     if (!(pts[i].first > pts[i - 1].first))
       throw InputError(o.file, "sample " + std::to_string(i + 1), "strictly increasing angles",
@@ -470,8 +488,7 @@ PeriodicHermite LoadPressureTrace(const TraceOptions& o) {
     throw InputError(o.file, "", "samples covering the whole 720 deg cycle",
                      "a gap of " + std::to_string(seam) + " deg between the last and first sample");
   for (const auto& p : pts)
-    if (p.second < 0.0)
-      throw InputError(o.file, "", "absolute pressures >= 0", std::to_string(p.second) + " Pa");
+    if (p.second < 0.0) throw InputError(o.file, "", "absolute pressures >= 0", std::to_string(p.second) + " Pa");
   // Closure: a sample at 720 deg duplicates the one at 0 deg.
   if (std::abs(seam) <= 1e-9) {
     const double y0 = pts.front().second, y1 = pts.back().second;
@@ -552,8 +569,8 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
     op.pressure.crankcase_pressure = pj.NonNegative("crankcase_pressure_bar", 1.0) * 1e5;
   } else if (nc > 0) {
     JsonNode pj = root.Child("pressure");
-    pj.ExpectObject({"file", "delimiter", "angle_unit", "pressure_unit", "firing_tdc_deg", "closure",
-                     "peak_bar", "scale", "crankcase_pressure_bar", "measured_cylinder", "note"});
+    pj.ExpectObject({"file", "delimiter", "angle_unit", "pressure_unit", "firing_tdc_deg", "closure", "peak_bar",
+                     "scale", "crankcase_pressure_bar", "measured_cylinder", "note"});
     TraceOptions t;
     t.config_file = file;
     t.key_path = "pressure";
@@ -562,7 +579,8 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
     if (d.size() != 1) pj.Fail("delimiter", "a single character", "\"" + d + "\"");
     t.delimiter = d[0];
     t.angle_unit = pj.String("angle_unit", "deg");
-    if (t.angle_unit != "deg" && t.angle_unit != "rad") pj.Fail("angle_unit", "\"deg\" or \"rad\"", "\"" + t.angle_unit + "\"");
+    if (t.angle_unit != "deg" && t.angle_unit != "rad")
+      pj.Fail("angle_unit", "\"deg\" or \"rad\"", "\"" + t.angle_unit + "\"");
     t.pressure_unit = pj.String("pressure_unit", "bar");
     t.firing_tdc = pj.Number("firing_tdc_deg", 0.0);
     if (!(std::abs(t.firing_tdc) <= (t.angle_unit == "deg" ? 720.0 : 4 * M_PI)))
@@ -573,13 +591,14 @@ OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& f
     if (pj.Has("peak_bar") && pj.Has("scale")) pj.Fail("scale", "either peak_bar or scale, not both", "both");
     op.pressure.crankcase_pressure = pj.NonNegative("crankcase_pressure_bar", 1.0) * 1e5;
     const int meas = pj.Integer("measured_cylinder", 1);
-    if (meas < 1 || meas > nc) pj.Fail("measured_cylinder", "a cylinder number 1.." + std::to_string(nc), std::to_string(meas));
+    if (meas < 1 || meas > nc)
+      pj.Fail("measured_cylinder", "a cylinder number 1.." + std::to_string(nc), std::to_string(meas));
     op.pressure.traces.push_back(LoadPressureTrace(t));
     op.pressure.trace_of_cylinder.assign(nc, 0);
     op.pressure.source = t.file + " (cylinder " + std::to_string(meas) + ", replicated to all with their phase)";
     if (op.pressure.traces[0].Max() <= op.pressure.crankcase_pressure)
-      pj.Fail("file", "a trace whose peak exceeds the crankcase pressure", "a peak of " +
-                          std::to_string(op.pressure.traces[0].Max() / 1e5) + " bar");
+      pj.Fail("file", "a trace whose peak exceeds the crankcase pressure",
+              "a peak of " + std::to_string(op.pressure.traces[0].Max() / 1e5) + " bar");
   } else if (root.Has("pressure")) {
     root.Fail("pressure", "no pressure for an engine without cylinders", "a pressure block");
   }
@@ -593,13 +612,30 @@ OperatingPoint LoadOperatingPoint(const std::string& path, int nc) {
 SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& file) {
   SolverOptions o;
   JsonNode root(j, file, "");
-  root.ExpectObject({"note", "rtol", "atol_angle", "atol_speed", "atol_time", "max_steps",
-                     "max_error_test_failures", "output_step_deg", "pss_tol_rpm", "pss_tol_angle",
-                     "pss_max_iterations", "method", "max_step_deg", "sens_rtol", "sens_atol_factor", "sens_method",
-                     "trace_tol_rpm", "fixed_steps", "max_fixed_steps", "certify"});
+  root.ExpectObject({"note",
+                     "rtol",
+                     "atol_angle",
+                     "atol_speed",
+                     "atol_time",
+                     "max_steps",
+                     "max_error_test_failures",
+                     "output_step_deg",
+                     "pss_tol_rpm",
+                     "pss_tol_angle",
+                     "pss_max_iterations",
+                     "method",
+                     "max_step_deg",
+                     "sens_rtol",
+                     "sens_atol_factor",
+                     "sens_method",
+                     "trace_tol_rpm",
+                     "fixed_steps",
+                     "max_fixed_steps",
+                     "certify"});
   if (root.Has("rtol")) {
     o.rtol = root.Positive("rtol");
-    if (!(o.rtol >= 1e-14 && o.rtol <= 1e-3)) root.Fail("rtol", "a relative tolerance in [1e-14, 1e-3]", Describe(j["rtol"]));
+    if (!(o.rtol >= 1e-14 && o.rtol <= 1e-3))
+      root.Fail("rtol", "a relative tolerance in [1e-14, 1e-3]", Describe(j["rtol"]));
   }
   if (root.Has("atol_angle")) o.atol_angle = root.Positive("atol_angle");
   if (root.Has("atol_speed")) o.atol_speed = root.Positive("atol_speed");
@@ -630,12 +666,14 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
   if (root.Has("trace_tol_rpm")) o.trace_tol_speed = root.Positive("trace_tol_rpm") * M_PI / 30.0;
   if (root.Has("fixed_steps")) {
     const long v = root.Integer("fixed_steps");
-    if (v < 0 || v > 1000000) root.Fail("fixed_steps", "0 (chosen and certified) or a step count per cycle up to 1e6", std::to_string(v));
+    if (v < 0 || v > 1000000)
+      root.Fail("fixed_steps", "0 (chosen and certified) or a step count per cycle up to 1e6", std::to_string(v));
     o.fixed_steps = static_cast<int>(v);
   }
   if (root.Has("max_fixed_steps")) {
     const long v = root.Integer("max_fixed_steps");
-    if (v < 1 || v > 1000000) root.Fail("max_fixed_steps", "a positive step count per cycle up to 1e6", std::to_string(v));
+    if (v < 1 || v > 1000000)
+      root.Fail("max_fixed_steps", "a positive step count per cycle up to 1e6", std::to_string(v));
     o.max_fixed_steps = static_cast<int>(v);
   }
   o.certify = root.Bool("certify", true);

@@ -5,10 +5,9 @@
 // file and key path. Relative paths inside a config resolve against its folder.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "model/engine.h"
 #include "model/simulator.h"
@@ -17,7 +16,7 @@ namespace flywheel {
 
 struct EngineConfig {
   EngineModel model;
-  std::vector<double> params;        // registry defaults = the config's values
+  std::vector<double> params;  // registry defaults = the config's values
   std::string file;
   std::string default_operating_point;  // absolute path, or empty
 };
@@ -36,8 +35,7 @@ nlohmann::json MergeConfigLayer(nlohmann::json merged, const nlohmann::json& lay
 
 // num_cylinders: the engine's, to check per-cylinder entries.
 OperatingPoint LoadOperatingPoint(const std::string& path, int num_cylinders);
-OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& file,
-                                   int num_cylinders);
+OperatingPoint ParseOperatingPoint(const nlohmann::json& j, const std::string& file, int num_cylinders);
 
 SolverOptions LoadSolverOptions(const std::string& path);
 SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& file);

@@ -10,8 +10,8 @@
 #include "io/diadem.h"
 #include "io/json_reader.h"
 #include "io/limits.h"
-#include "io/paths.h"
 #include "io/output.h"
+#include "io/paths.h"
 
 namespace flywheel {
 
@@ -57,22 +57,33 @@ nlohmann::json PointToJson(const PointDataset& d) {
   j["provenance"] = d.provenance;
   nlohmann::json pa = nlohmann::json::array();
   for (const auto& p : d.pressure)
-    pa.push_back({{"cylinder", p.cylinder}, {"step_deg", p.step / kDeg}, {"cycles", p.cycles},
-                  {"peg_offset_mean_bar", p.peg_offset_mean / 1e5},
-                  {"systematic_bar", p.systematic / 1e5}, {"systematic_scale_rel", p.systematic_scale_rel},
-                  {"systematic_deg", p.systematic_phase / kDeg},
-                  {"note", "cycle mean over the cylinder's own angle (0 = its firing TDC), pegged to the exhaust pressure"},
-                  {"pressure_bar", Scaled(p.pressure, 1e-5)}, {"sigma_bar", Scaled(p.sigma, 1e-5)}});
+    pa.push_back(
+        {{"cylinder", p.cylinder},
+         {"step_deg", p.step / kDeg},
+         {"cycles", p.cycles},
+         {"peg_offset_mean_bar", p.peg_offset_mean / 1e5},
+         {"systematic_bar", p.systematic / 1e5},
+         {"systematic_scale_rel", p.systematic_scale_rel},
+         {"systematic_deg", p.systematic_phase / kDeg},
+         {"note", "cycle mean over the cylinder's own angle (0 = its firing TDC), pegged to the exhaust pressure"},
+         {"pressure_bar", Scaled(p.pressure, 1e-5)},
+         {"sigma_bar", Scaled(p.sigma, 1e-5)}});
   j["pressure"] = pa;
   nlohmann::json sa = nlohmann::json::array();
   for (const auto& s : d.speed)
-    sa.push_back({{"instrument", s.instrument}, {"body", s.body}, {"kind", s.kind},
-                  {"interval_deg", s.interval / kDeg}, {"cycles", s.cycles},
+    sa.push_back({{"instrument", s.instrument},
+                  {"body", s.body},
+                  {"kind", s.kind},
+                  {"interval_deg", s.interval / kDeg},
+                  {"cycles", s.cycles},
                   {"lag1_correlation", s.lag1_correlation},
                   {"low_resolution_samples", s.low_resolution_samples},
-                  {"uncertainty_bound_rpm", s.bound * kRpm}, {"note", s.note},
-                  {"theta_deg", Scaled(s.angle, 1.0 / kDeg)}, {"speed_rpm", Scaled(s.speed, kRpm)},
-                  {"sigma_rpm", Scaled(s.sigma, kRpm)}, {"floor_rpm", Scaled(s.floor, kRpm)}});
+                  {"uncertainty_bound_rpm", s.bound * kRpm},
+                  {"note", s.note},
+                  {"theta_deg", Scaled(s.angle, 1.0 / kDeg)},
+                  {"speed_rpm", Scaled(s.speed, kRpm)},
+                  {"sigma_rpm", Scaled(s.sigma, kRpm)},
+                  {"floor_rpm", Scaled(s.floor, kRpm)}});
   j["speed"] = sa;
   return j;
 }
@@ -86,8 +97,8 @@ bool DividesCycle(double step_deg, double lo, double hi) {
 
 PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
   JsonNode r(j, file, "");
-  r.ExpectObject({"format", "name", "engine", "speed_rpm", "load_torque", "load_fraction",
-                  "exhaust_pressure_bar", "boost_pressure_bar", "fuel_mg", "provenance", "pressure", "speed"});
+  r.ExpectObject({"format", "name", "engine", "speed_rpm", "load_torque", "load_fraction", "exhaust_pressure_bar",
+                  "boost_pressure_bar", "fuel_mg", "provenance", "pressure", "speed"});
   if (r.String("format") != "flywheel-point/1") r.Fail("format", "\"flywheel-point/1\"", Describe(j["format"]));
   PointDataset d;
   d.file = file;
@@ -112,11 +123,14 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       if (s.cylinder < 1 || s.cylinder > kMaxCylinders)
         p.Fail("cylinder", "a cylinder number 1.." + std::to_string(kMaxCylinders), std::to_string(s.cylinder));
       for (const PressureSignal& q : d.pressure)
-        if (q.cylinder == s.cylinder) p.Fail("cylinder", "one pressure signal per cylinder", std::to_string(s.cylinder) + " again");
+        if (q.cylinder == s.cylinder)
+          p.Fail("cylinder", "one pressure signal per cylinder", std::to_string(s.cylinder) + " again");
       const double step_deg = p.Positive("step_deg");
       if (!DividesCycle(step_deg, kMinStepDeg, kMaxPressureStepDeg))
-        p.Fail("step_deg", "a step in [" + std::to_string(kMinStepDeg) + ", " + std::to_string(kMaxPressureStepDeg) +
-                               "] deg dividing 720 deg into whole samples", Describe(p.json()["step_deg"]));
+        p.Fail("step_deg",
+               "a step in [" + std::to_string(kMinStepDeg) + ", " + std::to_string(kMaxPressureStepDeg) +
+                   "] deg dividing 720 deg into whole samples",
+               Describe(p.json()["step_deg"]));
       s.step = step_deg * kDeg;
       s.cycles = p.Integer("cycles", 0);
       if (s.cycles < 0) p.Fail("cycles", "a count >= 0", std::to_string(s.cycles));
@@ -135,7 +149,8 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
           p.Fail("sigma_bar", "as many values as pressure_bar (" + std::to_string(s.pressure.size()) + ")",
                  std::to_string(s.sigma.size()));
         for (size_t k = 0; k < s.sigma.size(); ++k)
-          if (!(s.sigma[k] >= 0.0)) p.Fail("sigma_bar[" + std::to_string(k) + "]", "a value >= 0", Describe(p.json()["sigma_bar"][k]));
+          if (!(s.sigma[k] >= 0.0))
+            p.Fail("sigma_bar[" + std::to_string(k) + "]", "a value >= 0", Describe(p.json()["sigma_bar"][k]));
       }
       const double n = 4.0 * M_PI / s.step;
       if (std::abs(n - std::round(n)) > 1e-6 || static_cast<size_t>(std::llround(n)) != s.pressure.size())
@@ -149,8 +164,8 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
     for (size_t i = 0; i < sa.ArraySize(); ++i) {
       JsonNode p = sa.At(i);
       p.ExpectObject({"instrument", "body", "kind", "interval_deg", "cycles", "lag1_correlation",
-                      "low_resolution_samples", "uncertainty_bound_rpm", "note", "theta_deg", "speed_rpm",
-                      "sigma_rpm", "floor_rpm"});
+                      "low_resolution_samples", "uncertainty_bound_rpm", "note", "theta_deg", "speed_rpm", "sigma_rpm",
+                      "floor_rpm"});
       SpeedSignal s;
       s.instrument = p.String("instrument");
       s.body = p.String("body");
@@ -158,12 +173,13 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       if (s.kind != "interval_mean") p.Fail("kind", "\"interval_mean\"", "\"" + s.kind + "\"");
       const double interval_deg = p.Positive("interval_deg");
       if (!DividesCycle(interval_deg, kMinStepDeg, 360.0))
-        p.Fail("interval_deg", "a mark interval in [" + std::to_string(kMinStepDeg) +
-                                   ", 360] deg dividing 720 deg into whole samples",
+        p.Fail("interval_deg",
+               "a mark interval in [" + std::to_string(kMinStepDeg) + ", 360] deg dividing 720 deg into whole samples",
                Describe(p.json()["interval_deg"]));
       s.interval = interval_deg * kDeg;
       for (const SpeedSignal& q : d.speed)
-        if (q.instrument == s.instrument) p.Fail("instrument", "one speed signal per instrument", "\"" + s.instrument + "\" again");
+        if (q.instrument == s.instrument)
+          p.Fail("instrument", "one speed signal per instrument", "\"" + s.instrument + "\" again");
       s.cycles = p.Integer("cycles", 0);
       if (s.cycles < 0) p.Fail("cycles", "a count >= 0", std::to_string(s.cycles));
       s.lag1_correlation = p.Number("lag1_correlation", 0.0);
@@ -184,7 +200,8 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
       // uniform grid of that step, increasing, within [0, 720) deg.
       const size_t want = static_cast<size_t>(std::llround(720.0 / interval_deg));
       if (s.angle.size() != want)
-        p.Fail("theta_deg", std::to_string(want) + " samples (720 deg / interval_deg " + Describe(p.json()["interval_deg"]) + ")",
+        p.Fail("theta_deg",
+               std::to_string(want) + " samples (720 deg / interval_deg " + Describe(p.json()["interval_deg"]) + ")",
                std::to_string(s.angle.size()));
       const double tol = 1e-6 * s.interval + 1e-9;
       for (size_t k = 0; k < s.angle.size(); ++k) {
@@ -194,7 +211,8 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
         if (k > 0 && std::abs(s.angle[k] - s.angle[k - 1] - s.interval) > tol)
           p.Fail(at, "increasing angles one interval_deg (" + std::to_string(interval_deg) + " deg) apart",
                  Describe(p.json()["theta_deg"][k]) + " after " + Describe(p.json()["theta_deg"][k - 1]));
-        if (!(s.speed[k] > 0.0)) p.Fail("speed_rpm[" + std::to_string(k) + "]", "a positive speed", Describe(p.json()["speed_rpm"][k]));
+        if (!(s.speed[k] > 0.0))
+          p.Fail("speed_rpm[" + std::to_string(k) + "]", "a positive speed", Describe(p.json()["speed_rpm"][k]));
         if (!s.floor.empty() && !(s.floor[k] >= 0.0))
           p.Fail("floor_rpm[" + std::to_string(k) + "]", "a value >= 0", Describe(p.json()["floor_rpm"][k]));
       }
@@ -207,7 +225,9 @@ PointDataset PointFromJson(const nlohmann::json& j, const std::string& file) {
   return d;
 }
 
-PointDataset ReadPoint(const std::string& path) { return PointFromJson(ReadJsonFile(path), path); }
+PointDataset ReadPoint(const std::string& path) {
+  return PointFromJson(ReadJsonFile(path), path);
+}
 
 PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
   const std::string where = d.file.empty() ? d.name : d.file;
@@ -224,7 +244,8 @@ PressureSet PressureFromPoint(const PointDataset& d, int nc, int cylinder) {
       throw InputError(where, "pressure", "a pressure signal of cylinder " + std::to_string(cylinder),
                        "only cylinder(s) " + have);
   }
-  if (s->pressure.size() < 4) throw InputError(where, "pressure", "at least 4 pressure samples", std::to_string(s->pressure.size()));
+  if (s->pressure.size() < 4)
+    throw InputError(where, "pressure", "at least 4 pressure samples", std::to_string(s->pressure.size()));
   std::vector<double> x(s->pressure.size());
   for (size_t k = 0; k < x.size(); ++k) x[k] = s->step * k;
   PressureSet ps;
@@ -301,8 +322,8 @@ std::vector<long long> S6Ticks(const RawRecord& raw) {
 // 5/2, every 5th pulse is every 2nd tooth, 1°). `phased` says whether pressure set the phase.
 struct RotecMap {
   AngleMap map;
-  double pitch = 0.0;   // of the kept marks [rad]
-  int per_rev = 0;      // kept marks per revolution
+  double pitch = 0.0;  // of the kept marks [rad]
+  int per_rev = 0;     // kept marks per revolution
   int decimate = 1;
   bool phased = false;
 };
@@ -311,7 +332,8 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
   JsonNode s = r.Child("rotec");
   const double clock = s.Positive("clock_hz");
   const int ppr = s.Integer("pulses_per_rev", 1800);
-  if (ppr < 8 || ppr > 100000) s.Fail("pulses_per_rev", "a pulse count in [8, 100000] per revolution", std::to_string(ppr));
+  if (ppr < 8 || ppr > 100000)
+    s.Fail("pulses_per_rev", "a pulse count in [8, 100000] per revolution", std::to_string(ppr));
   const std::string scaler = s.String("scaler", "extrapolate");
   if (scaler != "extrapolate" && scaler != "ideal" && scaler != "teeth")
     s.Fail("scaler", "\"extrapolate\", \"ideal\" or \"teeth\"", "\"" + scaler + "\"");
@@ -336,8 +358,7 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
     if (cyl < 1 || cyl > static_cast<int>(engine.cylinders.size()))
       r.Child("pressure").Fail("cylinder", "a cylinder of engine " + engine.name, std::to_string(cyl));
     try {
-      PhaseFromPressure(&R.map, raw.pressure_time.values, raw.pressure_voltage.values,
-                        engine.cylinders[cyl - 1].phase);
+      PhaseFromPressure(&R.map, raw.pressure_time.values, raw.pressure_voltage.values, engine.cylinders[cyl - 1].phase);
     } catch (const RawDataError& e) {
       throw WrapRaw(e, raw.pressure_voltage.where);
     }
@@ -350,8 +371,7 @@ RotecMap RotecMapOf(const RawRecord& raw, const EngineModel& engine, int decimat
   return R;
 }
 
-RawChannel ReadChannel(const JsonNode& src, const std::string& file,
-                       std::map<std::string, DatFile>* dat_cache) {
+RawChannel ReadChannel(const JsonNode& src, const std::string& file, std::map<std::string, DatFile>* dat_cache) {
   src.ExpectObject({"dat", "channel", "csv", "column", "stamp_type"});
   RawChannel c;
   if (src.Has("dat")) {
@@ -364,11 +384,12 @@ RawChannel ReadChannel(const JsonNode& src, const std::string& file,
     c.where = dpath + ":" + ch.name;
     if (ch.has_invalid && std::isfinite(it->second.invalid_value)) {
       // The invalid-value marker (key 111) as stored in the channel's type.
-      const double marker = c.real32 ? static_cast<double>(static_cast<float>(it->second.invalid_value))
-                                     : it->second.invalid_value;
+      const double marker =
+          c.real32 ? static_cast<double>(static_cast<float>(it->second.invalid_value)) : it->second.invalid_value;
       for (size_t i = 0; i < c.values.size(); ++i)
         if (c.values[i] == marker)
-          throw InputError(c.where, "sample " + std::to_string(i), "a valid sample", "the invalid-value marker (key 111)");
+          throw InputError(c.where, "sample " + std::to_string(i), "a valid sample",
+                           "the invalid-value marker (key 111)");
     }
   } else if (src.Has("csv")) {
     const std::string cpath = ResolvePath(file, src.String("csv"));
@@ -408,8 +429,8 @@ RawChannel ReadChannel(const JsonNode& src, const std::string& file,
       // The text is the float's decimal rendering: back to the float it was.
       c.real32 = true;
       for (double& v : c.values) v = static_cast<double>(static_cast<float>(v));
-    }
-    else if (st != "real64") src.Fail("stamp_type", "\"real32\" or \"real64\" (how the values were stored)", "\"" + st + "\"");
+    } else if (st != "real64")
+      src.Fail("stamp_type", "\"real32\" or \"real64\" (how the values were stored)", "\"" + st + "\"");
   } else {
     src.Fail("", "a source: {\"dat\", \"channel\"} or {\"csv\", \"column\"}", "neither");
   }
@@ -422,8 +443,8 @@ RawRecord ReadRawRecord(const std::string& path) {
   R.file = path;
   R.meta = ReadJsonFile(path);
   JsonNode r(R.meta, path, "");
-  r.ExpectObject({"format", "name", "engine", "mean_values", "fuel_mg", "load_fraction", "provenance", "s6",
-                  "rotec", "pressure"});
+  r.ExpectObject(
+      {"format", "name", "engine", "mean_values", "fuel_mg", "load_fraction", "provenance", "s6", "rotec", "pressure"});
   if (r.String("format") != "flywheel-raw/1") r.Fail("format", "\"flywheel-raw/1\"", Describe(R.meta["format"]));
   JsonNode mv = r.Child("mean_values");
   mv.ExpectObject({"speed_rpm", "load_torque", "exhaust_pressure_bar", "boost_pressure_bar"});
@@ -448,7 +469,8 @@ RawRecord ReadRawRecord(const std::string& path) {
     s.ExpectObject({"time", "voltage", "gain_V_per_bar", "cylinder", "timebase", "peg_uncertainty_bar",
                     "gain_uncertainty_rel", "phase_uncertainty_deg"});
     const std::string tb = s.String("timebase", "rotec");
-    if (tb != "rotec") s.Fail("timebase", "\"rotec\" (the pressure is mapped to angle by the Rotec tooth times)", "\"" + tb + "\"");
+    if (tb != "rotec")
+      s.Fail("timebase", "\"rotec\" (the pressure is mapped to angle by the Rotec tooth times)", "\"" + tb + "\"");
     s.NonNegative("peg_uncertainty_bar", kDefaultPegUncertaintyBar);
     s.NonNegative("gain_uncertainty_rel", kDefaultGainUncertaintyRel);
     s.NonNegative("phase_uncertainty_deg", kDefaultPhaseUncertaintyDeg);
@@ -485,7 +507,8 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     if (bores < 4 || bores > 10000) s.Fail("bores", "a bore count in [4, 10000] per revolution", std::to_string(bores));
     const std::vector<long long> ticks = S6Ticks(raw);
     if (opt.spacing.count("s6") && opt.spacing.at("s6").size() != static_cast<size_t>(bores))
-      throw InputError(opt.spacing_file, "s6.correction_rad", "one correction per bore (" + std::to_string(bores) + ", s6.bores of " + raw.file + ")",
+      throw InputError(opt.spacing_file, "s6.correction_rad",
+                       "one correction per bore (" + std::to_string(bores) + ", s6.bores of " + raw.file + ")",
                        std::to_string(opt.spacing.at("s6").size()));
     try {
       AngleMap map = MapFromS6(ticks, bores, clock);
@@ -511,12 +534,18 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
       sg.instrument = "s6";
       sg.body = s.String("body", "flywheel");
       sg.interval = 2 * M_PI / bores;
-      sg.angle = cav.angle; sg.speed = cav.mean; sg.sigma = cav.sigma; sg.floor = cav.floor;
+      sg.angle = cav.angle;
+      sg.speed = cav.mean;
+      sg.sigma = cav.sigma;
+      sg.floor = cav.floor;
       sg.cycles = ca.cycles;
       sg.lag1_correlation = ca.lag1_correlation;
       sg.low_resolution_samples = ca.low_resolution_samples;
       sg.bound = SpeedUncertaintyBound(sg.interval, 1.0 / clock, w);
-      sg.note = "mean speed over each bore interval, placed at mid-angle (eqs. 3.8-3.10); sigma: std of the cycle mean, floored at the clock resolution; the two intervals beside the virtual bore (TDC) carry the bridging error in their sigma";
+      sg.note =
+          "mean speed over each bore interval, placed at mid-angle (eqs. 3.8-3.10); sigma: std of the cycle mean, "
+          "floored at the clock resolution; the two intervals beside the virtual bore (TDC) carry the bridging error "
+          "in their sigma";
       d.speed.push_back(sg);
     } catch (const RawDataError& e) {
       throw WrapRaw(e, raw.s6_ticks.where);
@@ -528,15 +557,17 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     RotecMap rm = RotecMapOf(raw, engine, opt.rotec_decimate);
     AngleMap& map = rm.map;
     if (!rm.phased)
-      d.provenance["phase_note"] = "no synchronised pressure: the cycle phase assumes the trigger's revolution fires cylinder 1";
+      d.provenance["phase_note"] =
+          "no synchronised pressure: the cycle phase assumes the trigger's revolution fires cylinder 1";
     const int cyl = raw.has_pressure ? r.Child("pressure").Integer("cylinder") : 0;
     const int decim = rm.decimate;
     const double spitch = rm.pitch;
     const int sppr = rm.per_rev;
     if (opt.spacing.count("rotec") && opt.spacing.at("rotec").size() != static_cast<size_t>(sppr))
-      throw InputError(opt.spacing_file, "rotec.correction_rad",
-                       "one correction per kept Rotec mark (" + std::to_string(sppr) + " per revolution for " + raw.file + ")",
-                       std::to_string(opt.spacing.at("rotec").size()));
+      throw InputError(
+          opt.spacing_file, "rotec.correction_rad",
+          "one correction per kept Rotec mark (" + std::to_string(sppr) + " per revolution for " + raw.file + ")",
+          std::to_string(opt.spacing.at("rotec").size()));
     if (opt.spacing.count("rotec")) ApplySpacingCorrection(&map, opt.spacing.at("rotec"), spitch);
     try {
       const IntervalSpeed is = SpeedFromMap(map);
@@ -545,21 +576,24 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
       sg.instrument = "rotec";
       sg.body = s.String("body", "flywheel");
       sg.interval = spitch;
-      sg.angle = ca.angle; sg.speed = ca.mean; sg.sigma = ca.sigma; sg.floor = ca.floor;
+      sg.angle = ca.angle;
+      sg.speed = ca.mean;
+      sg.sigma = ca.sigma;
+      sg.floor = ca.floor;
       sg.cycles = ca.cycles;
       sg.lag1_correlation = ca.lag1_correlation;
       sg.low_resolution_samples = ca.low_resolution_samples;
       double res_max = 0;
       for (double x : map.resolution) res_max = std::max(res_max, x);
       sg.bound = SpeedUncertaintyBound(spitch, res_max, w);
-      sg.note = std::string("mean speed over each interval of ") + std::to_string(decim) +
-                " pulse(s), placed at mid-angle" +
-                (decim > 1 ? " (only the pulses that coincide with teeth: the scaler's extrapolated ones are dropped)" : "") +
-                "; time stamps " +
-                (raw.rotec_pulses.real32 ? "stored as REAL32: their resolution (float ulp, up to " +
-                                               std::to_string(res_max * 1e9) + " ns here) is in the floor and the bound"
-                                         : "at the clock resolution") +
-                "";
+      sg.note =
+          std::string("mean speed over each interval of ") + std::to_string(decim) + " pulse(s), placed at mid-angle" +
+          (decim > 1 ? " (only the pulses that coincide with teeth: the scaler's extrapolated ones are dropped)" : "") +
+          "; time stamps " +
+          (raw.rotec_pulses.real32 ? "stored as REAL32: their resolution (float ulp, up to " +
+                                         std::to_string(res_max * 1e9) + " ns here) is in the floor and the bound"
+                                   : "at the clock resolution") +
+          "";
       d.speed.push_back(sg);
     } catch (const RawDataError& e) {
       throw WrapRaw(e, raw.rotec_pulses.where);
@@ -568,9 +602,9 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
       JsonNode ps = r.Child("pressure");
       const double gain = ps.Positive("gain_V_per_bar") / 1e5;
       try {
-        const AnglePressure ap = PressureToAngle(map, raw.pressure_time.values, raw.pressure_voltage.values, gain,
-                                                 engine.cylinders[cyl - 1].phase, d.exhaust_pressure,
-                                                 opt.pressure_step_deg * kDeg);
+        const AnglePressure ap =
+            PressureToAngle(map, raw.pressure_time.values, raw.pressure_voltage.values, gain,
+                            engine.cylinders[cyl - 1].phase, d.exhaust_pressure, opt.pressure_step_deg * kDeg);
         PressureSignal sg;
         sg.cylinder = cyl;
         sg.step = opt.pressure_step_deg * kDeg;
@@ -608,12 +642,13 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
     std::snprintf(b, sizeof b, "a mean speed within %.0f %% of mean_values.speed_rpm (%.6g rpm)",
                   100 * kMeanSpeedTolerance, d.speed_rpm);
     if (!(std::abs(mean_rpm - d.speed_rpm) <= kMeanSpeedTolerance * d.speed_rpm))
-      r.Fail(key, b, sg.instrument + " imports as " + std::to_string(mean_rpm) + " rpm (check " + key + " and clock_hz)");
+      r.Fail(key, b,
+             sg.instrument + " imports as " + std::to_string(mean_rpm) + " rpm (check " + key + " and clock_hz)");
     means.push_back({sg.instrument, mean_rpm});
   }
   if (means.size() == 2 && !(std::abs(means[0].second - means[1].second) <= kMeanSpeedTolerance * d.speed_rpm))
-    r.Fail("rotec.pulses_per_rev", "instruments that agree on the mean speed within " +
-                                       std::to_string(100 * kMeanSpeedTolerance) + " %",
+    r.Fail("rotec.pulses_per_rev",
+           "instruments that agree on the mean speed within " + std::to_string(100 * kMeanSpeedTolerance) + " %",
            means[0].first + " " + std::to_string(means[0].second) + " rpm, " + means[1].first + " " +
                std::to_string(means[1].second) + " rpm");
   return d;
@@ -685,7 +720,8 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   auto estimate = [&](const std::string& inst, AngleMap map, int per_rev, const std::string& body, int virtual_mark) {
     const double t_last = map.t.back() - map.t.front();
     const double a_first = map.angle.front();
-    const int periods = static_cast<int>(std::ceil((map.angle.back() - std::floor(a_first / (4 * M_PI)) * 4 * M_PI) / (4 * M_PI))) + 1;
+    const int periods =
+        static_cast<int>(std::ceil((map.angle.back() - std::floor(a_first / (4 * M_PI)) * 4 * M_PI) / (4 * M_PI))) + 1;
     (void)t_last;
     MotionRecord mr = motion_of(body, periods + 1);
     // The model's interval-mean speed at each measured interval (nominal angles).
@@ -716,8 +752,7 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
   return est;
 }
 
-nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note,
-                             const std::string& source) {
+nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note, const std::string& source) {
   nlohmann::json j;
   j["format"] = "flywheel-spacing/1";
   j["note"] = note;

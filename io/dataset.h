@@ -3,10 +3,9 @@
 #pragma once
 
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "measure/campaign.h"
@@ -16,20 +15,20 @@ namespace flywheel {
 
 // ---- angle-domain operating point ------------------------------------------------------
 struct SpeedSignal {
-  std::string instrument;   // "s6", "rotec", "indiscope"
-  std::string body;         // the mass that carries the marks
-  std::string kind = "interval_mean";  // the mean speed over each mark interval, at mid-angle
-  double interval = 0.0;    // mark interval [rad]
+  std::string instrument;                          // "s6", "rotec", "indiscope"
+  std::string body;                                // the mass that carries the marks
+  std::string kind = "interval_mean";              // the mean speed over each mark interval, at mid-angle
+  double interval = 0.0;                           // mark interval [rad]
   std::vector<double> angle, speed, sigma, floor;  // [rad], [rad/s]
   int cycles = 0;
   double lag1_correlation = 0.0;
   long long low_resolution_samples = 0;
-  double bound = 0.0;       // eq. (3.2) peak-to-peak bound at the mean speed [rad/s]
+  double bound = 0.0;  // eq. (3.2) peak-to-peak bound at the mean speed [rad/s]
   std::string note;
 };
 struct PressureSignal {
-  int cylinder = 0;         // 1-based
-  double step = 0.0;        // [rad], own angle 0 = its firing TDC
+  int cylinder = 0;                     // 1-based
+  double step = 0.0;                    // [rad], own angle 0 = its firing TDC
   std::vector<double> pressure, sigma;  // [Pa]
   int cycles = 0;
   double peg_offset_mean = 0.0;  // [Pa]
@@ -84,11 +83,11 @@ inline constexpr double kDefaultPhaseUncertaintyDeg = 0.1;
 struct RawChannel {
   std::vector<double> values;
   bool real32 = false;
-  std::string where;        // "file:channel" for messages
+  std::string where;  // "file:channel" for messages
 };
 struct RawRecord {
-  std::string file;          // the record's JSON
-  nlohmann::json meta;       // the whole metadata object
+  std::string file;     // the record's JSON
+  nlohmann::json meta;  // the whole metadata object
   bool has_s6 = false, has_rotec = false, has_pressure = false;
   RawChannel s6_ticks, rotec_pulses, rotec_trigger, pressure_time, pressure_voltage;
 };
@@ -98,7 +97,7 @@ RawRecord ReadRawRecord(const std::string& path);
 // cylinder phases; spacing: optional per-instrument corrections (rad per mark).
 struct ImportOptions {
   std::map<std::string, std::vector<double>> spacing;  // instrument → correction
-  std::string spacing_file;                             // where spacing came from (messages)
+  std::string spacing_file;                            // where spacing came from (messages)
   double pressure_step_deg = 0.5;
   // Rotec with the extrapolating scaler: keep every n-th pulse, those that coincide with
   // a tooth (5 for 1800 pulses on 720 teeth). 1 keeps all, extrapolation error included.
@@ -109,14 +108,14 @@ PointDataset ImportRecord(const RawRecord& raw, const EngineModel& engine, const
 // ---- synthesis (`flywheel synth`) --------------------------------------------------------
 struct SynthConfig {
   std::string file, name, description;
-  std::string truth_engine;          // absolute path
+  std::string truth_engine;  // absolute path
   InstrumentSet instruments;
   SynthOptions options;
   std::vector<SynthPoint> points;
-  bool write_raw = true;             // raw records (DAT) besides the angle-domain points
-  std::string raw_format = "dat";    // dat | csv
+  bool write_raw = true;                                 // raw records (DAT) besides the angle-domain points
+  std::string raw_format = "dat";                        // dat | csv
   double rotec_spacing_rms = 0.0, s6_spacing_rms = 0.0;  // [rad], drawn from the seed
-  int reference_pressure_cylinder = 0;  // no pressure chain: carry this cylinder's synthesised trace
+  int reference_pressure_cylinder = 0;                   // no pressure chain: carry this cylinder's synthesised trace
   // If set: the engine config with which the campaign's motored point is modelled to
   // estimate the wheels' spacing errors (written to spacing.json); the fired points are
   // then imported with that compensation, as a user would.
@@ -153,8 +152,7 @@ SpacingEstimate EstimateSpacingFromMotored(const RawRecord& raw, const EngineCon
 // angle correction [rad] added to each mark's nominal angle (mark 0 at angle 0), with
 // the number of marks per revolution and the record it was estimated from; a note.
 using SpacingCorrection = std::map<std::string, std::vector<double>>;
-nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note,
-                             const std::string& source);
+nlohmann::json SpacingToJson(const SpacingCorrection& correction, const std::string& note, const std::string& source);
 // Writes it atomically.
 void WriteSpacing(const std::string& file, const SpacingCorrection& correction, const std::string& note,
                   const std::string& source);

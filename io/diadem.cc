@@ -32,27 +32,35 @@ namespace fs = std::filesystem;
 
 const char* DatTypeName(DatType t) {
   switch (t) {
-    case DatType::kReal32: return "REAL32";
-    case DatType::kReal64: return "REAL64";
-    case DatType::kInt16: return "INT16";
-    case DatType::kInt32: return "INT32";
+    case DatType::kReal32:
+      return "REAL32";
+    case DatType::kReal64:
+      return "REAL64";
+    case DatType::kInt16:
+      return "INT16";
+    case DatType::kInt32:
+      return "INT32";
   }
   return "?";
 }
 
 int DatTypeSize(DatType t) {
   switch (t) {
-    case DatType::kReal32: return 4;
-    case DatType::kReal64: return 8;
-    case DatType::kInt16: return 2;
-    case DatType::kInt32: return 4;
+    case DatType::kReal32:
+      return 4;
+    case DatType::kReal64:
+      return 8;
+    case DatType::kInt16:
+      return 2;
+    case DatType::kInt32:
+      return 4;
   }
   return 0;
 }
 
 namespace {
 
-constexpr double kDefaultInvalid = 9.9e34;     // what public writers put in key 111
+constexpr double kDefaultInvalid = 9.9e34;                      // what public writers put in key 111
 constexpr long long kMaxImplicitCount = kMaxSamplesPerChannel;  // values generated in memory
 
 std::string Trim(std::string_view s) {
@@ -78,7 +86,9 @@ std::string Quote(const std::string& s) {
   return "'" + s.substr(0, kMax) + "...'";
 }
 
-std::string Line(int line) { return "line " + std::to_string(line); }
+std::string Line(int line) {
+  return "line " + std::to_string(line);
+}
 
 bool ParseInt(const std::string& s, long long& out) {
   const char* b = s.data();
@@ -118,7 +128,8 @@ std::optional<DatType> TypeFromName(const std::string& s) {
 std::optional<ByteOrder> OrderFromName(const std::string& s) {
   std::string n;
   for (char c : s)
-    if (!std::isspace(static_cast<unsigned char>(c))) n += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    if (!std::isspace(static_cast<unsigned char>(c)))
+      n += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   if (n == "high->low") return ByteOrder::kBig;
   if (n == "low->high") return ByteOrder::kLittle;
   return std::nullopt;
@@ -263,8 +274,7 @@ RawHeader ParseHeaderText(const std::string& path, const std::string& text) {
 
     if (state == State::kOutside)
       throw InputError(path, Line(lineno),
-                       "#BEGINGLOBALHEADER or #BEGINCHANNELHEADER (KEY,VALUE lines belong inside a block)",
-                       Quote(t));
+                       "#BEGINGLOBALHEADER or #BEGINCHANNELHEADER (KEY,VALUE lines belong inside a block)", Quote(t));
     const size_t comma = t.find(',');
     const std::string key_text = Trim(t.substr(0, comma == std::string::npos ? t.size() : comma));
     const bool digits = !key_text.empty() && key_text.size() <= 9 &&
@@ -290,9 +300,9 @@ RawHeader ParseHeaderText(const std::string& path, const std::string& text) {
 struct Pending {
   DatChannel ch;
   const RawBlock* block = nullptr;
-  long long first = 1;       // key 221
+  long long first = 1;  // key 221
   bool has_first = false;
-  fs::path bin;              // resolved binary file
+  fs::path bin;  // resolved binary file
 };
 
 std::string KeyPos(const Entry& e, int key, const std::string& name) {
@@ -365,7 +375,8 @@ std::optional<double> MarkerIn(DatType t, double marker) {
     case DatType::kReal32:
       if (std::fabs(marker) > FLT_MAX) return std::nullopt;
       return static_cast<double>(static_cast<float>(marker));
-    case DatType::kReal64: return marker;
+    case DatType::kReal64:
+      return marker;
     case DatType::kInt16:
       if (marker != std::trunc(marker) || marker < INT16_MIN || marker > INT16_MAX) return std::nullopt;
       return marker;
@@ -378,7 +389,7 @@ std::optional<double> MarkerIn(DatType t, double marker) {
 
 // One binary file and the explicit channels that name it.
 struct Group {
-  std::string header_name;   // key 211 of its first channel
+  std::string header_name;  // key 211 of its first channel
   fs::path bin;
   std::vector<Pending*> members;
 };
@@ -406,8 +417,8 @@ void ReadGroup(const std::string& dat, Group& g, ByteOrder order, double marker)
                        DatTypeName(p->ch.type));
     if (!p->has_first && g.members.size() > 1)
       throw InputError(dat, Line(p->block->begin_line) + " (channel " + Quote(p->ch.name) + ")",
-                       "key 221 (where the values start): the channel file " + g.header_name +
-                           " is shared by " + std::to_string(g.members.size()) + " channels",
+                       "key 221 (where the values start): the channel file " + g.header_name + " is shared by " +
+                           std::to_string(g.members.size()) + " channels",
                        "none");
   }
 
@@ -492,9 +503,8 @@ void ReadGroup(const std::string& dat, Group& g, ByteOrder order, double marker)
       const Entry* e = p->block->Get(221);
       if (p->first > width)
         throw InputError(dat, e ? KeyPos(*e, 221, p->ch.name) : Line(p->block->begin_line),
-                         "a 1-based position within a record of " + std::to_string(width) +
-                             " values (1.." + std::to_string(width) +
-                             ") with BLOCK storage; byte offsets are not interpreted",
+                         "a 1-based position within a record of " + std::to_string(width) + " values (1.." +
+                             std::to_string(width) + ") with BLOCK storage; byte offsets are not interpreted",
                          std::to_string(p->first));
       auto [it, inserted] = at.emplace(p->first, p);
       if (!inserted)
@@ -544,18 +554,18 @@ void ReadGroup(const std::string& dat, Group& g, ByteOrder order, double marker)
       worst = &lay.back();
       worst_off = fsize;
     }
-    throw InputError(bin, "channel " + Quote(worst->p->ch.name) + ", byte offset " + std::to_string((long long)worst_off),
+    throw InputError(bin,
+                     "channel " + Quote(worst->p->ch.name) + ", byte offset " + std::to_string((long long)worst_off),
                      describe(*worst) + ", a file of " + std::to_string((long long)need) + " bytes",
                      "the file ends at " + std::to_string(fsize) + " bytes" + hint);
   }
   if (need < fsize) {
     std::string names;
     for (Pending* p : g.members) names += (names.empty() ? "" : ", ") + Quote(p->ch.name);
-    throw InputError(bin, "byte offset " + std::to_string((long long)need) + " (after channels " + names + ")",
-                     "a file of exactly " + std::to_string((long long)need) + " bytes as the header describes (" +
-                         reading + ")",
-                     std::to_string(fsize) + " bytes, " + std::to_string((long long)(fsize - need)) +
-                         " not accounted for" + hint);
+    throw InputError(
+        bin, "byte offset " + std::to_string((long long)need) + " (after channels " + names + ")",
+        "a file of exactly " + std::to_string((long long)need) + " bytes as the header describes (" + reading + ")",
+        std::to_string(fsize) + " bytes, " + std::to_string((long long)(fsize - need)) + " not accounted for" + hint);
   }
 
   const Decoder dec{type, order != HostOrder()};
@@ -567,8 +577,7 @@ void ReadGroup(const std::string& dat, Group& g, ByteOrder order, double marker)
     for (long long i = 0; i < ch.count; ++i) {
       ch.values[static_cast<size_t>(i)] = dec(data + static_cast<long long>(l.base + i * l.stride));
     }
-    if (mk)
-      ch.has_invalid = ch.has_invalid || std::find(ch.values.begin(), ch.values.end(), *mk) != ch.values.end();
+    if (mk) ch.has_invalid = ch.has_invalid || std::find(ch.values.begin(), ch.values.end(), *mk) != ch.values.end();
   }
 }
 
@@ -610,7 +619,8 @@ DatFile ReadDat(const std::string& path) {
   std::optional<ByteOrder> order;
   if (const Entry* e = h.global.Get(112)) {
     order = OrderFromName(e->value);
-    if (!order) throw InputError(path, KeyPos(*e, 112, ""), "byte order 'High -> Low' or 'Low -> High'", Quote(e->value));
+    if (!order)
+      throw InputError(path, KeyPos(*e, 112, ""), "byte order 'High -> Low' or 'Low -> High'", Quote(e->value));
   }
   out.order = order.value_or(ByteOrder::kLittle);
 
@@ -648,11 +658,13 @@ DatFile ReadDat(const std::string& path) {
 
     const Entry& count = require(220, "number of values");
     if (!ParseInt(count.value, ch.count) || ch.count < 0)
-      throw InputError(path, KeyPos(count, 220, ch.name), "a non-negative integer number of values", Quote(count.value));
+      throw InputError(path, KeyPos(count, 220, ch.name), "a non-negative integer number of values",
+                       Quote(count.value));
 
     if (const Entry* e = b.Get(214)) {
       const auto t = TypeFromName(e->value);
-      if (!t) throw InputError(path, KeyPos(*e, 214, ch.name), "data type REAL32, REAL64, INT16 or INT32", Quote(e->value));
+      if (!t)
+        throw InputError(path, KeyPos(*e, 214, ch.name), "data type REAL32, REAL64, INT16 or INT32", Quote(e->value));
       ch.type = *t;
     } else if (!ch.implicit) {
       require(214, "data type");
@@ -687,7 +699,8 @@ DatFile ReadDat(const std::string& path) {
                          count.value);
       if (const Entry* e = b.Get(211)) ch.file = e->value;
       ch.values.resize(static_cast<size_t>(ch.count));
-      for (long long i = 0; i < ch.count; ++i) ch.values[static_cast<size_t>(i)] = ch.start + static_cast<double>(i) * ch.step;
+      for (long long i = 0; i < ch.count; ++i)
+        ch.values[static_cast<size_t>(i)] = ch.start + static_cast<double>(i) * ch.step;
       continue;
     }
 
@@ -771,7 +784,9 @@ void PutValue(std::string& out, double v, DatType t, bool swap) {
       std::memcpy(b, &f, 4);
       break;
     }
-    case DatType::kReal64: std::memcpy(b, &v, 8); break;
+    case DatType::kReal64:
+      std::memcpy(b, &v, 8);
+      break;
     case DatType::kInt16: {
       const int16_t x = static_cast<int16_t>(v);
       std::memcpy(b, &x, 2);
@@ -790,7 +805,8 @@ void PutValue(std::string& out, double v, DatType t, bool swap) {
 // The value as the channel's type stores it, or nullopt if it cannot.
 std::optional<double> Convert(double v, DatType t) {
   switch (t) {
-    case DatType::kReal64: return v;
+    case DatType::kReal64:
+      return v;
     case DatType::kReal32:
       if (std::isfinite(v) && std::fabs(v) > FLT_MAX) return std::nullopt;
       return static_cast<double>(static_cast<float>(v));
@@ -804,7 +820,9 @@ std::optional<double> Convert(double v, DatType t) {
   return std::nullopt;
 }
 
-bool HasLineBreak(const std::string& s) { return s.find_first_of("\r\n") != std::string::npos; }
+bool HasLineBreak(const std::string& s) {
+  return s.find_first_of("\r\n") != std::string::npos;
+}
 
 struct Staged {
   fs::path tmp, target;
@@ -831,8 +849,8 @@ void WriteAllAtomic(const std::vector<std::pair<fs::path, std::string>>& files) 
   static std::atomic<unsigned> serial{0};
   for (const auto& [target, content] : files) {
     const fs::path dir = target.has_parent_path() ? target.parent_path() : fs::path(".");
-    const fs::path tmp = dir / ("." + target.filename().string() + ".tmp" + std::to_string(::getpid()) + "_" +
-                                std::to_string(serial++));
+    const fs::path tmp =
+        dir / ("." + target.filename().string() + ".tmp" + std::to_string(::getpid()) + "_" + std::to_string(serial++));
     std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
     if (!f) {
       cleanup(0);
@@ -911,7 +929,8 @@ void WriteDat(const std::string& dat_path, const std::vector<DatChannel>& channe
     out.reserve(c.values.size());
     for (size_t j = 0; j < c.values.size(); ++j) {
       const auto v = Convert(c.values[j], c.type);
-      if (!v) bad(who + ": value " + std::to_string(j) + " (" + Num(c.values[j]) + ") does not fit " + DatTypeName(c.type));
+      if (!v)
+        bad(who + ": value " + std::to_string(j) + " (" + Num(c.values[j]) + ") does not fit " + DatTypeName(c.type));
       out.push_back(*v);
     }
   }
@@ -993,7 +1012,9 @@ void WriteDat(const std::string& dat_path, const std::vector<DatChannel>& channe
     h << "200," << c.name << '\n' << "201," << c.comment << '\n' << "202," << c.unit << '\n';
     const std::optional<double> mk = MarkerIn(c.type, marker);
     if (c.implicit) {
-      h << "210,IMPLICIT\n" << "214," << DatTypeName(c.type) << '\n' << "220," << c.count << '\n';
+      h << "210,IMPLICIT\n"
+        << "214," << DatTypeName(c.type) << '\n'
+        << "220," << c.count << '\n';
       h << "240," << Num(c.start) << '\n' << "241," << Num(c.step) << '\n';
       if (c.count > 0) {
         const double last = c.start + static_cast<double>(c.count - 1) * c.step;
@@ -1004,7 +1025,9 @@ void WriteDat(const std::string& dat_path, const std::vector<DatChannel>& channe
       if (c.count > 1 && c.step < 0) h << "253,decreasing\n";
     } else {
       const std::vector<double>& v = conv[i];
-      h << "210,EXPLICIT\n" << "211," << c.file << '\n' << "213," << st << '\n';
+      h << "210,EXPLICIT\n"
+        << "211," << c.file << '\n'
+        << "213," << st << '\n';
       h << "214," << DatTypeName(c.type) << '\n' << "220," << v.size() << '\n' << "221," << first[i] << '\n';
       if (st == "BLOCK") h << "222," << width[i] << '\n';
       bool invalid = c.has_invalid, any = false, inc = v.size() > 1, dec = v.size() > 1;

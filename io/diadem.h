@@ -29,24 +29,24 @@ const char* DatTypeName(DatType t);
 int DatTypeSize(DatType t);
 
 struct DatChannel {
-  std::string name, comment, unit;      // keys 200, 201, 202
-  bool implicit = false;                // key 210
-  DatType type = DatType::kReal64;      // key 214 (implicit channels: REAL64 if absent)
-  std::string file;                     // key 211: binary file name as in the header
-  long long count = 0;                  // key 220
-  double start = 0.0, step = 0.0;       // keys 240, 241 (implicit channels)
-  std::vector<double> values;           // always filled: explicit from file, implicit generated
-  bool has_invalid = false;             // key 252 YES, or a value equals the invalid marker
-  std::string storage;                  // key 213 as found ("CHANNEL" or "BLOCK"); may be
-                                        // empty for implicit channels
+  std::string name, comment, unit;  // keys 200, 201, 202
+  bool implicit = false;            // key 210
+  DatType type = DatType::kReal64;  // key 214 (implicit channels: REAL64 if absent)
+  std::string file;                 // key 211: binary file name as in the header
+  long long count = 0;              // key 220
+  double start = 0.0, step = 0.0;   // keys 240, 241 (implicit channels)
+  std::vector<double> values;       // always filled: explicit from file, implicit generated
+  bool has_invalid = false;         // key 252 YES, or a value equals the invalid marker
+  std::string storage;              // key 213 as found ("CHANNEL" or "BLOCK"); may be
+                                    // empty for implicit channels
 };
 
 struct DatFile {
-  std::string path;                     // the .DAT header as given to ReadDat
-  std::map<int, std::string> global;    // raw global header keys (values trimmed)
-  ByteOrder order = ByteOrder::kLittle; // key 112 (kLittle when absent and no binary data)
-  double invalid_value = 0.0;           // key 111; NaN when the header has none
-  std::vector<DatChannel> channels;     // in header order
+  std::string path;                      // the .DAT header as given to ReadDat
+  std::map<int, std::string> global;     // raw global header keys (values trimmed)
+  ByteOrder order = ByteOrder::kLittle;  // key 112 (kLittle when absent and no binary data)
+  double invalid_value = 0.0;            // key 111; NaN when the header has none
+  std::vector<DatChannel> channels;      // in header order
 
   // Throws InputError naming the channel (not found, or the name is not unique).
   const DatChannel& Channel(const std::string& name) const;

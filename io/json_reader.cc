@@ -52,10 +52,10 @@ std::string Excerpt(const std::string& text, size_t byte) {
 void Prescan(const std::string& text, const std::string& file) {
   struct Frame {
     bool object;
-    size_t index = 0;                      // array element index
-    std::string key;                       // the current key (object)
+    size_t index = 0;  // array element index
+    std::string key;   // the current key (object)
     bool expect_key = false;
-    std::map<std::string, size_t> keys;    // key -> byte offset of its first use
+    std::map<std::string, size_t> keys;  // key -> byte offset of its first use
   };
   std::vector<Frame> st;
   auto path = [&]() {
@@ -89,8 +89,10 @@ void Prescan(const std::string& text, const std::string& file) {
       ++i;
     } else if (c == ',') {
       if (!st.empty()) {
-        if (st.back().object) st.back().expect_key = true;
-        else ++st.back().index;
+        if (st.back().object)
+          st.back().expect_key = true;
+        else
+          ++st.back().index;
       }
       ++i;
     } else if (c == '"') {
@@ -119,9 +121,9 @@ void Prescan(const std::string& text, const std::string& file) {
         f.key = key;
         auto [it, fresh] = f.keys.emplace(key, start);
         if (!fresh)
-          throw InputError(file, path(), "each key once per object",
-                           "\"" + key + "\" twice: at " + Position(text, it->second) + " and at " +
-                               Position(text, start));
+          throw InputError(
+              file, path(), "each key once per object",
+              "\"" + key + "\" twice: at " + Position(text, it->second) + " and at " + Position(text, start));
       }
     } else if (c == '-' || (c >= '0' && c <= '9')) {
       const size_t start = i;
@@ -150,8 +152,7 @@ nlohmann::json ParseJsonText(const std::string& text, const std::string& file) {
     return nlohmann::json::parse(text);
   } catch (const nlohmann::json::parse_error& e) {
     const size_t at = e.byte > 0 ? e.byte - 1 : 0;
-    throw InputError(file, "", "valid JSON",
-                     "a syntax error at " + Position(text, at) + ", near " + Excerpt(text, at));
+    throw InputError(file, "", "valid JSON", "a syntax error at " + Position(text, at) + ", near " + Excerpt(text, at));
   } catch (const nlohmann::json::exception&) {
     throw InputError(file, "", "valid JSON", "a value the JSON reader cannot represent");
   }
@@ -178,8 +179,7 @@ std::string JsonNode::KeyPath(const std::string& key) const {
   return key.empty() ? path_ : path_ + "." + key;
 }
 
-void JsonNode::Fail(const std::string& key, const std::string& expected,
-                    const std::string& found) const {
+void JsonNode::Fail(const std::string& key, const std::string& expected, const std::string& found) const {
   throw InputError(file_, KeyPath(key), expected, found);
 }
 
@@ -197,7 +197,9 @@ void JsonNode::ExpectObject(std::initializer_list<const char*> allowed) const {
   }
 }
 
-bool JsonNode::Has(const std::string& key) const { return j_->is_object() && j_->contains(key); }
+bool JsonNode::Has(const std::string& key) const {
+  return j_->is_object() && j_->contains(key);
+}
 
 JsonNode JsonNode::Child(const std::string& key) const {
   if (!Has(key)) Fail(key, "a required key", "nothing");
@@ -240,9 +242,8 @@ int JsonNode::Integer(const std::string& key) const {
   if (!Has(key)) Fail(key, "a required integer", "nothing");
   const auto& v = (*j_)[key];
   if (!v.is_number_integer()) Fail(key, "an integer", Describe(v));
-  const bool fits = v.is_number_unsigned()
-                        ? v.get<unsigned long long>() <= static_cast<unsigned long long>(INT_MAX)
-                        : (v.get<long long>() >= INT_MIN && v.get<long long>() <= INT_MAX);
+  const bool fits = v.is_number_unsigned() ? v.get<unsigned long long>() <= static_cast<unsigned long long>(INT_MAX)
+                                           : (v.get<long long>() >= INT_MIN && v.get<long long>() <= INT_MAX);
   if (!fits) Fail(key, "an integer within +-" + std::to_string(INT_MAX), Describe(v));
   return v.get<int>();
 }

@@ -3,11 +3,10 @@
 #pragma once
 
 #include <initializer_list>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "io/errors.h"
 
@@ -34,13 +33,13 @@ class JsonNode {
   void ExpectObject(std::initializer_list<const char*> allowed) const;
   bool Has(const std::string& key) const;
 
-  JsonNode Child(const std::string& key) const;       // required
-  JsonNode At(size_t i) const;                          // array element
-  size_t ArraySize() const;                             // requires an array
+  JsonNode Child(const std::string& key) const;  // required
+  JsonNode At(size_t i) const;                   // array element
+  size_t ArraySize() const;                      // requires an array
 
   double Number(const std::string& key) const;
   double Number(const std::string& key, double fallback) const;
-  double Positive(const std::string& key) const;        // > 0
+  double Positive(const std::string& key) const;  // > 0
   double NonNegative(const std::string& key, double fallback) const;
   int Integer(const std::string& key) const;
   int Integer(const std::string& key, int fallback) const;
@@ -48,8 +47,7 @@ class JsonNode {
   std::string String(const std::string& key, const std::string& fallback) const;
   bool Bool(const std::string& key, bool fallback) const;
 
-  [[noreturn]] void Fail(const std::string& key, const std::string& expected,
-                         const std::string& found) const;
+  [[noreturn]] void Fail(const std::string& key, const std::string& expected, const std::string& found) const;
   std::string KeyPath(const std::string& key) const;
 
  private:
@@ -62,6 +60,7 @@ std::string Describe(const nlohmann::json& j);
 // Names that end up in CSV headers, registry names and file names (masses, elements,
 // cylinders, engines, points): 1..kMaxNameLength characters of letters, digits, '_'
 // and '-', not starting with '-'. Fails naming node.key otherwise.
-void ValidateName(const JsonNode& node, const std::string& key, const std::string& name);  // "a string \"x\"", "the number 3", …
+void ValidateName(const JsonNode& node, const std::string& key,
+                  const std::string& name);  // "a string \"x\"", "the number 3", …
 
 }  // namespace flywheel

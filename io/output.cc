@@ -1,6 +1,6 @@
 #include "io/output.h"
 
-#include "io/errors.h"
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
@@ -8,7 +8,8 @@
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
-#include <unistd.h>
+
+#include "io/errors.h"
 
 namespace flywheel {
 
@@ -17,8 +18,8 @@ constexpr double kRpm = 30.0 / M_PI;
 constexpr double kDeg = 180.0 / M_PI;
 }  // namespace
 
-nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
-                              const PeriodicResult& r, const TraceSignals& s) {
+nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op, const PeriodicResult& r,
+                              const TraceSignals& s) {
   const EngineModel& m = cfg.model;
   nlohmann::json j;
   j["format"] = "flywheel-simulation/1";
@@ -34,16 +35,15 @@ nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
   j["cycle_time_s"] = r.cycle_time;
   nlohmann::json absd = nlohmann::json::object();
   for (const Mass& ms : m.masses)
-    if (cfg.params[ms.absolute_damping] > 0)
-      absd[ms.name] = r.friction_scale * cfg.params[ms.absolute_damping];
+    if (cfg.params[ms.absolute_damping] > 0) absd[ms.name] = r.friction_scale * cfg.params[ms.absolute_damping];
   j["absolute_damping_Nms_per_rad"] = absd;
-  j["energy_per_cycle_J"] = {{"gas_work", r.gas_work},
-                             {"load_work", r.load_work},
-                             {"absolute_dissipation", r.dissipated_absolute},
-                             {"relative_dissipation", r.dissipated_relative},
-                             {"extension_work", r.extension_work},
-                             {"imbalance", r.gas_work + r.extension_work - r.load_work -
-                                               r.dissipated_absolute - r.dissipated_relative}};
+  j["energy_per_cycle_J"] = {
+      {"gas_work", r.gas_work},
+      {"load_work", r.load_work},
+      {"absolute_dissipation", r.dissipated_absolute},
+      {"relative_dissipation", r.dissipated_relative},
+      {"extension_work", r.extension_work},
+      {"imbalance", r.gas_work + r.extension_work - r.load_work - r.dissipated_absolute - r.dissipated_relative}};
   j["periodic_solver"] = {{"iterations", r.iterations},
                           {"cycle_equivalents", r.cycle_equivalents},
                           {"residual_history_rpm", nlohmann::json::array()}};
@@ -175,7 +175,12 @@ nlohmann::json ExportModel(const EngineConfig& cfg, const OperatingPoint& op, co
   j["masses"] = masses;
   nlohmann::json els = nlohmann::json::array();
   for (const Element& e : m.elements)
-    els.push_back({{"from", e.from}, {"to", e.to}, {"ratio", e.ratio}, {"frame_to", e.frame_to}, {"k", p[e.stiffness]}, {"c", p[e.damping]}});
+    els.push_back({{"from", e.from},
+                   {"to", e.to},
+                   {"ratio", e.ratio},
+                   {"frame_to", e.frame_to},
+                   {"k", p[e.stiffness]},
+                   {"c", p[e.damping]}});
   j["elements"] = els;
   j["encoder_mass"] = m.encoder_mass;
   j["load_mass"] = m.load_mass;

@@ -2,9 +2,8 @@
 // the target, then rename, so a failed run leaves no half-written file.
 #pragma once
 
-#include <string>
-
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "io/config.h"
 #include "io/paths.h"
@@ -14,9 +13,8 @@
 
 namespace flywheel {
 
-
-nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op,
-                              const PeriodicResult& r, const TraceSignals& s);
+nlohmann::json SimulationJson(const EngineConfig& cfg, const OperatingPoint& op, const PeriodicResult& r,
+                              const TraceSignals& s);
 // Columns: theta_deg, time_s, speed_rpm (encoder), then per mass <name>_angle_rad,
 // <name>_speed_rpm, then per element <name>_torque_Nm.
 std::string SimulationCsv(const EngineConfig& cfg, const PeriodicResult& r, const TraceSignals& s);

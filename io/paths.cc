@@ -14,10 +14,9 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
-
-#include <nlohmann/json.hpp>
 
 #include "io/errors.h"
 #include "io/json_reader.h"
@@ -67,13 +66,17 @@ bool Inside(const fs::path& dir, const fs::path& p) {  // p is dir or below it
   return true;
 }
 
-std::string Errno() { return std::strerror(errno); }
+std::string Errno() {
+  return std::strerror(errno);
+}
 
 std::string Unique(const std::string& word) {
   return word + "-" + std::to_string(::getpid()) + "-" + std::to_string(g_serial++);
 }
 
-fs::path Parent(const fs::path& abs) { return abs.has_parent_path() ? abs.parent_path() : fs::path("."); }
+fs::path Parent(const fs::path& abs) {
+  return abs.has_parent_path() ? abs.parent_path() : fs::path(".");
+}
 
 // The nearest existing ancestor folder of p (p itself excluded).
 fs::path ExistingAncestor(const fs::path& abs) {
@@ -167,8 +170,8 @@ fs::path StageFile(const fs::path& target, const std::string& content) {
   const fs::path tmp = dir / ("." + target.filename().string() + "." + Unique("tmp"));
   std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
   if (!f)
-    throw InputError(target.string(), "", "a writable location", "cannot create a file in " + dir.string() + " (" +
-                                                                     Errno() + ")");
+    throw InputError(target.string(), "", "a writable location",
+                     "cannot create a file in " + dir.string() + " (" + Errno() + ")");
   f.write(content.data(), static_cast<std::streamsize>(content.size()));
   f.flush();
   f.close();
@@ -334,8 +337,8 @@ StagedDirectory::StagedDirectory(const std::string& target, const std::string& k
   if (ec) throw InputError(target, "", "a folder that can be created", "cannot create " + Parent(abs).string());
   const fs::path st = Parent(abs) / ("." + abs.filename().string() + "." + Unique("staging"));
   if (::mkdir(st.c_str(), 0755) != 0)
-    throw InputError(target, "", "a writable location", "cannot create a folder in " + Parent(abs).string() + " (" +
-                                                            Errno() + ")");
+    throw InputError(target, "", "a writable location",
+                     "cannot create a folder in " + Parent(abs).string() + " (" + Errno() + ")");
   stage_ = st.string();
 }
 
@@ -362,12 +365,13 @@ void StagedDirectory::Commit() {
   }
   if (!fs::exists(fs::symlink_status(target_, ec))) {
     if (::rename(stage_.c_str(), target_.c_str()) != 0)
-      throw InputError(target_, "", "a writable location", "cannot rename the staged folder into place (" +
-                                                               Errno() + ")");
+      throw InputError(target_, "", "a writable location",
+                       "cannot rename the staged folder into place (" + Errno() + ")");
   } else {
     // One atomic exchange: the target is at every moment either the old or the new folder.
     if (::renameat2(AT_FDCWD, stage_.c_str(), AT_FDCWD, target_.c_str(), RENAME_EXCHANGE) != 0) {
-      const fs::path old = Parent(fs::path(target_)) / ("." + fs::path(target_).filename().string() + "." + Unique("old"));
+      const fs::path old =
+          Parent(fs::path(target_)) / ("." + fs::path(target_).filename().string() + "." + Unique("old"));
       if (::rename(target_.c_str(), old.c_str()) != 0 || ::rename(stage_.c_str(), target_.c_str()) != 0)
         throw InputError(target_, "", "a replaceable folder", "cannot rename into place (" + Errno() + ")");
       fs::remove_all(old, ec);

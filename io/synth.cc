@@ -37,9 +37,9 @@ std::vector<double> DrawSpacing(int marks, double rms, std::uint64_t seed) {
 SynthConfig LoadSynthConfig(const std::string& path) {
   const nlohmann::json j = ReadJsonFile(path);
   JsonNode r(j, path, "");
-  r.ExpectObject({"name", "description", "note", "truth_engine", "seed", "cycles", "warmup_cycles",
-                  "motion_step_deg", "variation", "instruments", "points", "raw_format", "write_raw",
-                  "reference_pressure_cylinder", "spacing_model"});
+  r.ExpectObject({"name", "description", "note", "truth_engine", "seed", "cycles", "warmup_cycles", "motion_step_deg",
+                  "variation", "instruments", "points", "raw_format", "write_raw", "reference_pressure_cylinder",
+                  "spacing_model"});
   SynthConfig c;
   c.file = path;
   c.name = r.String("name");
@@ -53,14 +53,16 @@ SynthConfig LoadSynthConfig(const std::string& path) {
   c.options.warmup_cycles = r.Integer("warmup_cycles", 2);
   if (c.options.warmup_cycles < 0) r.Fail("warmup_cycles", "an integer >= 0", std::to_string(c.options.warmup_cycles));
   c.options.motion_step_deg = r.Number("motion_step_deg", 0.1);
-  if (!(c.options.motion_step_deg > 0) || std::abs(720.0 / c.options.motion_step_deg - std::round(720.0 / c.options.motion_step_deg)) > 1e-9)
+  if (!(c.options.motion_step_deg > 0) ||
+      std::abs(720.0 / c.options.motion_step_deg - std::round(720.0 / c.options.motion_step_deg)) > 1e-9)
     r.Fail("motion_step_deg", "a step dividing 720 deg", std::to_string(c.options.motion_step_deg));
   c.write_raw = r.Bool("write_raw", true);
   c.reference_pressure_cylinder = r.Integer("reference_pressure_cylinder", 0);
   if (r.Has("spacing_model"))
     c.spacing_model = fs::absolute(ResolvePath(path, r.String("spacing_model"))).lexically_normal().string();
   c.raw_format = r.String("raw_format", "dat");
-  if (c.raw_format != "dat" && c.raw_format != "csv") r.Fail("raw_format", "\"dat\" or \"csv\"", "\"" + c.raw_format + "\"");
+  if (c.raw_format != "dat" && c.raw_format != "csv")
+    r.Fail("raw_format", "\"dat\" or \"csv\"", "\"" + c.raw_format + "\"");
   if (r.Has("variation")) {
     JsonNode v = r.Child("variation");
     v.ExpectObject({"soc_rms_deg", "fuel_rms_relative", "note"});
@@ -84,13 +86,18 @@ SynthConfig LoadSynthConfig(const std::string& path) {
     s.ExpectObject({"clock_hz", "body", "scaler", "pulses_per_rev", "teeth", "trigger_angle_deg",
                     "spacing_error_rms_deg", "note"});
     I.rotec_setup.clock = s.Has("clock_hz") ? s.Positive("clock_hz") : 1e9;
-    if (I.rotec_setup.clock > 1e9) s.Fail("clock_hz", "a clock of at most 1 GHz (Rotec RAS 5.0)", std::to_string(I.rotec_setup.clock));
+    if (I.rotec_setup.clock > 1e9)
+      s.Fail("clock_hz", "a clock of at most 1 GHz (Rotec RAS 5.0)", std::to_string(I.rotec_setup.clock));
     I.rotec_body = s.String("body", "flywheel");
     const std::string sc = s.String("scaler", "extrapolate");
-    if (sc == "extrapolate") I.rotec_setup.scaler = Scaler::kExtrapolate;
-    else if (sc == "ideal") I.rotec_setup.scaler = Scaler::kIdeal;
-    else if (sc == "teeth") I.rotec_setup.scaler = Scaler::kTeeth;
-    else s.Fail("scaler", "\"extrapolate\", \"ideal\" or \"teeth\"", "\"" + sc + "\"");
+    if (sc == "extrapolate")
+      I.rotec_setup.scaler = Scaler::kExtrapolate;
+    else if (sc == "ideal")
+      I.rotec_setup.scaler = Scaler::kIdeal;
+    else if (sc == "teeth")
+      I.rotec_setup.scaler = Scaler::kTeeth;
+    else
+      s.Fail("scaler", "\"extrapolate\", \"ideal\" or \"teeth\"", "\"" + sc + "\"");
     I.rotec_setup.pulses_per_rev = s.Integer("pulses_per_rev", 1800);
     I.rotec_setup.disc.teeth = s.Integer("teeth", 720);
     I.rotec_setup.trigger_angle = s.Number("trigger_angle_deg", 0.0) * kDeg;
@@ -145,7 +152,8 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
   InstrumentSet inst = cfg.instruments;
   // Check bodies.
   auto has_mass = [&](const std::string& n) {
-    for (const Mass& ms : m.masses) if (ms.name == n) return true;
+    for (const Mass& ms : m.masses)
+      if (ms.name == n) return true;
     return false;
   };
   if (inst.s6 && !has_mass(inst.s6_body))
@@ -156,7 +164,8 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
     throw InputError(cfg.file, "instruments.pressure.cylinder", "a cylinder of " + m.name,
                      std::to_string(inst.pressure_setup.cylinder));
   inst.s6_setup.rim.spacing_error = DrawSpacing(inst.s6_setup.rim.teeth, cfg.s6_spacing_rms, cfg.options.seed * 7 + 1);
-  inst.rotec_setup.disc.spacing_error = DrawSpacing(inst.rotec_setup.disc.teeth, cfg.rotec_spacing_rms, cfg.options.seed * 7 + 2);
+  inst.rotec_setup.disc.spacing_error =
+      DrawSpacing(inst.rotec_setup.disc.teeth, cfg.rotec_spacing_rms, cfg.options.seed * 7 + 2);
   // Stage everything in a hidden sibling folder; one rename (an atomic exchange when the
   // folder exists) puts it in place. The caller checked the target (OutputPlan).
   StagedDirectory staged(out_dir, "synth");
@@ -206,63 +215,92 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       std::vector<DatChannel> ch;
       if (inst.s6) {
         DatChannel c;
-        c.name = "s6_ticks"; c.unit = "ticks"; c.type = DatType::kInt32; c.file = base + "_s6.I32";
+        c.name = "s6_ticks";
+        c.unit = "ticks";
+        c.type = DatType::kInt32;
+        c.file = base + "_s6.I32";
         c.comment = "S6 bore time differences, 5 MHz counter, first from TDC of cylinder 1";
         for (auto t : R.s6_ticks) c.values.push_back(static_cast<double>(t));
         c.count = static_cast<long long>(c.values.size());
         ch.push_back(c);
         meta["s6"] = {{"ticks", {{"dat", base + ".DAT"}, {"channel", "s6_ticks"}}},
-                      {"clock_hz", inst.s6_setup.clock}, {"bores", inst.s6_setup.rim.teeth}, {"body", inst.s6_body}};
+                      {"clock_hz", inst.s6_setup.clock},
+                      {"bores", inst.s6_setup.rim.teeth},
+                      {"body", inst.s6_body}};
       }
       if (inst.rotec) {
         DatChannel c;
-        c.name = "rotec_pulses"; c.unit = "s"; c.type = DatType::kReal32; c.file = base + "_pulses.R32";
+        c.name = "rotec_pulses";
+        c.unit = "s";
+        c.type = DatType::kReal32;
+        c.file = base + "_pulses.R32";
         c.comment = "TTL pulse time stamps from the start of the record (frequency scaler output)";
-        c.values = R.rotec.pulse_times; c.count = static_cast<long long>(c.values.size());
+        c.values = R.rotec.pulse_times;
+        c.count = static_cast<long long>(c.values.size());
         ch.push_back(c);
         DatChannel t = c;
-        t.name = "rotec_trigger"; t.file = base + "_trigger.R32"; t.comment = "trigger tooth time stamps";
-        t.values = R.rotec.trigger_times; t.count = static_cast<long long>(t.values.size());
+        t.name = "rotec_trigger";
+        t.file = base + "_trigger.R32";
+        t.comment = "trigger tooth time stamps";
+        t.values = R.rotec.trigger_times;
+        t.count = static_cast<long long>(t.values.size());
         ch.push_back(t);
         const char* sc = inst.rotec_setup.scaler == Scaler::kExtrapolate ? "extrapolate"
-                         : inst.rotec_setup.scaler == Scaler::kIdeal ? "ideal" : "teeth";
-        const int ppr = inst.rotec_setup.scaler == Scaler::kTeeth ? inst.rotec_setup.disc.teeth
-                                                                  : inst.rotec_setup.pulses_per_rev;
+                         : inst.rotec_setup.scaler == Scaler::kIdeal     ? "ideal"
+                                                                         : "teeth";
+        const int ppr =
+            inst.rotec_setup.scaler == Scaler::kTeeth ? inst.rotec_setup.disc.teeth : inst.rotec_setup.pulses_per_rev;
         meta["rotec"] = {{"pulses", {{"dat", base + ".DAT"}, {"channel", "rotec_pulses"}}},
                          {"trigger", {{"dat", base + ".DAT"}, {"channel", "rotec_trigger"}}},
-                         {"clock_hz", inst.rotec_setup.clock}, {"pulses_per_rev", ppr},
-                         {"trigger_angle_deg", inst.rotec_setup.trigger_angle / kDeg}, {"scaler", sc},
+                         {"clock_hz", inst.rotec_setup.clock},
+                         {"pulses_per_rev", ppr},
+                         {"trigger_angle_deg", inst.rotec_setup.trigger_angle / kDeg},
+                         {"scaler", sc},
                          {"body", inst.rotec_body}};
       }
       if (inst.pressure) {
         DatChannel t;
-        t.name = "pressure_time"; t.unit = "s"; t.implicit = true; t.type = DatType::kReal64;
-        t.count = static_cast<long long>(R.pressure.time.size()); t.start = 0.0; t.step = 1.0 / inst.pressure_setup.rate;
+        t.name = "pressure_time";
+        t.unit = "s";
+        t.implicit = true;
+        t.type = DatType::kReal64;
+        t.count = static_cast<long long>(R.pressure.time.size());
+        t.start = 0.0;
+        t.step = 1.0 / inst.pressure_setup.rate;
         t.comment = "analogue sample times";
         ch.push_back(t);
         DatChannel v;
-        v.name = "pressure_voltage"; v.unit = "V"; v.type = DatType::kReal32; v.file = base + "_pressure.R32";
+        v.name = "pressure_voltage";
+        v.unit = "V";
+        v.type = DatType::kReal32;
+        v.file = base + "_pressure.R32";
         v.comment = "charge-amplifier output of cylinder " + std::to_string(inst.pressure_setup.cylinder);
-        v.values = R.pressure.voltage; v.count = static_cast<long long>(v.values.size());
+        v.values = R.pressure.voltage;
+        v.count = static_cast<long long>(v.values.size());
         ch.push_back(v);
         meta["pressure"] = {{"time", {{"dat", base + ".DAT"}, {"channel", "pressure_time"}}},
                             {"voltage", {{"dat", base + ".DAT"}, {"channel", "pressure_voltage"}}},
                             {"gain_V_per_bar", inst.pressure_setup.gain * 1e5},
-                            {"cylinder", inst.pressure_setup.cylinder}, {"timebase", "rotec"}};
+                            {"cylinder", inst.pressure_setup.cylinder},
+                            {"timebase", "rotec"}};
       }
       const fs::path rawdir = stage / "raw";
       fs::create_directories(rawdir);
       // Alternate byte orders between points so both are exercised by import.
       WriteDat((rawdir / (base + ".DAT")).string(), ch, (i % 2) ? ByteOrder::kBig : ByteOrder::kLittle, "CHANNEL",
-               {{101, "flywheel synthetic record " + sp.name}, {103, "flywheel synth"},
+               {{101, "flywheel synthetic record " + sp.name},
+                {103, "flywheel synth"},
                 // A synthetic record has no recording time: a fixed one keeps reruns byte-identical.
-                {104, "01-01-2004"}, {105, "00:00:00"}});
+                {104, "01-01-2004"},
+                {105, "00:00:00"}});
       WriteFileAtomic((rawdir / (base + ".json")).string(), meta.dump(1) + "\n");
       // Truth.
       nlohmann::json tj;
       tj["format"] = "flywheel-truth/1";
       tj["name"] = sp.name;
-      tj["note"] = "the truth behind the synthetic record: cycle means of the true interval-mean speeds (perfect wheel, perfect clock) and the true pressure of the measured cylinder";
+      tj["note"] =
+          "the truth behind the synthetic record: cycle means of the true interval-mean speeds (perfect wheel, perfect "
+          "clock) and the true pressure of the measured cylinder";
       tj["friction_scale"] = R.friction_scale;
       tj["load_torque"] = R.load_torque;
       tj["brake_torque_Nm"] = R.brake_torque;
@@ -294,9 +332,11 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
       int mi = -1;
       for (size_t i = 0; i < cfg.points.size(); ++i)
         if (cfg.points[i].motored) mi = static_cast<int>(i);
-      if (mi < 0) throw InputError(cfg.file, "spacing_model", "a motored point in \"points\" to estimate spacing from", "none");
+      if (mi < 0)
+        throw InputError(cfg.file, "spacing_model", "a motored point in \"points\" to estimate spacing from", "none");
       const EngineConfig sm = LoadEngineConfig(cfg.spacing_model);
-      if (verbose) std::cerr << "synth: spacing errors from " << cfg.points[mi].name << " with " << sm.model.name << "\n";
+      if (verbose)
+        std::cerr << "synth: spacing errors from " << cfg.points[mi].name << " with " << sm.model.name << "\n";
       const SpacingEstimate est = EstimateSpacingFromMotored(ReadRawRecord(raw_paths[mi]), sm, cfg.options.solver);
       WriteSpacing((stage / "spacing.json").string(), est.correction,
                    "estimated by flywheel synth from the motored record " + cfg.points[mi].name + " modelled with " +
@@ -331,13 +371,16 @@ int WriteCampaign(const SynthConfig& cfg, const std::string& out_dir, bool verbo
         }
         d.pressure.push_back(ps);
         d.provenance["pressure_note"] = "not measured on this record: the synthesised nominal pressure of cylinder " +
-                                        std::to_string(rc) + " at the same operating point (as the thesis used test-bed curves)";
+                                        std::to_string(rc) +
+                                        " at the same operating point (as the thesis used test-bed curves)";
       }
       WriteFileAtomic((stage / "points" / (base + ".json")).string(), PointToJson(d).dump(1) + "\n");
-      campaign["points"].push_back({{"name", sp.name}, {"file", "points/" + base + ".json"},
+      campaign["points"].push_back({{"name", sp.name},
+                                    {"file", "points/" + base + ".json"},
                                     {"raw", cfg.write_raw ? "raw/" + base + ".json" : ""},
                                     {"truth", "truth/" + base + ".json"},
-                                    {"speed_rpm", sp.speed_rpm}, {"load_fraction", sp.load_fraction},
+                                    {"speed_rpm", sp.speed_rpm},
+                                    {"load_fraction", sp.load_fraction},
                                     {"motored", sp.motored}});
     }
     if (!cfg.write_raw) fs::remove_all(stage / "raw");

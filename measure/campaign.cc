@@ -30,11 +30,12 @@ std::vector<double> TrueIntervalSpeed(const MotionRecord& rec, int b, int per_re
 }
 }  // namespace
 
-int ThrowOf(const EngineModel& m, int c) { return m.cylinders.at(c - 1).mass; }
+int ThrowOf(const EngineModel& m, int c) {
+  return m.cylinders.at(c - 1).mass;
+}
 
-SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<double>& p,
-                                 const SynthPoint& pt, const InstrumentSet& inst,
-                                 const SynthOptions& opt) {
+SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<double>& p, const SynthPoint& pt,
+                                 const InstrumentSet& inst, const SynthOptions& opt) {
   SynthPointResult R;
   R.point = pt;
   const int nc = static_cast<int>(truth.cylinders.size());
@@ -141,8 +142,8 @@ SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<dou
   bodies.push_back(throw_name);
   MotionRecord full;
   SimStatus st;
-  if (!RecordMotion(truth, p, per_cycle, R.load_torque, R.friction_scale, pss.y0,
-                    opt.motion_step_deg * M_PI / 180.0, bodies, so, &full, &st)) {
+  if (!RecordMotion(truth, p, per_cycle, R.load_torque, R.friction_scale, pss.y0, opt.motion_step_deg * M_PI / 180.0,
+                    bodies, so, &full, &st)) {
     R.status = st;
     return R;
   }
@@ -182,16 +183,14 @@ SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<dou
     R.rotec = RecordRotec(rec, db, inst.rotec_setup);
     // Truth at the import's resolution: teeth, or for the extrapolating scaler the
     // pulses that coincide with teeth (every 5th of 1800, i.e. 1°).
-    int ppr = inst.rotec_setup.scaler == Scaler::kTeeth ? inst.rotec_setup.disc.teeth
-                                                        : inst.rotec_setup.pulses_per_rev;
+    int ppr = inst.rotec_setup.scaler == Scaler::kTeeth ? inst.rotec_setup.disc.teeth : inst.rotec_setup.pulses_per_rev;
     if (inst.rotec_setup.scaler == Scaler::kExtrapolate) ppr /= 5;
     R.truth_rotec_speed = TrueIntervalSpeed(rec, db, ppr, 0.0);
   }
   if (inst.pressure) {
     std::mt19937_64 prng(opt.seed ^ 0x9E3779B97F4A7C15ULL);
     const double phase = truth.cylinders[meas - 1].phase;
-    R.pressure = RecordPressure(rec, rec.Body(throw_name), phase, rec_cycles, meas - 1,
-                                inst.pressure_setup, &prng);
+    R.pressure = RecordPressure(rec, rec.Body(throw_name), phase, rec_cycles, meas - 1, inst.pressure_setup, &prng);
     // Truth pressure: cycle mean of the measured cylinder's per-cycle traces.
     // The record holds whole own cycles of this cylinder (firing TDC to firing TDC)
     // for events 0 … K−1 when it fires at the record's start, else 0 … K−2.

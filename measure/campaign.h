@@ -20,10 +20,10 @@ struct InstrumentSet {
   std::string s6_body = "flywheel";
   bool rotec = false;
   RotecSetup rotec_setup;
-  std::string rotec_body = "flywheel";     // the disc where the truth models one
+  std::string rotec_body = "flywheel";  // the disc where the truth models one
   bool pressure = true;
   PressureChainSetup pressure_setup;
-  std::string exhaust_note;                // provenance text
+  std::string exhaust_note;  // provenance text
 };
 
 struct SynthPoint {
@@ -35,8 +35,8 @@ struct SynthPoint {
 };
 
 struct SynthOptions {
-  int cycles = 8;            // recorded cycles
-  int warmup_cycles = 2;     // integrated before recording (from the periodic state)
+  int cycles = 8;         // recorded cycles
+  int warmup_cycles = 2;  // integrated before recording (from the periodic state)
   double motion_step_deg = 0.1;
   CycleVariation variation;
   std::uint64_t seed = 1;
@@ -47,15 +47,15 @@ struct SynthOptions {
 struct SynthPointResult {
   SimStatus status;
   SynthPoint point;
-  double load_torque = 0.0;        // on the truth's load mass, in its frame [N m]
-  double brake_torque = 0.0;       // engine (crank) brake torque [N m]
-  double friction_torque = 0.0;    // from the synthesis friction model [N m]
-  double exhaust_pressure = 0.0;   // mean-value signal [Pa]
-  double boost_pressure = 0.0;     // [Pa]
-  std::vector<double> fuel_mg;     // per cylinder, per cycle (nominal)
-  double peak_pressure = 0.0;      // nominal, measured cylinder [Pa]
-  double friction_scale = 1.0;     // the truth's energy balance
-  double mean_speed = 0.0;         // over the recorded cycles [rad/s]
+  double load_torque = 0.0;       // on the truth's load mass, in its frame [N m]
+  double brake_torque = 0.0;      // engine (crank) brake torque [N m]
+  double friction_torque = 0.0;   // from the synthesis friction model [N m]
+  double exhaust_pressure = 0.0;  // mean-value signal [Pa]
+  double boost_pressure = 0.0;    // [Pa]
+  std::vector<double> fuel_mg;    // per cylinder, per cycle (nominal)
+  double peak_pressure = 0.0;     // nominal, measured cylinder [Pa]
+  double friction_scale = 1.0;    // the truth's energy balance
+  double mean_speed = 0.0;        // over the recorded cycles [rad/s]
   // Records.
   std::vector<int64_t> s6_ticks;
   RotecRecord rotec;
@@ -72,9 +72,8 @@ struct SynthPointResult {
 // Synthesises one operating point on the truth model. The truth's geometry drives the
 // pressure synthesis; the map's load fraction is of the D12-like full-load curve.
 // Numerical failure is reported in status.
-SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<double>& params,
-                                 const SynthPoint& pt, const InstrumentSet& inst,
-                                 const SynthOptions& opt);
+SynthPointResult SynthesizePoint(const EngineModel& truth, const std::vector<double>& params, const SynthPoint& pt,
+                                 const InstrumentSet& inst, const SynthOptions& opt);
 
 // The truth model's throw (mass) of a cylinder and its phase.
 int ThrowOf(const EngineModel& m, int cylinder_1based);

@@ -10,8 +10,7 @@ namespace {
 double Hermite(double x0, double x1, double y0, double y1, double d0, double d1, double x) {
   const double h = x1 - x0, s = (x - x0) / h;
   const double s2 = s * s, s3 = s2 * s;
-  return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * d0 + (-2 * s3 + 3 * s2) * y1 +
-         (s3 - s2) * h * d1;
+  return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * d0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * d1;
 }
 }  // namespace
 
@@ -40,11 +39,10 @@ double MotionRecord::AngleAt(int b, double tt) const {
   return Hermite(t[j], t[k], angle[b][j], angle[b][k], speed[b][j], speed[b][k], tt);
 }
 
-bool RecordMotion(const EngineModel& m, const std::vector<double>& params,
-                  const std::vector<PressureSet>& pressure, double load_torque,
-                  double friction_scale, const Eigen::VectorXd& y0, double step,
-                  const std::vector<std::string>& bodies, const SolverOptions& opt,
-                  MotionRecord* rec, SimStatus* status) {
+bool RecordMotion(const EngineModel& m, const std::vector<double>& params, const std::vector<PressureSet>& pressure,
+                  double load_torque, double friction_scale, const Eigen::VectorXd& y0, double step,
+                  const std::vector<std::string>& bodies, const SolverOptions& opt, MotionRecord* rec,
+                  SimStatus* status) {
   const int n = m.num_masses();
   std::vector<int> idx;
   for (const auto& b : bodies) {
@@ -106,8 +104,7 @@ double ToothWheel::MarkAngle(long long k) const {
   return zero + 2.0 * M_PI * static_cast<double>(k) / teeth + err;
 }
 
-std::vector<double> MarkTimes(const MotionRecord& rec, int body, const ToothWheel& w,
-                              long long* first_mark) {
+std::vector<double> MarkTimes(const MotionRecord& rec, int body, const ToothWheel& w, long long* first_mark) {
   const double a0 = rec.angle[body].front(), a1 = rec.angle[body].back();
   long long k = static_cast<long long>(std::ceil((a0 - w.zero) * w.teeth / (2.0 * M_PI))) - 1;
   while (w.MarkAngle(k) < a0) ++k;

@@ -17,12 +17,12 @@ namespace flywheel {
 // uniform grid of the encoder angle. For each body: its absolute angle [rad] and
 // speed [rad/s]; t [s] from the record's start.
 struct MotionRecord {
-  std::vector<double> t;                       // per grid point
-  std::vector<std::string> bodies;             // mass names
-  std::vector<std::vector<double>> angle;      // [body][point]
-  std::vector<std::vector<double>> speed;      // [body][point]
+  std::vector<double> t;                   // per grid point
+  std::vector<std::string> bodies;         // mass names
+  std::vector<std::vector<double>> angle;  // [body][point]
+  std::vector<std::vector<double>> speed;  // [body][point]
   int cycles = 0;
-  int Body(const std::string& name) const;     // index, throws std::out_of_range
+  int Body(const std::string& name) const;  // index, throws std::out_of_range
   // Time at which body b passes absolute angle a (cubic Hermite in the body's angle
   // with exact slopes dt/dθ = 1/ω; the angle must be monotone, which it is while the
   // body turns forward). Angles outside the record throw std::out_of_range.
@@ -34,11 +34,10 @@ struct MotionRecord {
 // Integrates `cycles` consecutive cycles from y0, cycle c driven by pressure[c]
 // (cycle-to-cycle variation), recording the named bodies every `step` rad of encoder
 // angle. Returns false with the status on numerical failure.
-bool RecordMotion(const EngineModel& m, const std::vector<double>& params,
-                  const std::vector<PressureSet>& pressure, double load_torque,
-                  double friction_scale, const Eigen::VectorXd& y0, double step,
-                  const std::vector<std::string>& bodies, const SolverOptions& opt,
-                  MotionRecord* rec, SimStatus* status);
+bool RecordMotion(const EngineModel& m, const std::vector<double>& params, const std::vector<PressureSet>& pressure,
+                  double load_torque, double friction_scale, const Eigen::VectorXd& y0, double step,
+                  const std::vector<std::string>& bodies, const SolverOptions& opt, MotionRecord* rec,
+                  SimStatus* status);
 
 // A toothed wheel or bored rim read by a sensor: `teeth` marks per revolution at
 // nominal angles zero + 2πk/teeth of the body, each displaced by spacing_error[k] [rad]
@@ -52,8 +51,7 @@ struct ToothWheel {
 
 // True passage times of the wheel's marks from the first mark at or after the
 // record's start to the last one inside it; first_mark receives the index k of the first.
-std::vector<double> MarkTimes(const MotionRecord& rec, int body, const ToothWheel& w,
-                              long long* first_mark);
+std::vector<double> MarkTimes(const MotionRecord& rec, int body, const ToothWheel& w, long long* first_mark);
 
 // Quantises time stamps to a counter clock: floor(t·f)/f (a time-stamp counter).
 std::vector<double> QuantiseToClock(const std::vector<double>& t, double frequency);
@@ -87,13 +85,13 @@ struct RotecSetup {
   int pulses_per_rev = 1800;
   Scaler scaler = Scaler::kExtrapolate;
   ToothWheel disc{720, 0.0, {}};
-  double trigger_angle = 0.0;           // disc angle of the trigger tooth (from TDC 1)
+  double trigger_angle = 0.0;  // disc angle of the trigger tooth (from TDC 1)
 };
 struct RotecRecord {
-  std::vector<double> pulse_times;      // [s] from the record's start (clock-quantised)
-  std::vector<double> trigger_times;    // [s]
-  double pulse_pitch = 0.0;             // nominal angle between pulses [rad]
-  long long first_pulse = 0;            // index of the first pulse (angle = index · pitch)
+  std::vector<double> pulse_times;    // [s] from the record's start (clock-quantised)
+  std::vector<double> trigger_times;  // [s]
+  double pulse_pitch = 0.0;           // nominal angle between pulses [rad]
+  long long first_pulse = 0;          // index of the first pulse (angle = index · pitch)
 };
 RotecRecord RecordRotec(const MotionRecord& rec, int disc_body, const RotecSetup& s);
 
@@ -108,14 +106,14 @@ std::vector<double> RecordIndiscope(const MotionRecord& rec, int disc_body, cons
 // drifting slowly: u = k·a·p + k·b + m0 + drift·t + noise, sampled at `rate` with its
 // own time stamps, quantised by an ADC of `bits` over ±range.
 struct PressureChainSetup {
-  double gain = 1e-6;              // k·a [V/Pa]: 1 V per 10 bar
-  double offset = 0.5;             // k·b + m0 [V]
-  double drift = 0.02;             // [V/s]
-  double noise = 0.002;            // [V rms]
-  double rate = 50e3;              // [Hz]
+  double gain = 1e-6;    // k·a [V/Pa]: 1 V per 10 bar
+  double offset = 0.5;   // k·b + m0 [V]
+  double drift = 0.02;   // [V/s]
+  double noise = 0.002;  // [V rms]
+  double rate = 50e3;    // [Hz]
   int bits = 16;
-  double range = 10.0;             // [V]
-  int cylinder = 5;                // which cylinder is measured (1-based)
+  double range = 10.0;  // [V]
+  int cylinder = 5;     // which cylinder is measured (1-based)
 };
 struct PressureRecord {
   std::vector<double> time;     // [s]

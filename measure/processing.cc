@@ -1,11 +1,10 @@
 #include "measure/processing.h"
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <numeric>
-
-#include <Eigen/Dense>
 
 namespace flywheel {
 
@@ -23,8 +22,8 @@ double StampResolution(double t, double clock, bool real32) {
   double r = clock > 0 ? 1.0 / clock : 0.0;
   if (real32) {
     const float f = static_cast<float>(t);
-    const double ulp = static_cast<double>(std::nextafter(f, std::numeric_limits<float>::infinity())) -
-                       static_cast<double>(f);
+    const double ulp =
+        static_cast<double>(std::nextafter(f, std::numeric_limits<float>::infinity())) - static_cast<double>(f);
     r = std::max(r, ulp);
   } else {
     const double ulp = std::nextafter(t, std::numeric_limits<double>::infinity()) - t;
@@ -37,8 +36,8 @@ double StampVariance(double t, double clock, bool real32) {
   double v = clock > 0 ? 1.0 / (12.0 * clock * clock) : 0.0;
   if (real32) {
     const float f = static_cast<float>(t);
-    const double ulp = static_cast<double>(std::nextafter(f, std::numeric_limits<float>::infinity())) -
-                       static_cast<double>(f);
+    const double ulp =
+        static_cast<double>(std::nextafter(f, std::numeric_limits<float>::infinity())) - static_cast<double>(f);
     v += ulp * ulp / 12.0;
   }
   return v;
@@ -68,9 +67,9 @@ void CheckStamps(const std::vector<double>& t, const std::string& channel, doubl
   }
 }
 
-AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<double>& triggers,
-                        double pitch, double trigger_angle, double clock, bool real32,
-                        const std::string& channel, const std::string& trigger_channel_in) {
+AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<double>& triggers, double pitch,
+                        double trigger_angle, double clock, bool real32, const std::string& channel,
+                        const std::string& trigger_channel_in) {
   const std::string trigger_channel = trigger_channel_in.empty() ? channel + " trigger" : trigger_channel_in;
   CheckStamps(pulses, channel);
   if (triggers.empty()) throw RawDataError(trigger_channel, 0, "no trigger in the record");
@@ -93,8 +92,7 @@ AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<dou
   };
   size_t r0 = 0;
   while (r0 < triggers.size() && !placeable(triggers[r0], nearest(triggers[r0]))) ++r0;
-  if (r0 >= triggers.size())
-    throw RawDataError(trigger_channel, 0, "no trigger falls inside the pulse record");
+  if (r0 >= triggers.size()) throw RawDataError(trigger_channel, 0, "no trigger falls inside the pulse record");
   const size_t i0 = nearest(triggers[r0]);
   AngleMap m;
   for (size_t i = i0; i < pulses.size(); ++i) {
@@ -115,7 +113,8 @@ AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<dou
     const double turns = (m.angle[k - i0] - trigger_angle) / kTwoPi;
     if (std::abs(turns - std::round(turns)) > 1e-6)
       throw RawDataError(trigger_channel, static_cast<long long>(r),
-                         "trigger not a whole revolution after the first (pulses missing or extra): " + std::to_string(turns) + " turns");
+                         "trigger not a whole revolution after the first (pulses missing or extra): " +
+                             std::to_string(turns) + " turns");
     const long long since = (static_cast<long long>(k) - prev_k) / per_rev;
     if (since != 1)
       throw RawDataError(trigger_channel, static_cast<long long>(r),
@@ -167,8 +166,7 @@ void ApplySpacingCorrection(AngleMap* map, const std::vector<double>& corr, doub
   }
 }
 
-double PhaseFromPressure(AngleMap* map, const std::vector<double>& pt, const std::vector<double>& p,
-                         double phase) {
+double PhaseFromPressure(AngleMap* map, const std::vector<double>& pt, const std::vector<double>& p, double phase) {
   // Mean pressure within ±30° of the cylinder's TDC on each of the two revolutions
   // of the first whole cycle in the map: the firing one is far higher.
   auto angle_at = [&](double t) {
@@ -185,10 +183,16 @@ double PhaseFromPressure(AngleMap* map, const std::vector<double>& pt, const std
     if (!std::isfinite(a)) continue;
     double own = std::fmod(a - phase, kCycle);
     if (own < 0) own += kCycle;
-    const double d0 = std::min(own, kCycle - own);   // distance to 0 (firing if phase right)
-    const double d1 = std::abs(own - kTwoPi);         // distance to 360°
-    if (d0 < M_PI / 6) { s0 += p[j]; ++n0; }
-    if (d1 < M_PI / 6) { s1 += p[j]; ++n1; }
+    const double d0 = std::min(own, kCycle - own);  // distance to 0 (firing if phase right)
+    const double d1 = std::abs(own - kTwoPi);       // distance to 360°
+    if (d0 < M_PI / 6) {
+      s0 += p[j];
+      ++n0;
+    }
+    if (d1 < M_PI / 6) {
+      s1 += p[j];
+      ++n1;
+    }
   }
   if (n0 == 0 || n1 == 0) throw RawDataError("pressure", 0, "pressure samples do not cover both revolutions");
   if (s1 / n1 > s0 / n0) {
@@ -209,9 +213,7 @@ IntervalSpeed SpeedFromMap(const AngleMap& m) {
     const double ts = 0.5 * (m.resolution[i] + m.resolution[i - 1]);
     s.resolution.push_back(0.5 * (dth / (dt - 2 * ts) - dth / (dt + 2 * ts)));
     // The standard deviation of the same error: δω = −ω δΔt/Δt, var δΔt the two stamps' sum.
-    auto var = [&](size_t k) {
-      return m.variance.empty() ? m.resolution[k] * m.resolution[k] / 12.0 : m.variance[k];
-    };
+    auto var = [&](size_t k) { return m.variance.empty() ? m.resolution[k] * m.resolution[k] / 12.0 : m.variance[k]; };
     s.quantisation_sd.push_back(std::abs(w) * std::sqrt(var(i) + var(i - 1)) / dt);
   }
   return s;
@@ -276,8 +278,7 @@ CycleAverage AverageCycles(const IntervalSpeed& s, int per) {
 namespace {
 // Where one cycle's samples own[js..je), pr[..] are lowest: the centre of the ±half
 // window (wholly inside the cycle) with the lowest mean.
-double LowestWindow(const std::vector<double>& own, const std::vector<double>& pr, size_t js, size_t je,
-                    double half) {
+double LowestWindow(const std::vector<double>& own, const std::vector<double>& pr, size_t js, size_t je, double half) {
   size_t a = js, b = js;
   double acc = 0.0, best = std::numeric_limits<double>::infinity();
   double centre = own[js];
@@ -336,9 +337,8 @@ Peg PressureAt(const std::vector<double>& own, const std::vector<double>& pr, si
 }
 }  // namespace
 
-AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time,
-                              const std::vector<double>& u, double gain, double phase,
-                              double p_exh, double step) {
+AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time, const std::vector<double>& u,
+                              double gain, double phase, double p_exh, double step) {
   AnglePressure P;
   // Angle of each sample: linear between the marks that wedge it (eqs. 3.5–3.7).
   std::vector<double> own, pr, tm;
@@ -391,7 +391,8 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
   // for all, so that the noise does not choose each cycle's own lowest and bias it).
   const double half = kPegHalfWidthDeg * M_PI / 180.0;
   std::vector<double> lows(K);
-  for (int c = 0; c < K; ++c) lows[c] = LowestWindow(own, pr, first[c], last[c], half) - kCycle * static_cast<double>(c0 + c);
+  for (int c = 0; c < K; ++c)
+    lows[c] = LowestWindow(own, pr, first[c], last[c], half) - kCycle * static_cast<double>(c0 + c);
   const double peg_angle = Median(lows);
   for (int c = 0; c < K; ++c) {
     const double base = kCycle * static_cast<double>(c0 + c);
@@ -432,9 +433,10 @@ AnglePressure PressureToAngle(const AngleMap& m, const std::vector<double>& time
   for (int c = 0; c < K; ++c) {
     const double mx = *std::max_element(grid[c].begin(), grid[c].end());
     if (!(mx > 3.0 * p_exh))
-      throw RawDataError("pressure", cycle_start[c],
-                         "cycle " + std::to_string(c + 1) +
-                             " (from this sample) never rises above 3x the exhaust pressure: not a cylinder pressure or wrong gain");
+      throw RawDataError(
+          "pressure", cycle_start[c],
+          "cycle " + std::to_string(c + 1) +
+              " (from this sample) never rises above 3x the exhaust pressure: not a cylinder pressure or wrong gain");
   }
   P.cycles = K;
   P.angle.resize(ng);

@@ -27,7 +27,9 @@ namespace flywheel {
 struct RawDataError : std::runtime_error {
   RawDataError(std::string channel, long long index, std::string what)
       : std::runtime_error(channel + " sample " + std::to_string(index) + ": " + what),
-        channel(std::move(channel)), index(index), detail(std::move(what)) {}
+        channel(std::move(channel)),
+        index(index),
+        detail(std::move(what)) {}
   std::string channel;
   long long index;
   std::string detail;
@@ -47,8 +49,8 @@ double StampVariance(double t, double clock, bool real32);
 // A mark sequence with its angles: mark i at angle angle0 + i·pitch (+ spacing
 // correction), time t[i].
 struct AngleMap {
-  std::vector<double> t;        // [s]
-  std::vector<double> angle;    // [rad] nominal, absolute, 0 = a TDC of cylinder 1 (labels)
+  std::vector<double> t;           // [s]
+  std::vector<double> angle;       // [rad] nominal, absolute, 0 = a TDC of cylinder 1 (labels)
   std::vector<double> resolution;  // per stamp [s]
   std::vector<double> variance;    // per stamp: its rounding error's variance [s²]
                                    // (empty: resolution²/12, a uniform error over one resolution)
@@ -66,9 +68,9 @@ void CheckStamps(const std::vector<double>& t, const std::string& channel, doubl
 // later trigger must fall one whole revolution after the previous one, and the pulses
 // may not run on for more than a revolution after the last: a missing trigger is a
 // RawDataError on trigger_channel (default: channel + " trigger").
-AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<double>& triggers,
-                        double pitch, double trigger_angle, double clock, bool real32,
-                        const std::string& channel, const std::string& trigger_channel = "");
+AngleMap MapFromTrigger(const std::vector<double>& pulses, const std::vector<double>& triggers, double pitch,
+                        double trigger_angle, double clock, bool real32, const std::string& channel,
+                        const std::string& trigger_channel = "");
 
 // Builds the angle map of an S6 record: ticks are differences at `clock`, the first
 // from TDC of cylinder 1, 60 bores per revolution.
@@ -81,17 +83,17 @@ void ApplySpacingCorrection(AngleMap* map, const std::vector<double>& correction
 // Shifts the map by 2π if the synchronised pressure says the first revolution is
 // the gas-exchange one: the cylinder (phase ψ) must peak near its firing TDC.
 // pressure_time/pressure: raw samples (any offset); returns the shift applied (0 or 2π).
-double PhaseFromPressure(AngleMap* map, const std::vector<double>& pressure_time,
-                         const std::vector<double>& pressure, double cylinder_phase);
+double PhaseFromPressure(AngleMap* map, const std::vector<double>& pressure_time, const std::vector<double>& pressure,
+                         double cylinder_phase);
 
 // Interval-mean speed: for each interval, (Δθ/Δt) at mid-angle, the bound on its error
 // from the two stamps' resolutions (eq. 3.2 generalised), and the standard deviation of
 // that error: δω = −ω δΔt/Δt with var δΔt = var e_a + var e_b (StampVariance), so
 // sd = ω √(var e_a + var e_b)/Δt (ω u/(√6 Δt) for two stamps of resolution u).
 struct IntervalSpeed {
-  std::vector<double> angle;   // mid-interval [rad]
-  std::vector<double> speed;   // [rad/s]
-  std::vector<double> resolution;  // ± bound from stamp resolution [rad/s]
+  std::vector<double> angle;            // mid-interval [rad]
+  std::vector<double> speed;            // [rad/s]
+  std::vector<double> resolution;       // ± bound from stamp resolution [rad/s]
   std::vector<double> quantisation_sd;  // std of the stamps' rounding error in speed [rad/s]
 };
 IntervalSpeed SpeedFromMap(const AngleMap& map);
@@ -99,12 +101,12 @@ IntervalSpeed SpeedFromMap(const AngleMap& map);
 // Cycle averaging of interval speed over the whole cycles in the record: samples at
 // the same angle mod 4π are averaged.
 struct CycleAverage {
-  std::vector<double> angle;   // [rad] in [0, 4π), mid-interval
-  std::vector<double> mean;    // [rad/s]
-  std::vector<double> sigma;   // std of the cycle mean [rad/s], floored (see below)
-  std::vector<double> floor;   // resolution floor used [rad/s]
+  std::vector<double> angle;  // [rad] in [0, 4π), mid-interval
+  std::vector<double> mean;   // [rad/s]
+  std::vector<double> sigma;  // std of the cycle mean [rad/s], floored (see below)
+  std::vector<double> floor;  // resolution floor used [rad/s]
   int cycles = 0;
-  double lag1_correlation = 0; // of cycle-to-cycle deviations between neighbours
+  double lag1_correlation = 0;           // of cycle-to-cycle deviations between neighbours
   long long low_resolution_samples = 0;  // samples whose stamp resolution dominates
 };
 // floor per sample: the standard deviation of the cycle mean that the stamps' rounding
@@ -129,18 +131,17 @@ CycleAverage AverageCycles(const IntervalSpeed& s, int samples_per_cycle);
 // fits, √(Σ se_c²)/K.
 inline constexpr double kPegHalfWidthDeg = 15.0;
 struct AnglePressure {
-  std::vector<double> angle;      // own angle [rad], uniform, [0, 4π)
-  std::vector<double> pressure;   // cycle mean [Pa]
-  std::vector<double> sigma;      // std of the cycle mean [Pa]
-  std::vector<double> peg_offset; // per cycle: the offset pegging removed, at its peg [Pa]
-  std::vector<double> peg_angle;  // per cycle: own angle of the peg (the minimum) [rad]
-  double peg_sigma = 0.0;         // standard error of the pegs' common offset [Pa]
-  double map_phase_error = 0.0;   // bound on the angle map's interpolation error [rad]
+  std::vector<double> angle;       // own angle [rad], uniform, [0, 4π)
+  std::vector<double> pressure;    // cycle mean [Pa]
+  std::vector<double> sigma;       // std of the cycle mean [Pa]
+  std::vector<double> peg_offset;  // per cycle: the offset pegging removed, at its peg [Pa]
+  std::vector<double> peg_angle;   // per cycle: own angle of the peg (the minimum) [rad]
+  double peg_sigma = 0.0;          // standard error of the pegs' common offset [Pa]
+  double map_phase_error = 0.0;    // bound on the angle map's interpolation error [rad]
   int cycles = 0;
 };
-AnglePressure PressureToAngle(const AngleMap& map, const std::vector<double>& time,
-                              const std::vector<double>& voltage, double gain,
-                              double cylinder_phase, double p_exhaust, double step);
+AnglePressure PressureToAngle(const AngleMap& map, const std::vector<double>& time, const std::vector<double>& voltage,
+                              double gain, double cylinder_phase, double p_exhaust, double step);
 
 // Spacing-error estimate from a record whose true interval-mean speed is known
 // (motored record simulated by the model): per whole revolution (mark 0 to mark 0), the

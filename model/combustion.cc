@@ -13,9 +13,9 @@ namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 constexpr double kCycleDeg = 720.0;
-constexpr double kAmbient = 1.0e5;      // ambient pressure [Pa] [E]
-constexpr double kAfrStoich = 14.5;     // diesel stoichiometric air-fuel ratio [E]
-constexpr double kRAir = 287.0;         // J/(kg K)
+constexpr double kAmbient = 1.0e5;   // ambient pressure [Pa] [E]
+constexpr double kAfrStoich = 14.5;  // diesel stoichiometric air-fuel ratio [E]
+constexpr double kRAir = 287.0;      // J/(kg K)
 
 double WrapDeg(double x) {  // into [0, 720)
   double r = std::fmod(x, kCycleDeg);
@@ -77,20 +77,20 @@ struct Valve {
 
 struct CycleModel {
   double area, r, l, vc, vd, q_total;
-  double chi;       // weight of the n_c → n_e blend, min(1, Φ/Φ_sat); 0 when motored
+  double chi;  // weight of the n_c → n_e blend, min(1, Φ/Φ_sat); 0 when motored
   bool fired;
   CombustionParams P;
   Valve exh, intk;  // in coordinates relative to EVO
   double open_len;  // EVO → IVC length [deg]
   double n_evo;
-  double kappa;     // valve relaxation rate at full lift [1/rad]
+  double kappa;  // valve relaxation rate at full lift [1/rad]
 
   // Burn fraction and its slope [1/deg] at window angle phi (degrees in [ivc, ivc + 720)).
   double Burn(double phi, double* dx) const {
     double dwp, dwd;
     const double wp = Wiebe(phi, P.soc_deg, P.premixed_duration_deg, P.premixed_m, P.wiebe_a, &dwp);
-    const double wd = Wiebe(phi, P.soc_deg + P.diffusion_delay_deg, P.diffusion_duration_deg,
-                            P.diffusion_m, P.wiebe_a, &dwd);
+    const double wd =
+        Wiebe(phi, P.soc_deg + P.diffusion_delay_deg, P.diffusion_duration_deg, P.diffusion_m, P.wiebe_a, &dwd);
     const double b = P.premixed_fraction;
     *dx = b * dwp + (1.0 - b) * dwd;
     return b * wp + (1.0 - b) * wd;
@@ -128,22 +128,18 @@ void Require(bool ok, const std::string& what) {
   if (!ok) throw std::invalid_argument("combustion: " + what);
 }
 
-CycleModel MakeModel(const EngineGeometryForCombustion& g, const CombustionParams& P,
-                     double fuel) {
+CycleModel MakeModel(const EngineGeometryForCombustion& g, const CombustionParams& P, double fuel) {
   Require(g.bore > 0 && g.stroke > 0 && g.conrod > 0.5 * g.stroke,
           "geometry needs bore, stroke > 0 and conrod > stroke/2");
   Require(P.compression_ratio > 1.0, "compression_ratio must exceed 1");
   Require(P.n_c > 1.0 && P.n_e > 1.0, "polytropic exponents must exceed 1");
   Require(P.p_boost > 0 && P.p_exhaust > 0, "manifold pressures must be positive");
   Require(P.lhv > 0 && P.eta_c > 0 && P.eta_c <= 1.0, "lhv > 0 and 0 < eta_c <= 1");
-  Require(P.wall_heat_fraction >= 0.0 && P.wall_heat_fraction < 1.0,
-          "wall_heat_fraction must lie in [0, 1)");
+  Require(P.wall_heat_fraction >= 0.0 && P.wall_heat_fraction < 1.0, "wall_heat_fraction must lie in [0, 1)");
   Require(P.t_ivc > 0.0 && P.n_e_saturation_phi > 0.0, "t_ivc and n_e_saturation_phi must be > 0");
   Require(fuel >= 0.0 && std::isfinite(fuel), "fuel mass must be finite and >= 0");
-  Require(P.premixed_fraction >= 0.0 && P.premixed_fraction <= 1.0,
-          "premixed_fraction must lie in [0, 1]");
-  Require(P.premixed_duration_deg > 0 && P.diffusion_duration_deg > 0,
-          "Wiebe durations must be positive");
+  Require(P.premixed_fraction >= 0.0 && P.premixed_fraction <= 1.0, "premixed_fraction must lie in [0, 1]");
+  Require(P.premixed_duration_deg > 0 && P.diffusion_duration_deg > 0, "Wiebe durations must be positive");
   Require(P.premixed_m > 0 && P.diffusion_m > 0,
           "Wiebe exponents m must be > 0 (m = 0 gives a slope jump at the onset)");
   Require(P.diffusion_delay_deg >= 0 && P.wiebe_a > 0, "diffusion delay >= 0 and a > 0");
@@ -184,8 +180,12 @@ CycleModel MakeModel(const EngineGeometryForCombustion& g, const CombustionParam
 
 }  // namespace
 
-double PistonArea(const EngineGeometryForCombustion& g) { return 0.25 * M_PI * g.bore * g.bore; }
-double SweptVolume(const EngineGeometryForCombustion& g) { return PistonArea(g) * g.stroke; }
+double PistonArea(const EngineGeometryForCombustion& g) {
+  return 0.25 * M_PI * g.bore * g.bore;
+}
+double SweptVolume(const EngineGeometryForCombustion& g) {
+  return PistonArea(g) * g.stroke;
+}
 double ClearanceVolume(const EngineGeometryForCombustion& g, double rc) {
   return SweptVolume(g) / (rc - 1.0);
 }
@@ -203,20 +203,17 @@ double BurnFraction(const CombustionParams& P, double phi_deg, double* dx) {
   const double soc = P.ivc_deg + WrapDeg(P.soc_deg - P.ivc_deg);
   double dwp, dwd;
   const double wp = Wiebe(w, soc, P.premixed_duration_deg, P.premixed_m, P.wiebe_a, &dwp);
-  const double wd = Wiebe(w, soc + P.diffusion_delay_deg, P.diffusion_duration_deg,
-                          P.diffusion_m, P.wiebe_a, &dwd);
+  const double wd = Wiebe(w, soc + P.diffusion_delay_deg, P.diffusion_duration_deg, P.diffusion_m, P.wiebe_a, &dwd);
   const double b = P.premixed_fraction;
   if (dx) *dx = b * dwp + (1.0 - b) * dwd;
   return b * wp + (1.0 - b) * wd;
 }
 
-PeriodicHermite SynthesizePressure(const EngineGeometryForCombustion& geom,
-                                   const CombustionParams& params, double fuel,
+PeriodicHermite SynthesizePressure(const EngineGeometryForCombustion& geom, const CombustionParams& params, double fuel,
                                    double step_deg, SynthesisReport* report) {
   Require(step_deg > 0.0 && step_deg <= 10.0, "step_deg must lie in (0, 10]");
   const long n_steps = std::lround(kCycleDeg / step_deg);
-  Require(n_steps >= 72 && std::abs(n_steps * step_deg - kCycleDeg) < 1e-9 * kCycleDeg,
-          "step_deg must divide 720");
+  Require(n_steps >= 72 && std::abs(n_steps * step_deg - kCycleDeg) < 1e-9 * kCycleDeg, "step_deg must divide 720");
   const CycleModel m = MakeModel(geom, params, fuel);
   const int nsub = std::max(1, static_cast<int>(std::ceil(step_deg / 0.1 - 1e-9)));
   const double h = step_deg * kDeg / nsub;
@@ -287,10 +284,10 @@ PeriodicHermite SynthesizePressure(const EngineGeometryForCombustion& geom,
 
 double IndicatedWork(const EngineGeometryForCombustion& geom, const PeriodicHermite& trace) {
   // 4-point Gauss–Legendre on [−1, 1].
-  static const std::array<double, 4> gx = {-0.8611363115940526, -0.3399810435848563,
-                                           0.3399810435848563, 0.8611363115940526};
-  static const std::array<double, 4> gw = {0.3478548451374538, 0.6521451548625461,
-                                           0.6521451548625461, 0.3478548451374538};
+  static const std::array<double, 4> gx = {-0.8611363115940526, -0.3399810435848563, 0.3399810435848563,
+                                           0.8611363115940526};
+  static const std::array<double, 4> gw = {0.3478548451374538, 0.6521451548625461, 0.6521451548625461,
+                                           0.3478548451374538};
   const auto& xs = trace.x();
   const size_t n = xs.size();
   const double area = PistonArea(geom), r = 0.5 * geom.stroke, l = geom.conrod;
@@ -310,22 +307,21 @@ double IndicatedWork(const EngineGeometryForCombustion& geom, const PeriodicHerm
   return w;
 }
 
-double IndicatedMeanEffectivePressure(const EngineGeometryForCombustion& geom,
-                                      const PeriodicHermite& trace) {
+double IndicatedMeanEffectivePressure(const EngineGeometryForCombustion& geom, const PeriodicHermite& trace) {
   return IndicatedWork(geom, trace) / SweptVolume(geom);
 }
 
-double PeakPressure(const PeriodicHermite& trace) { return trace.Max(); }
+double PeakPressure(const PeriodicHermite& trace) {
+  return trace.Max();
+}
 
-double FuelForIndicatedWork(const EngineGeometryForCombustion& geom,
-                            const CombustionParams& params, double target, double step_deg) {
-  auto work = [&](double fuel) {
-    return IndicatedWork(geom, SynthesizePressure(geom, params, fuel, step_deg));
-  };
+double FuelForIndicatedWork(const EngineGeometryForCombustion& geom, const CombustionParams& params, double target,
+                            double step_deg) {
+  auto work = [&](double fuel) { return IndicatedWork(geom, SynthesizePressure(geom, params, fuel, step_deg)); };
   const double w0 = work(0.0);
-  Require(std::isfinite(target) && target > w0,
-          "target indicated work " + std::to_string(target) +
-              " J is not above the motored (fuel 0) work " + std::to_string(w0) + " J");
+  Require(std::isfinite(target) && target > w0, "target indicated work " + std::to_string(target) +
+                                                    " J is not above the motored (fuel 0) work " + std::to_string(w0) +
+                                                    " J");
   // Upper bracket: start from a 30 % conversion guess and double.
   double hi = (target - w0) / (0.3 * params.lhv * params.eta_c);
   double whi = work(hi);
@@ -388,9 +384,8 @@ double FullLoadBrakeTorque(double rpm) {
   RequireSpeed(rpm);
   // [E, D12 420-hp class]: peak torque plateau near 1250 rpm, rated power near 1900 rpm,
   // governor droop above; below 1000 rpm limited by smoke (low boost).
-  static const std::vector<std::array<double, 2>> t = {
-      {600, 1000}, {800, 1450}, {1000, 1850}, {1250, 2000},
-      {1500, 1950}, {1700, 1800}, {1900, 1600}, {2100, 1250}};
+  static const std::vector<std::array<double, 2>> t = {{600, 1000},  {800, 1450},  {1000, 1850}, {1250, 2000},
+                                                       {1500, 1950}, {1700, 1800}, {1900, 1600}, {2100, 1250}};
   return Interp(t, rpm);
 }
 
@@ -401,19 +396,19 @@ CombustionParams CombustionParamsForLoadPoint(const LoadPoint& lp) {
   const double sn = (n - 1000.0) / 900.0;  // 0 at 1000 rpm, 1 at 1900 rpm
   CombustionParams P;
   // Full-load boost (abs) [E]: a fixed-geometry wastegated turbo, low at low speed.
-  static const std::vector<std::array<double, 2>> boost = {
-      {600, 1.35e5}, {800, 1.8e5}, {1000, 2.45e5}, {1250, 2.7e5},
-      {1500, 2.85e5}, {1700, 2.9e5}, {1900, 2.9e5}, {2100, 2.7e5}};
+  static const std::vector<std::array<double, 2>> boost = {{600, 1.35e5}, {800, 1.8e5},   {1000, 2.45e5},
+                                                           {1250, 2.7e5}, {1500, 2.85e5}, {1700, 2.9e5},
+                                                           {1900, 2.9e5}, {2100, 2.7e5}};
   // Part load: boost pressure rise ∝ load^1.3 [E].
   P.p_boost = kAmbient + (Interp(boost, n) - kAmbient) * std::pow(L, 1.3);
   // Exhaust manifold a little below boost (positive scavenging Δp, no EGR) plus
   // 0.03 bar after-treatment back pressure [E].
   P.p_exhaust = kAmbient + 0.03e5 + 0.92 * (P.p_boost - kAmbient);
-  P.t_ivc = 315.0 + 20.0 * L;  // [E]
-  P.compression_ratio = 17.5;  // [E]
+  P.t_ivc = 315.0 + 20.0 * L;                        // [E]
+  P.compression_ratio = 17.5;                        // [E]
   P.n_c = std::clamp(1.35 + 0.01 * sn, 1.32, 1.37);  // less heat loss time at speed [E]
-  P.n_e = 1.28;  // fully heated charge; lighter loads blend less far (χ) [E]
-  P.eta_c = 0.97 + 0.01 * L;  // [E]
+  P.n_e = 1.28;                                      // fully heated charge; lighter loads blend less far (χ) [E]
+  P.eta_c = 0.97 + 0.01 * L;                         // [E]
   // Wall heat loss while burning: relatively larger at light load [E].
   P.wall_heat_fraction = 0.15 + 0.05 * (1.0 - L);
   // Valve flow per crank degree falls with speed (less time per degree) [E].
@@ -434,17 +429,15 @@ CombustionParams CombustionParamsForLoadPoint(const LoadPoint& lp) {
   return P;
 }
 
-double FrictionMeanEffectivePressure(const EngineGeometryForCombustion& geom, double rpm,
-                                     double pmax, const FrictionModel& fm) {
+double FrictionMeanEffectivePressure(const EngineGeometryForCombustion& geom, double rpm, double pmax,
+                                     const FrictionModel& fm) {
   const double cm = MeanPistonSpeed(geom, rpm);
-  const double bar = fm.a_bar + fm.b * (pmax / 1e5) + fm.c_bar_per_mps * cm +
-                     fm.d_bar_per_mps2 * cm * cm;
+  const double bar = fm.a_bar + fm.b * (pmax / 1e5) + fm.c_bar_per_mps * cm + fm.d_bar_per_mps2 * cm * cm;
   return bar * 1e5;
 }
 
-LoadPointSynthesis SynthesizeLoadPoint(const EngineGeometryForCombustion& geom,
-                                       const LoadPoint& lp, int cylinders, double step_deg,
-                                       const FrictionModel& fm) {
+LoadPointSynthesis SynthesizeLoadPoint(const EngineGeometryForCombustion& geom, const LoadPoint& lp, int cylinders,
+                                       double step_deg, const FrictionModel& fm) {
   Require(cylinders >= 1, "cylinders must be >= 1");
   LoadPointSynthesis R;
   R.point = lp;
@@ -488,8 +481,7 @@ double StandardNormal(std::mt19937_64& rng) {  // Box–Muller, cosine branch on
 }
 }  // namespace
 
-CycleDraw DrawCycle(const CombustionParams& nominal, double fuel, const CycleVariation& v,
-                    std::mt19937_64& rng) {
+CycleDraw DrawCycle(const CombustionParams& nominal, double fuel, const CycleVariation& v, std::mt19937_64& rng) {
   auto clip = [&](double z) { return std::clamp(z, -v.clip_sigma, v.clip_sigma); };
   const double z_soc = clip(StandardNormal(rng));
   const double z_fuel = clip(StandardNormal(rng));
@@ -497,14 +489,13 @@ CycleDraw DrawCycle(const CombustionParams& nominal, double fuel, const CycleVar
   CycleDraw d;
   d.params = nominal;
   d.params.soc_deg = nominal.soc_deg + v.soc_rms_deg * z_soc;
-  d.params.premixed_fraction =
-      std::clamp(nominal.premixed_fraction + v.premixed_fraction_rms * z_beta, 0.0, 1.0);
+  d.params.premixed_fraction = std::clamp(nominal.premixed_fraction + v.premixed_fraction_rms * z_beta, 0.0, 1.0);
   d.fuel_kg = std::max(0.0, fuel * (1.0 + v.fuel_rms_relative * z_fuel));
   return d;
 }
 
-std::vector<CycleDraw> DrawCycles(const CombustionParams& nominal, double fuel,
-                                  const CycleVariation& v, std::uint64_t seed, int n_cycles) {
+std::vector<CycleDraw> DrawCycles(const CombustionParams& nominal, double fuel, const CycleVariation& v,
+                                  std::uint64_t seed, int n_cycles) {
   Require(n_cycles >= 0, "n_cycles must be >= 0");
   std::mt19937_64 rng(seed);
   std::vector<CycleDraw> out;

@@ -60,65 +60,64 @@ struct EngineGeometryForCombustion {
 
 // Defaults: a D12-like full-load point near 1500 rpm (all [E] unless noted).
 struct CombustionParams {
-  double compression_ratio = 17.5;  // [E] 17–18
-  double n_c = 1.35;                // compression polytropic exponent [E] 1.32–1.37
-  double n_e = 1.28;                // expansion polytropic exponent [E] 1.25–1.32
-  double p_boost = 2.8e5;           // intake-manifold (boost) pressure, abs [Pa] [E] 2–3 bar
-  double p_exhaust = 2.65e5;        // exhaust-manifold pressure, abs [Pa] [E]
-  double t_ivc = 330.0;             // charge temperature at IVC [K] [E]; for the trapped
-                                    // air (λ report and the Φ of χ), not the gas law
-  double lhv = 42.7e6;              // diesel lower heating value [J/kg] [S]
-  double eta_c = 0.98;              // combustion efficiency [E]
-  double wall_heat_fraction = 0.15; // share of the released heat lost to the walls while
-                                    // burning [E]; sets the fuel-conversion efficiency
-  double n_e_saturation_phi = 0.65; // Φ at which the exponent blend reaches n_e (λ ≈ 1.5) [E]
-  double ivc_deg = -150.0;          // intake valve closing, 30° ABDC [E]
-  double evo_deg = 130.0;           // exhaust valve opening, 50° BBDC [E]
-  double ivo_deg = 345.0;           // intake valve opening, 15° BTDC gas exchange [E]
-  double evc_deg = 375.0;           // exhaust valve closing, 15° ATDC gas exchange [E]
-  double valve_ramp_deg = 30.0;     // lift ramp (C¹ smoothstep) at opening and closing [E]
-  double valve_flow_per_deg = 0.15; // relaxation rate at full lift [1/deg] [E]: ≈ 5 e-folds
-                                    // of blow-down by BDC, ≈ 0.3 bar pumping over the strokes
-  double soc_deg = 1.0;                 // start of combustion θ0 [deg ATDC] [E] 0–5
-  double premixed_fraction = 0.10;      // β [E] 0.05–0.15 full load, 0.3–0.5 light load
-  double premixed_duration_deg = 6.0;   // Δθ_p [E] 5–10
-  double premixed_m = 2.5;              // m_p [E] 2–3
-  double diffusion_duration_deg = 55.0; // Δθ_d [E] 40–70
-  double diffusion_m = 0.7;             // m_d [E] 0.5–1.5
-  double diffusion_delay_deg = 2.0;     // d: diffusion Wiebe starts at θ0 + d [E]
-  double wiebe_a = 6.9;                 // 99.9 % burnt at Δθ [S, standard]
+  double compression_ratio = 17.5;       // [E] 17–18
+  double n_c = 1.35;                     // compression polytropic exponent [E] 1.32–1.37
+  double n_e = 1.28;                     // expansion polytropic exponent [E] 1.25–1.32
+  double p_boost = 2.8e5;                // intake-manifold (boost) pressure, abs [Pa] [E] 2–3 bar
+  double p_exhaust = 2.65e5;             // exhaust-manifold pressure, abs [Pa] [E]
+  double t_ivc = 330.0;                  // charge temperature at IVC [K] [E]; for the trapped
+                                         // air (λ report and the Φ of χ), not the gas law
+  double lhv = 42.7e6;                   // diesel lower heating value [J/kg] [S]
+  double eta_c = 0.98;                   // combustion efficiency [E]
+  double wall_heat_fraction = 0.15;      // share of the released heat lost to the walls while
+                                         // burning [E]; sets the fuel-conversion efficiency
+  double n_e_saturation_phi = 0.65;      // Φ at which the exponent blend reaches n_e (λ ≈ 1.5) [E]
+  double ivc_deg = -150.0;               // intake valve closing, 30° ABDC [E]
+  double evo_deg = 130.0;                // exhaust valve opening, 50° BBDC [E]
+  double ivo_deg = 345.0;                // intake valve opening, 15° BTDC gas exchange [E]
+  double evc_deg = 375.0;                // exhaust valve closing, 15° ATDC gas exchange [E]
+  double valve_ramp_deg = 30.0;          // lift ramp (C¹ smoothstep) at opening and closing [E]
+  double valve_flow_per_deg = 0.15;      // relaxation rate at full lift [1/deg] [E]: ≈ 5 e-folds
+                                         // of blow-down by BDC, ≈ 0.3 bar pumping over the strokes
+  double soc_deg = 1.0;                  // start of combustion θ0 [deg ATDC] [E] 0–5
+  double premixed_fraction = 0.10;       // β [E] 0.05–0.15 full load, 0.3–0.5 light load
+  double premixed_duration_deg = 6.0;    // Δθ_p [E] 5–10
+  double premixed_m = 2.5;               // m_p [E] 2–3
+  double diffusion_duration_deg = 55.0;  // Δθ_d [E] 40–70
+  double diffusion_m = 0.7;              // m_d [E] 0.5–1.5
+  double diffusion_delay_deg = 2.0;      // d: diffusion Wiebe starts at θ0 + d [E]
+  double wiebe_a = 6.9;                  // 99.9 % burnt at Δθ [S, standard]
 };
 
 // What one synthesis produced besides the trace (for tests and reports).
 struct SynthesisReport {
-  double p_ivc = 0.0;            // pressure at IVC [Pa]
-  double p_evo = 0.0;            // pressure at EVO [Pa]
-  double v_c = 0.0;              // clearance volume [m³]
-  double v_ivc = 0.0;            // volume at IVC [m³]
-  double heat_released = 0.0;    // m_f LHV η_c [J]
-  double heat_to_gas = 0.0;      // heat_released · (1 − wall_heat_fraction) [J]
-  double exponent_blend = 0.0;   // χ of the n_c → n_e blend
-  double closure_residual = 0.0; // |p(720°) − p(0°)| of the integrated samples [Pa]
-  double peak_angle_deg = 0.0;   // angle of the peak sample, in [−360, 360)
+  double p_ivc = 0.0;             // pressure at IVC [Pa]
+  double p_evo = 0.0;             // pressure at EVO [Pa]
+  double v_c = 0.0;               // clearance volume [m³]
+  double v_ivc = 0.0;             // volume at IVC [m³]
+  double heat_released = 0.0;     // m_f LHV η_c [J]
+  double heat_to_gas = 0.0;       // heat_released · (1 − wall_heat_fraction) [J]
+  double exponent_blend = 0.0;    // χ of the n_c → n_e blend
+  double closure_residual = 0.0;  // |p(720°) − p(0°)| of the integrated samples [Pa]
+  double peak_angle_deg = 0.0;    // angle of the peak sample, in [−360, 360)
 };
 
 // The trace, sampled on φ_k = k·step_deg, k = 0 … 720/step − 1 (step must divide 720).
 // The RK4 integration uses sub-steps of at most 0.1°. Throws std::invalid_argument on bad
 // parameters (r_c ≤ 1, n ≤ 1, negative fuel, β outside [0, 1], valve events out of order, …).
-PeriodicHermite SynthesizePressure(const EngineGeometryForCombustion& geom,
-                                   const CombustionParams& params, double fuel_mass_per_cycle_kg,
-                                   double step_deg = 0.1, SynthesisReport* report = nullptr);
+PeriodicHermite SynthesizePressure(const EngineGeometryForCombustion& geom, const CombustionParams& params,
+                                   double fuel_mass_per_cycle_kg, double step_deg = 0.1,
+                                   SynthesisReport* report = nullptr);
 
 // Burn fraction x(φ) of the double Wiebe (φ in degrees, any value; wrapped into the cycle
 // window that starts at IVC). dxdphi_deg, if given, gets dx/dφ [1/deg].
 double BurnFraction(const CombustionParams& params, double phi_deg, double* dxdphi_deg = nullptr);
 
 // Geometry helpers.
-double PistonArea(const EngineGeometryForCombustion& geom);          // m²
-double SweptVolume(const EngineGeometryForCombustion& geom);         // m³ per cylinder
+double PistonArea(const EngineGeometryForCombustion& geom);   // m²
+double SweptVolume(const EngineGeometryForCombustion& geom);  // m³ per cylinder
 double ClearanceVolume(const EngineGeometryForCombustion& geom, double compression_ratio);
-double CylinderVolume(const EngineGeometryForCombustion& geom, double compression_ratio,
-                      double phi_rad);
+double CylinderVolume(const EngineGeometryForCombustion& geom, double compression_ratio, double phi_rad);
 double MeanPistonSpeed(const EngineGeometryForCombustion& geom, double speed_rpm);  // m/s
 
 // ∮ p dV over the cycle [J] (net indicated work, pumping loop included), p from the trace
@@ -126,8 +125,7 @@ double MeanPistonSpeed(const EngineGeometryForCombustion& geom, double speed_rpm
 // 4 points per Hermite piece.
 double IndicatedWork(const EngineGeometryForCombustion& geom, const PeriodicHermite& trace);
 // IMEP = W / V_d [Pa].
-double IndicatedMeanEffectivePressure(const EngineGeometryForCombustion& geom,
-                                      const PeriodicHermite& trace);
+double IndicatedMeanEffectivePressure(const EngineGeometryForCombustion& geom, const PeriodicHermite& trace);
 // Largest sample [Pa] (the Fritsch–Carlson pieces never overshoot their samples).
 double PeakPressure(const PeriodicHermite& trace);
 
@@ -136,15 +134,13 @@ double PeakPressure(const PeriodicHermite& trace);
 // guess, doubled until it brackets), then Illinois (bracketed secant) to 1e-9 relative in
 // fuel (≈ 1e-9 relative in work). Throws std::invalid_argument when the target is not above
 // the motored work (fuel 0: the pumping loop alone, slightly negative) or is not finite.
-double FuelForIndicatedWork(const EngineGeometryForCombustion& geom,
-                            const CombustionParams& params, double target_work,
+double FuelForIndicatedWork(const EngineGeometryForCombustion& geom, const CombustionParams& params, double target_work,
                             double step_deg = 0.1);
 
 // Trapped air [kg] at IVC (ideal gas, p_ivc V_ivc / (R T_ivc)) and the relative air-fuel
 // ratio λ = m_air / (m_f · 14.5) [E stoichiometric AFR of diesel]. Reports only.
 double TrappedAirMass(const SynthesisReport& report, const CombustionParams& params);
-double Lambda(const SynthesisReport& report, const CombustionParams& params,
-              double fuel_mass_per_cycle_kg);
+double Lambda(const SynthesisReport& report, const CombustionParams& params, double fuel_mass_per_cycle_kg);
 
 // ---- D12-like operating map ------------------------------------------------------------
 
@@ -170,8 +166,7 @@ struct FrictionModel {
   double c_bar_per_mps = 0.08;
   double d_bar_per_mps2 = 0.0006;
 };
-double FrictionMeanEffectivePressure(const EngineGeometryForCombustion& geom,
-                                     double speed_rpm, double peak_pressure_pa,
+double FrictionMeanEffectivePressure(const EngineGeometryForCombustion& geom, double speed_rpm, double peak_pressure_pa,
                                      const FrictionModel& fm = {});
 
 // A load point solved through: the friction depends on p_max, which depends on the fuel, so
@@ -180,28 +175,27 @@ double FrictionMeanEffectivePressure(const EngineGeometryForCombustion& geom,
 struct LoadPointSynthesis {
   LoadPoint point;
   CombustionParams params;
-  PeriodicHermite trace;          // one cylinder, all cylinders alike
+  PeriodicHermite trace;  // one cylinder, all cylinders alike
   SynthesisReport report;
   double fuel_per_cylinder_kg = 0.0;  // per cycle
   double brake_torque = 0.0;
   double friction_torque = 0.0;
-  double indicated_torque = 0.0;  // from ∮ p dV of the trace (net, pumping included)
+  double indicated_torque = 0.0;              // from ∮ p dV of the trace (net, pumping included)
   double bmep = 0.0, fmep = 0.0, imep = 0.0;  // [Pa]
-  double peak_pressure = 0.0;     // [Pa]
+  double peak_pressure = 0.0;                 // [Pa]
   double lambda = 0.0;
   int iterations = 0;
 };
-LoadPointSynthesis SynthesizeLoadPoint(const EngineGeometryForCombustion& geom,
-                                       const LoadPoint& lp, int cylinders = 6,
+LoadPointSynthesis SynthesizeLoadPoint(const EngineGeometryForCombustion& geom, const LoadPoint& lp, int cylinders = 6,
                                        double step_deg = 0.1, const FrictionModel& fm = {});
 
 // ---- cycle-to-cycle variation --------------------------------------------------------------
 
 struct CycleVariation {
-  double soc_rms_deg = 0.3;          // start-of-combustion jitter [deg rms] [E]
-  double fuel_rms_relative = 0.01;   // fuel per cycle [relative rms] [E]
+  double soc_rms_deg = 0.3;            // start-of-combustion jitter [deg rms] [E]
+  double fuel_rms_relative = 0.01;     // fuel per cycle [relative rms] [E]
   double premixed_fraction_rms = 0.0;  // absolute, β clamped to [0, 1]
-  double clip_sigma = 4.0;           // draws are clipped at ±clip_sigma σ (fuel stays > 0)
+  double clip_sigma = 4.0;             // draws are clipped at ±clip_sigma σ (fuel stays > 0)
 };
 struct CycleDraw {
   CombustionParams params;
@@ -211,10 +205,10 @@ struct CycleDraw {
 // platform: the normal deviates come from the raw 64-bit output of mt19937_64 (specified by
 // the standard) through Box–Muller, not std::normal_distribution (whose algorithm is not).
 // Exactly three normals (six raw draws) are consumed per call.
-CycleDraw DrawCycle(const CombustionParams& nominal, double nominal_fuel_kg,
-                    const CycleVariation& var, std::mt19937_64& rng);
+CycleDraw DrawCycle(const CombustionParams& nominal, double nominal_fuel_kg, const CycleVariation& var,
+                    std::mt19937_64& rng);
 // n_cycles draws from a generator seeded with seed.
-std::vector<CycleDraw> DrawCycles(const CombustionParams& nominal, double nominal_fuel_kg,
-                                  const CycleVariation& var, std::uint64_t seed, int n_cycles);
+std::vector<CycleDraw> DrawCycles(const CombustionParams& nominal, double nominal_fuel_kg, const CycleVariation& var,
+                                  std::uint64_t seed, int n_cycles);
 
 }  // namespace flywheel

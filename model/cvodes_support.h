@@ -5,14 +5,14 @@
 // (SensitivityIntegrator).
 #pragma once
 
+#include <cvodes/cvodes.h>
+#include <nvector/nvector_serial.h>
+#include <sunmatrix/sunmatrix_dense.h>
+
 #include <algorithm>
 #include <cmath>
 #include <string>
 #include <vector>
-
-#include <cvodes/cvodes.h>
-#include <nvector/nvector_serial.h>
-#include <sunmatrix/sunmatrix_dense.h>
 
 #include "ceres/jet.h"
 #include "model/simulator.h"
@@ -23,8 +23,8 @@ using Jet8 = ceres::Jet<double, 8>;
 
 // CVODES's right-hand side contract: 0 ok, 1 recoverable (a non-finite state or
 // derivative, or the encoder speed fell to zero: CVODES retries a smaller step).
-inline int Rhs(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in, double t,
-               const double* y, double* dy, bool* speed_failed) {
+inline int Rhs(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in, double t, const double* y,
+               double* dy, bool* speed_failed) {
   const int n = m.num_states();
   for (int i = 0; i < n; ++i)
     if (!std::isfinite(y[i])) return 1;
@@ -84,15 +84,20 @@ inline void SetLimits(void* mem, const SolverOptions& opt) {
 inline SolverStats ReadStats(void* mem, bool with_jacobian) {
   long v;
   SolverStats s;
-  CVodeGetNumSteps(mem, &v); s.steps = v;
-  CVodeGetNumRhsEvals(mem, &v); s.rhs_evals = v;
+  CVodeGetNumSteps(mem, &v);
+  s.steps = v;
+  CVodeGetNumRhsEvals(mem, &v);
+  s.rhs_evals = v;
   if (with_jacobian) {
     CVodeGetNumJacEvals(mem, &v);
     s.jac_evals = v;
   }
-  CVodeGetNumErrTestFails(mem, &v); s.error_test_fails = v;
-  CVodeGetNumNonlinSolvIters(mem, &v); s.nonlin_iters = v;
-  CVodeGetNumNonlinSolvConvFails(mem, &v); s.nonlin_conv_fails = v;
+  CVodeGetNumErrTestFails(mem, &v);
+  s.error_test_fails = v;
+  CVodeGetNumNonlinSolvIters(mem, &v);
+  s.nonlin_iters = v;
+  CVodeGetNumNonlinSolvConvFails(mem, &v);
+  s.nonlin_conv_fails = v;
   return s;
 }
 
@@ -102,8 +107,8 @@ inline SimStatus Failure(const std::string& who, int flag, double t, bool speed_
   st.cvode_flag = flag;
   st.theta = t;
   const char* name = CVodeGetReturnFlagName(flag);
-  st.message = who + " failed with " + (name ? name : "?") + " at encoder angle " +
-               std::to_string(t * 180.0 / M_PI) + " deg";
+  st.message =
+      who + " failed with " + (name ? name : "?") + " at encoder angle " + std::to_string(t * 180.0 / M_PI) + " deg";
   if (speed_failed) st.message += " (encoder speed fell to zero or below)";
   return st;
 }

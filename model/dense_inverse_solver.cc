@@ -1,12 +1,12 @@
 #include "model/dense_inverse_solver.h"
 
+#include <nvector/nvector_serial.h>
+#include <sunmatrix/sunmatrix_dense.h>
+
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <new>
-
-#include <Eigen/Dense>
-#include <nvector/nvector_serial.h>
-#include <sunmatrix/sunmatrix_dense.h>
 
 namespace flywheel {
 namespace {
@@ -20,13 +20,17 @@ struct Content {
   sunindextype last_flag = 0;
 };
 
-Content* Get(SUNLinearSolver S) { return static_cast<Content*>(S->content); }
+Content* Get(SUNLinearSolver S) {
+  return static_cast<Content*>(S->content);
+}
 
 struct BlockContent {
   int n = 0, blocks = 1;
   Eigen::MatrixXd B;
 };
-BlockContent* GetB(SUNMatrix A) { return static_cast<BlockContent*>(A->content); }
+BlockContent* GetB(SUNMatrix A) {
+  return static_cast<BlockContent*>(A->content);
+}
 
 const double* MatrixData(SUNMatrix A, int n) {
   if (SUNMatGetID(A) == SUNMATRIX_DENSE) return SM_ROWS_D(A) == n && SM_COLUMNS_D(A) == n ? SM_DATA_D(A) : nullptr;
@@ -34,8 +38,12 @@ const double* MatrixData(SUNMatrix A, int n) {
   return c && c->n == n ? c->B.data() : nullptr;
 }
 
-SUNLinearSolver_Type GetType(SUNLinearSolver) { return SUNLINEARSOLVER_DIRECT; }
-SUNLinearSolver_ID GetId(SUNLinearSolver) { return SUNLINEARSOLVER_CUSTOM; }
+SUNLinearSolver_Type GetType(SUNLinearSolver) {
+  return SUNLINEARSOLVER_DIRECT;
+}
+SUNLinearSolver_ID GetId(SUNLinearSolver) {
+  return SUNLINEARSOLVER_CUSTOM;
+}
 int Initialize(SUNLinearSolver S) {
   Get(S)->last_flag = 0;
   return SUNLS_SUCCESS;
@@ -87,7 +95,9 @@ int Solve(SUNLinearSolver S, SUNMatrix, N_Vector x, N_Vector b, realtype) {
   return SUNLS_SUCCESS;
 }
 
-sunindextype LastFlag(SUNLinearSolver S) { return Get(S)->last_flag; }
+sunindextype LastFlag(SUNLinearSolver S) {
+  return Get(S)->last_flag;
+}
 
 int Space(SUNLinearSolver S, long* lenrw, long* leniw) {
   const long n = Get(S)->n;
@@ -105,8 +115,12 @@ int Free(SUNLinearSolver S) {
 }
 
 // ---- the block-diagonal matrix ----------------------------------------------------------
-SUNMatrix_ID MatId(SUNMatrix) { return SUNMATRIX_CUSTOM; }
-SUNMatrix MatClone(SUNMatrix A) { return NewBlockDiagMatrix(GetB(A)->n, GetB(A)->blocks, A->sunctx); }
+SUNMatrix_ID MatId(SUNMatrix) {
+  return SUNMATRIX_CUSTOM;
+}
+SUNMatrix MatClone(SUNMatrix A) {
+  return NewBlockDiagMatrix(GetB(A)->n, GetB(A)->blocks, A->sunctx);
+}
 void MatDestroy(SUNMatrix A) {
   if (!A) return;
   delete GetB(A);
@@ -117,15 +131,15 @@ int MatZero(SUNMatrix A) {
   GetB(A)->B.setZero();
   return SUNMAT_SUCCESS;
 }
-int MatCopy(SUNMatrix A, SUNMatrix B) {   // B = A
+int MatCopy(SUNMatrix A, SUNMatrix B) {  // B = A
   GetB(B)->B = GetB(A)->B;
   return SUNMAT_SUCCESS;
 }
-int MatScaleAdd(realtype c, SUNMatrix A, SUNMatrix B) {   // A = cA + B
+int MatScaleAdd(realtype c, SUNMatrix A, SUNMatrix B) {  // A = cA + B
   GetB(A)->B = c * GetB(A)->B + GetB(B)->B;
   return SUNMAT_SUCCESS;
 }
-int MatScaleAddI(realtype c, SUNMatrix A) {   // A = cA + I
+int MatScaleAddI(realtype c, SUNMatrix A) {  // A = cA + I
   Eigen::MatrixXd& M = GetB(A)->B;
   M *= c;
   M.diagonal().array() += 1.0;
@@ -160,12 +174,22 @@ realtype BlockMaxWrmsNorm(N_Vector x, N_Vector w) {
 // ---- vectorised serial operations ---------------------------------------------------------
 using Vec = Eigen::Map<Eigen::ArrayXd>;
 using CVec = Eigen::Map<const Eigen::ArrayXd>;
-Vec V(N_Vector v) { return Vec(N_VGetArrayPointer(v), N_VGetLength_Serial(v)); }
-CVec CV(N_Vector v) { return CVec(N_VGetArrayPointer(v), N_VGetLength_Serial(v)); }
+Vec V(N_Vector v) {
+  return Vec(N_VGetArrayPointer(v), N_VGetLength_Serial(v));
+}
+CVec CV(N_Vector v) {
+  return CVec(N_VGetArrayPointer(v), N_VGetLength_Serial(v));
+}
 
-void FastLinearSum(realtype a, N_Vector x, realtype b, N_Vector y, N_Vector z) { V(z) = a * CV(x) + b * CV(y); }
-void FastScale(realtype c, N_Vector x, N_Vector z) { V(z) = c * CV(x); }
-void FastConst(realtype c, N_Vector z) { V(z).setConstant(c); }
+void FastLinearSum(realtype a, N_Vector x, realtype b, N_Vector y, N_Vector z) {
+  V(z) = a * CV(x) + b * CV(y);
+}
+void FastScale(realtype c, N_Vector x, N_Vector z) {
+  V(z) = c * CV(x);
+}
+void FastConst(realtype c, N_Vector z) {
+  V(z).setConstant(c);
+}
 int FastScaleAddMulti(int nvec, realtype* a, N_Vector x, N_Vector* Y, N_Vector* Z) {
   const CVec xv = CV(x);
   for (int i = 0; i < nvec; ++i) V(Z[i]) = a[i] * xv + CV(Y[i]);
@@ -173,10 +197,12 @@ int FastScaleAddMulti(int nvec, realtype* a, N_Vector x, N_Vector* Y, N_Vector* 
 }
 int FastLinearCombination(int nvec, realtype* c, N_Vector* X, N_Vector z) {
   Vec zv = V(z);
-  if (X[0] == z) zv *= c[0];                // z may be X[0]
-  else zv = c[0] * CV(X[0]);
+  if (X[0] == z)
+    zv *= c[0];  // z may be X[0]
+  else
+    zv = c[0] * CV(X[0]);
   for (int i = 1; i < nvec; ++i) {
-    if (X[i] == z) return -1;               // not allowed by the interface
+    if (X[i] == z) return -1;  // not allowed by the interface
     zv += c[i] * CV(X[i]);
   }
   return 0;
@@ -238,10 +264,16 @@ SUNMatrix NewBlockDiagMatrix(int n, int blocks, SUNContext ctx) {
   return A;
 }
 
-double* BlockDiagData(SUNMatrix A) { return GetB(A)->B.data(); }
+double* BlockDiagData(SUNMatrix A) {
+  return GetB(A)->B.data();
+}
 
-void SetNormBlockLength(int n) { tl_block = n; }
+void SetNormBlockLength(int n) {
+  tl_block = n;
+}
 
-void UseBlockMaxNorm(N_Vector v) { v->ops->nvwrmsnorm = BlockMaxWrmsNorm; }
+void UseBlockMaxNorm(N_Vector v) {
+  v->ops->nvwrmsnorm = BlockMaxWrmsNorm;
+}
 
 }  // namespace flywheel

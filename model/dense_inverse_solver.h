@@ -37,7 +37,7 @@ SUNLinearSolver NewDenseInverseSolver(int n, SUNContext ctx);
 // A matrix diag(B, …, B) with `blocks` copies of one dense column-major n × n block B.
 // Free with SUNMatDestroy.
 SUNMatrix NewBlockDiagMatrix(int n, int blocks, SUNContext ctx);
-double* BlockDiagData(SUNMatrix A);   // the block, column-major
+double* BlockDiagData(SUNMatrix A);  // the block, column-major
 
 // For the calling thread: vectors set up with UseBlockMaxNorm measure blocks of this
 // length. Set before every CVODES call on such vectors.

@@ -1,7 +1,7 @@
 #include "model/engine.h"
 
-#include <cmath>
 #include <algorithm>
+#include <cmath>
 #include <queue>
 #include <stdexcept>
 
@@ -37,15 +37,13 @@ void EngineModel::Finalize() {
         rho_[j] = r;
         q.push(j);
       } else if (std::abs(rho_[j] - r) > 1e-12 * std::abs(r)) {
-        throw std::invalid_argument("gear ratios around a loop through mass '" + masses[j].name +
-                                    "' are inconsistent");
+        throw std::invalid_argument("gear ratios around a loop through mass '" + masses[j].name + "' are inconsistent");
       }
     }
   }
   for (int i = 0; i < n; ++i)
     if (!seen[i])
-      throw std::invalid_argument("mass '" + masses[i].name +
-                                  "' is not connected to the encoder mass by any element");
+      throw std::invalid_argument("mass '" + masses[i].name + "' is not connected to the encoder mass by any element");
   for (const Cylinder& c : cylinders)
     if (c.mass < 0 || c.mass >= n)
       throw std::invalid_argument("cylinder '" + c.name + "' sits on a mass that does not exist");
@@ -79,8 +77,7 @@ std::vector<double> MeanInertias(const EngineModel& m, const std::vector<double>
   return J;
 }
 
-double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta,
-                     const double* omega) {
+double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta, const double* omega) {
   const int n = m.num_masses();
   std::vector<double> jd(n), tau(n);
   // J(θ) of the full model (all extensions) from the same code the integrator runs.
@@ -124,12 +121,11 @@ double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const
   return e;
 }
 
-double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
-                      const double* theta, const double* omega) {
+double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in, const double* theta,
+                      const double* omega) {
   double pw = 0.0;
-  ForEachFamily(Families{}, [&]<typename F>() {
-    pw += F::Power(m, P, FamilyValues<F, double>(P.ext), in, theta, omega);
-  });
+  ForEachFamily(Families{},
+                [&]<typename F>() { pw += F::Power(m, P, FamilyValues<F, double>(P.ext), in, theta, omega); });
   return pw;
 }
 
@@ -139,8 +135,8 @@ bool HasNonlinearFamily(const EngineModel& m) {
   return nl;
 }
 
-std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
-                                    const OperatingInputs& in_given, double w, int samples) {
+std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in_given,
+                                    double w, int samples) {
   const int n = m.num_masses();
   std::vector<double> tq(n, 0.0), th(n), om(n), tau(n), jd(n);
   OperatingInputs in = in_given;
@@ -167,8 +163,8 @@ long long& RhsEvaluationCounter() {
 
 namespace flywheel {
 
-bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
-                  double theta_e, const double* y, double* dfdy, double* dfdp) {
+bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in, double theta_e,
+                  const double* y, double* dfdy, double* dfdp) {
   constexpr int kC = 8;
   using Jet = ceres::Jet<double, kC>;
   const int n = m.num_states();
@@ -204,4 +200,3 @@ bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const Oper
 }
 
 }  // namespace flywheel
-

@@ -49,22 +49,22 @@ struct Mass {
 // Element laws (kLinear: T = kΔ + cΔ̇; the others: model/extensions/damper_law.h).
 struct Element {
   std::string name;
-  int from = -1, to = -1;     // mass indices
-  double ratio = 1.0;         // g = ω_from / ω_to (structure, not a parameter)
-  int stiffness = -1;         // registry index of k [N m/rad]
-  int damping = -1;           // registry index of c [N m s/rad]
+  int from = -1, to = -1;  // mass indices
+  double ratio = 1.0;      // g = ω_from / ω_to (structure, not a parameter)
+  int stiffness = -1;      // registry index of k [N m/rad]
+  int damping = -1;        // registry index of c [N m s/rad]
   // Which body's angle k and c are written in. false: `from`'s (Δ = θ_from − g θ_to,
   // T acts −T on from, +g T on to). true: `to`'s (Δ = θ_from/g − θ_to, T acts −T/g on
   // from, +T on to) — natural for a shaft downstream of a gear stage, such as drive
   // shafts after the final drive. Both come from V = ½kΔ², D = ½cΔ̇²: K, C symmetric.
   bool frame_to = false;
   ElementLaw law = ElementLaw::kLinear;
-  int k2 = -1;                // [N m rad^-1/2], null 0 (kNonlinearDamper)
-  int c2 = -1;                // [N m s² rad^-2], null 0 (kNonlinearDamper)
-  double eps_angle = 1e-2;    // ε [rad] regularisation of the √ term
-  double eps_speed = 1e-1;    // ε_v [rad/s] regularisation of the Δ̇² term
-  int curve = -1;             // index into EngineModel::curves (kStaged)
-  int curve_gain = -1;        // registry index of g [-], null 0 (kStaged)
+  int k2 = -1;              // [N m rad^-1/2], null 0 (kNonlinearDamper)
+  int c2 = -1;              // [N m s² rad^-2], null 0 (kNonlinearDamper)
+  double eps_angle = 1e-2;  // ε [rad] regularisation of the √ term
+  double eps_speed = 1e-1;  // ε_v [rad/s] regularisation of the Δ̇² term
+  int curve = -1;           // index into EngineModel::curves (kStaged)
+  int curve_gain = -1;      // registry index of g [-], null 0 (kStaged)
 
   // Δ = a·θ_from − b·θ_to in the element's frame: (a, b) = (1, g) or (1/g, 1).
   double a() const { return frame_to ? 1.0 / ratio : 1.0; }
@@ -73,20 +73,20 @@ struct Element {
 
 struct Cylinder {
   std::string name;
-  int mass = -1;              // mass the throw belongs to
-  double phase = 0.0;         // ψ [rad]: crank angle of its firing TDC after cylinder 1's
-  int pressure_gain = -1;     // g_c [-], null 0
-  int pressure_offset = -1;   // o_c [Pa], null 0
-  int pressure_shift = -1;    // δ_c [rad], null 0
+  int mass = -1;             // mass the throw belongs to
+  double phase = 0.0;        // ψ [rad]: crank angle of its firing TDC after cylinder 1's
+  int pressure_gain = -1;    // g_c [-], null 0
+  int pressure_offset = -1;  // o_c [Pa], null 0
+  int pressure_shift = -1;   // δ_c [rad], null 0
 };
 
 // Geometry registry indices (shared by all cylinders).
 struct GeometryParams {
-  int bore = -1;               // [m]
-  int stroke = -1;             // [m], crank radius r = stroke/2
-  int conrod_length = -1;      // [m]
-  int reciprocating_mass = -1; // m_A [kg] per cylinder
-  int rotating_mass = -1;      // m_B [kg] per cylinder, at crank-pin radius
+  int bore = -1;                // [m]
+  int stroke = -1;              // [m], crank radius r = stroke/2
+  int conrod_length = -1;       // [m]
+  int reciprocating_mass = -1;  // m_A [kg] per cylinder
+  int rotating_mass = -1;       // m_B [kg] per cylinder, at crank-pin radius
 };
 
 struct PressureParams {
@@ -105,7 +105,7 @@ class EngineModel {
   std::vector<Cylinder> cylinders;
   GeometryParams geometry;
   PressureParams pressure;
-  std::vector<StageCurve> curves;   // staged element laws
+  std::vector<StageCurve> curves;  // staged element laws
   // Each effect family's structure (model/extensions/), by FamilyData<F>(model).
   Families::DataTuple ext_data;
   int load_mass = -1;
@@ -157,14 +157,14 @@ struct OperatingInputs {
 // simple model's, the common inputs families may set, and each family's own values.
 template <typename T>
 struct Resolved {
-  std::vector<T> J, c_abs, k, c;           // per mass / per element
-  T r, l, area, m_a, m_b;                  // geometry
-  T p_scale, p_offset, p_shift;            // pressure
-  std::vector<T> g_c, o_c, d_c;            // per cylinder (cylinder_deviation)
-  T angle_offset;                          // forcing sees θ − angle_offset (sensor_offset)
+  std::vector<T> J, c_abs, k, c;  // per mass / per element
+  T r, l, area, m_a, m_b;         // geometry
+  T p_scale, p_offset, p_shift;   // pressure
+  std::vector<T> g_c, o_c, d_c;   // per cylinder (cylinder_deviation)
+  T angle_offset;                 // forcing sees θ − angle_offset (sensor_offset)
   T load, friction_scale;
-  Families::ValuesTuple<T> ext;            // per family (FamilyValues<F>)
-  bool ext_active = false;                 // some family has terms in Torques' stages
+  Families::ValuesTuple<T> ext;  // per family (FamilyValues<F>)
+  bool ext_active = false;       // some family has terms in Torques' stages
   // One sin/cos for all throws: cylinder c's angle is cylinder 0's rotated by
   // −(ψ_c − ψ_0) (cos/sin here) and by the twist between their masses (a short series
   // while it is below 0.01 rad). false: sin and cos per throw (the reference path).
@@ -178,21 +178,19 @@ Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in)
 // Torques τ(θ, ω) on every mass and the diagonal of J(θ) (everything in eq. 2.20 and
 // every extension). Optional: element torques.
 template <typename T>
-void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-             const T* theta, const T* omega, T* tau, T* j_diag, T* element_torque = nullptr);
+void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, const T* theta, const T* omega,
+             T* tau, T* j_diag, T* element_torque = nullptr);
 
 // Time derivatives of the speeds given absolute angles θ and speeds ω:
 // ω̇ = J(θ)⁻¹ τ(θ, ω). Optional outputs: the diagonal of J(θ) and the element torques.
 template <typename T>
-void Accelerations(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-                   const T* theta, const T* omega, T* domega, T* j_diag = nullptr,
-                   T* element_torque = nullptr);
+void Accelerations(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, const T* theta,
+                   const T* omega, T* domega, T* j_diag = nullptr, T* element_torque = nullptr);
 
 // Right-hand side in the angle domain: dy/dθ_e for the state layout above.
 // Returns false if the encoder speed is not positive (the angle map breaks down).
 template <typename T>
-bool AngleRhs(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-              double theta_e, const T* y, T* dy);
+bool AngleRhs(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, double theta_e, const T* y, T* dy);
 
 // Absolute angles and speeds from an angle-domain state at θ_e.
 template <typename T>
@@ -202,15 +200,14 @@ void Unpack(const EngineModel& m, double theta_e, const T* y, T* theta, T* omega
 std::vector<double> MeanInertias(const EngineModel& m, const std::vector<double>& p);
 
 // Kinetic energy ½ Σ J_i(θ) ω_i² and potential energy ½ Σ k Δ² [J].
-double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta,
-                     const double* omega);
+double KineticEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta, const double* omega);
 double PotentialEnergy(const EngineModel& m, const std::vector<double>& p, const double* theta);
 
 // Cycle-mean torque on each mass along rigid rotation at encoder speed w (θ_i = ρ_i θ_e,
 // ω_i = ρ_i w), with the viscous absolute damping and the load left out: gas torque,
 // auxiliary torques and the non-viscous friction terms [N m].
-std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p,
-                                    const OperatingInputs& in, double w, int samples = 2880);
+std::vector<double> MeanRigidTorque(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
+                                    double w, int samples = 2880);
 
 // Torque of element e at deflection d and rate dd (kΔ + cΔ̇ and every family's term);
 // T may be another scalar than P's (orbit tangents: Jets of doubles). Its potential
@@ -221,8 +218,8 @@ double ElementPotential(const EngineModel& m, const std::vector<double>& p, int 
 double ElementTangentStiffness(const EngineModel& m, const std::vector<double>& p, int e);
 
 // Σ of every family's power [W] at (θ, ω) (the energy balance's extension work).
-double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
-                      const double* theta, const double* omega);
+double ExtensionPower(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in, const double* theta,
+                      const double* omega);
 // Whether any family makes the model nonlinear in (θ, ω).
 bool HasNonlinearFamily(const EngineModel& m);
 
@@ -241,7 +238,7 @@ namespace flywheel {
 //   dfdy (2N × 2N) = ∂f/∂y,   dfdp (2N × P) = ∂f/∂p for every registry parameter.
 // Either output may be null. Returns false where the right-hand side is undefined
 // (encoder speed ≤ 0).
-bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
-                  double theta_e, const double* y, double* dfdy_rowmajor, double* dfdp_rowmajor);
+bool RhsJacobians(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in, double theta_e,
+                  const double* y, double* dfdy_rowmajor, double* dfdp_rowmajor);
 
 }  // namespace flywheel

@@ -16,8 +16,8 @@ T ElementTorque(const EngineModel& m, const Resolved<S>& P, int e, const T& d, c
 // Gas pressure of cylinder c at its own angle φ (trace tr chosen by the caller):
 // p_g = s·(1 + g_c)·p_ref(φ − δ − δ_c) + o + o_c − p_crankcase.
 template <typename T>
-T GasPressure(const Resolved<T>& P, const PressureSet& ps, const PeriodicHermite& tr, int c,
-              const T& phi, int* hint = nullptr) {
+T GasPressure(const Resolved<T>& P, const PressureSet& ps, const PeriodicHermite& tr, int c, const T& phi,
+              int* hint = nullptr) {
   const T pref = tr(phi - P.p_shift - P.d_c[c], hint);
   return P.p_scale * (T(1.0) + P.g_c[c]) * pref + P.p_offset + P.o_c[c] - T(ps.crankcase_pressure);
 }
@@ -78,8 +78,8 @@ Resolved<T> Resolve(const EngineModel& m, const T* p, const OperatingInputs& in)
 // families' element terms), the families' free torques, then per cylinder the gas and
 // crank-slider mass torque and the families' cylinder terms.
 template <typename T>
-void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-             const T* theta, const T* omega, T* tau, T* jd, T* element_torque) {
+void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, const T* theta, const T* omega,
+             T* tau, T* jd, T* element_torque) {
   const int n = m.num_masses();
   for (int i = 0; i < n; ++i) {
     tau[i] = -P.friction_scale * P.c_abs[i] * omega[i];
@@ -147,17 +147,15 @@ void Torques(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& 
       tau[i] += P.area * cs.kin.ds * cs.pg - P.m_a * cs.kin.ds * cs.kin.d2s * cs.w2;
       jd[i] += mbr2 + P.m_a * cs.kin.ds * cs.kin.ds;
       if (ext)
-        ForEachFamily(Families{}, [&]<typename F>() {
-          F::CylinderTorque(m, c, P, FamilyValues<F, T>(P.ext), cs, tau, jd);
-        });
+        ForEachFamily(Families{},
+                      [&]<typename F>() { F::CylinderTorque(m, c, P, FamilyValues<F, T>(P.ext), cs, tau, jd); });
     }
   }
 }
 
 template <typename T>
-void Accelerations(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-                   const T* theta, const T* omega, T* domega, T* j_diag,
-                   T* element_torque) {
+void Accelerations(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, const T* theta,
+                   const T* omega, T* domega, T* j_diag, T* element_torque) {
   const int n = m.num_masses();
   T jd_local[64];
   std::vector<T> jd_heap;
@@ -185,8 +183,8 @@ void Unpack(const EngineModel& m, double theta_e, const T* y, T* theta, T* omega
 }
 
 template <typename T>
-bool AngleRhs(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in,
-              double theta_e, const T* y, T* dy) {
+bool AngleRhs(const EngineModel& m, const Resolved<T>& P, const OperatingInputs& in, double theta_e, const T* y,
+              T* dy) {
   const int n = m.num_masses();
   T buf[3 * 64];
   std::vector<T> heap;

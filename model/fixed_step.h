@@ -22,13 +22,22 @@ struct Workspace {
   std::vector<T> k1, k2, k3, k4, yt, ya;
   void Size(int n) {
     if (static_cast<int>(k1.size()) == n) return;
-    k1.assign(n, T(0.0)); k2 = k1; k3 = k1; k4 = k1; yt = k1; ya = k1;
+    k1.assign(n, T(0.0));
+    k2 = k1;
+    k3 = k1;
+    k4 = k1;
+    yt = k1;
+    ya = k1;
   }
 };
 
-inline bool Finite(double x) { return std::isfinite(x); }
+inline bool Finite(double x) {
+  return std::isfinite(x);
+}
 template <int N>
-bool Finite(const ceres::Jet<double, N>& x) { return std::isfinite(x.a); }
+bool Finite(const ceres::Jet<double, N>& x) {
+  return std::isfinite(x.a);
+}
 
 struct Outcome {
   bool ok = true;

@@ -7,8 +7,7 @@
 
 namespace flywheel {
 
-ModalResult ComputeModes(const EngineModel& m, const std::vector<double>& p,
-                         double friction_scale) {
+ModalResult ComputeModes(const EngineModel& m, const std::vector<double>& p, double friction_scale) {
   const LinearModel L = Linearise(m, p, friction_scale);
   const int n = m.num_masses();
   ModalResult R;

@@ -6,23 +6,22 @@
 // Rigid-body modes (K φ = 0) are reported with frequency 0.
 #pragma once
 
-#include <vector>
-
 #include <Eigen/Dense>
+#include <vector>
 
 #include "model/engine.h"
 
 namespace flywheel {
 
 struct Mode {
-  double frequency_hz = 0.0;    // undamped natural frequency
-  Eigen::VectorXd shape;        // per mass, normalised to max |φ_i| = 1, largest positive
+  double frequency_hz = 0.0;  // undamped natural frequency
+  Eigen::VectorXd shape;      // per mass, normalised to max |φ_i| = 1, largest positive
 };
 
 struct DampedMode {
-  double frequency_hz = 0.0;    // damped frequency |Im λ| / 2π
-  double damping_ratio = 0.0;   // −Re λ / |λ|
-  double natural_hz = 0.0;      // |λ| / 2π
+  double frequency_hz = 0.0;   // damped frequency |Im λ| / 2π
+  double damping_ratio = 0.0;  // −Re λ / |λ|
+  double natural_hz = 0.0;     // |λ| / 2π
 };
 
 struct ModalResult {
@@ -32,7 +31,6 @@ struct ModalResult {
 };
 
 // friction_scale multiplies the absolute dampings (as the periodic solver found it).
-ModalResult ComputeModes(const EngineModel& model, const std::vector<double>& params,
-                         double friction_scale = 1.0);
+ModalResult ComputeModes(const EngineModel& model, const std::vector<double>& params, double friction_scale = 1.0);
 
 }  // namespace flywheel

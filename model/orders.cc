@@ -10,14 +10,13 @@ OrderSpectrum ComputeOrders(const std::vector<double>& x, int cycles, double max
   const int M = static_cast<int>(x.size());
   if (cycles < 1 || M < 4 || M % cycles != 0)
     throw std::invalid_argument("order analysis needs whole cycles: " + std::to_string(M) +
-                                " samples do not divide into " + std::to_string(cycles) +
-                                " cycles");
+                                " samples do not divide into " + std::to_string(cycles) + " cycles");
   const int per_cycle = M / cycles;  // samples per 4π
   // Nyquist: per_cycle/2 periods per cycle = per_cycle/4 orders.
   const double nyquist = per_cycle / 4.0;
   if (max_order >= nyquist)
-    throw std::invalid_argument("max order " + std::to_string(max_order) +
-                                " is at or above the Nyquist order " + std::to_string(nyquist));
+    throw std::invalid_argument("max order " + std::to_string(max_order) + " is at or above the Nyquist order " +
+                                std::to_string(nyquist));
   OrderSpectrum S;
   double sum = 0.0;
   for (double v : x) sum += v;

@@ -13,9 +13,9 @@ namespace flywheel {
 
 struct OrderComponent {
   double order = 0.0;
-  double amplitude = 0.0;           // A_n, units of the signal
-  double phase = 0.0;               // φ_n [rad] in (−π, π]
-  std::complex<double> coefficient; // A_n e^{iφ_n}
+  double amplitude = 0.0;            // A_n, units of the signal
+  double phase = 0.0;                // φ_n [rad] in (−π, π]
+  std::complex<double> coefficient;  // A_n e^{iφ_n}
 };
 
 struct OrderSpectrum {

@@ -9,10 +9,9 @@ int ParameterRegistry::Add(ParameterInfo info) {
     throw std::invalid_argument("duplicate parameter name '" + info.name + "'");
   }
   if (!(info.default_value >= info.lower && info.default_value <= info.upper)) {
-    throw std::invalid_argument("parameter '" + info.name + "': default " +
-                                std::to_string(info.default_value) +
-                                " outside its bounds [" + std::to_string(info.lower) +
-                                ", " + std::to_string(info.upper) + "]");
+    throw std::invalid_argument("parameter '" + info.name + "': default " + std::to_string(info.default_value) +
+                                " outside its bounds [" + std::to_string(info.lower) + ", " +
+                                std::to_string(info.upper) + "]");
   }
   const int i = static_cast<int>(entries_.size());
   index_[info.name] = i;

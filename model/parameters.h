@@ -27,14 +27,14 @@ struct ParameterInfo {
   double default_value = 0.0;
   double lower = 0.0;
   double upper = 0.0;
-  double scale = 1.0;          // typical magnitude, for normalised sensitivities
+  double scale = 1.0;  // typical magnitude, for normalised sensitivities
   Parametrisation param = Parametrisation::kLog;
-  double null_value = 0.0;     // value at which the effect is absent (if any)
-  bool has_null = false;       // true when null_value switches the effect off
+  double null_value = 0.0;  // value at which the effect is absent (if any)
+  bool has_null = false;    // true when null_value switches the effect off
   // For structural extensions whose null is a limit (a rigid coupling, k → ∞) rather
   // than a value: the reference model that limit reaches. Empty otherwise.
   std::string null_limit;
-  std::string doc;             // one line: what it is, where its default came from
+  std::string doc;  // one line: what it is, where its default came from
 };
 
 class ParameterRegistry {

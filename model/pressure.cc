@@ -6,8 +6,7 @@
 
 namespace flywheel {
 
-PeriodicHermite::PeriodicHermite(std::vector<double> x, std::vector<double> y,
-                                 double period)
+PeriodicHermite::PeriodicHermite(std::vector<double> x, std::vector<double> y, double period)
     : x_(std::move(x)), y_(std::move(y)), period_(period) {
   const size_t n = x_.size();
   if (n < 4 || y_.size() != n) {
@@ -20,8 +19,7 @@ PeriodicHermite::PeriodicHermite(std::vector<double> x, std::vector<double> y,
     if (x_[i] < 0.0 || x_[i] >= period_)
       throw std::invalid_argument("trace sample " + std::to_string(i) + " outside [0, period)");
     if (i > 0 && !(x_[i] > x_[i - 1]))
-      throw std::invalid_argument("trace angles must increase strictly (sample " +
-                                  std::to_string(i) + ")");
+      throw std::invalid_argument("trace angles must increase strictly (sample " + std::to_string(i) + ")");
   }
   // Secants of the closed (periodic) polygon.
   std::vector<double> h(n), del(n);

@@ -44,15 +44,19 @@ class PeriodicHermite {
   }
   double operator()(double x, int* hint) const {
     double v, d;
-    if (hint) EvalHinted(x, hint, &v, &d);
-    else Eval(x, &v, &d);
+    if (hint)
+      EvalHinted(x, hint, &v, &d);
+    else
+      Eval(x, &v, &d);
     return v;
   }
   template <int N>
   ceres::Jet<double, N> operator()(const ceres::Jet<double, N>& x, int* hint) const {
     double v, d;
-    if (hint) EvalHinted(x.a, hint, &v, &d);
-    else Eval(x.a, &v, &d);
+    if (hint)
+      EvalHinted(x.a, hint, &v, &d);
+    else
+      Eval(x.a, &v, &d);
     return ceres::Jet<double, N>(v, d * x.v);
   }
 
@@ -83,20 +87,23 @@ struct PressureSet {
   // trace_of_cylinder from its firing TDC on. The switch is at firing TDC, where
   // traces that differ only in combustion coincide. Empty: no switch.
   std::vector<int> previous_trace_of_cylinder;
-  double crankcase_pressure = 1.0e5;    // back-side pressure [Pa]; p_g = p − this
-  std::string source;                   // provenance, for reports
+  double crankcase_pressure = 1.0e5;  // back-side pressure [Pa]; p_g = p − this
+  std::string source;                 // provenance, for reports
 
   // The trace cylinder c uses at mass angle theta_mass (within the current cycle).
   const PeriodicHermite& Trace(int c, double theta_mass, double phase) const {
-    if (!previous_trace_of_cylinder.empty() && previous_trace_of_cylinder[c] >= 0 &&
-        theta_mass < phase)
+    if (!previous_trace_of_cylinder.empty() && previous_trace_of_cylinder[c] >= 0 && theta_mass < phase)
       return traces[previous_trace_of_cylinder[c]];
     return traces[trace_of_cylinder[c]];
   }
 };
 
-inline double ScalarPart(double x) { return x; }
+inline double ScalarPart(double x) {
+  return x;
+}
 template <int N>
-double ScalarPart(const ceres::Jet<double, N>& x) { return x.a; }
+double ScalarPart(const ceres::Jet<double, N>& x) {
+  return x.a;
+}
 
 }  // namespace flywheel

@@ -1,17 +1,17 @@
 #include "model/sensitivity.h"
 
+#include <cvodes/cvodes.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_context.h>
+#include <sunmatrix/sunmatrix_dense.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 
-#include <cvodes/cvodes.h>
-#include <nvector/nvector_serial.h>
-#include <sundials/sundials_context.h>
-#include "model/dense_inverse_solver.h"
-#include <sunmatrix/sunmatrix_dense.h>
-
 #include "ceres/jet.h"
 #include "model/cvodes_support.h"
+#include "model/dense_inverse_solver.h"
 #include "model/fixed_step.h"
 
 namespace flywheel {
@@ -36,8 +36,8 @@ struct SensitivityIntegrator::Impl {
   // Per call.
   const OperatingInputs* in = nullptr;
   Resolved<double> P;
-  Resolved<Jet> PJ0;                 // Jet parameters with zero derivative parts
-  std::vector<Resolved<Jet>> PJ;     // per chunk: parameters seeded with the directions
+  Resolved<Jet> PJ0;              // Jet parameters with zero derivative parts
+  std::vector<Resolved<Jet>> PJ;  // per chunk: parameters seeded with the directions
   bool rhs_failed_speed = false;
   bool sens_initialised = false;
   // Augmented mode (SolverOptions::sens_augmented): the state and its sensitivities as
@@ -61,7 +61,10 @@ struct SensitivityIntegrator::Impl {
     if (LSB) SUNLinSolFree(LSB);
     if (AB) SUNMatDestroy(AB);
     if (Y) N_VDestroy(Y);
-    amem = nullptr; LSB = nullptr; AB = nullptr; Y = nullptr;
+    amem = nullptr;
+    LSB = nullptr;
+    AB = nullptr;
+    Y = nullptr;
     ans = -1;
   }
   void Free() {
@@ -74,8 +77,14 @@ struct SensitivityIntegrator::Impl {
     if (y) N_VDestroy(y);
     if (atol) N_VDestroy(atol);
     if (ctx) SUNContext_Free(&ctx);
-    mem = nullptr; LS = nullptr; A = nullptr; yS = nullptr; atolS = nullptr;
-    y = nullptr; atol = nullptr; ctx = nullptr;
+    mem = nullptr;
+    LS = nullptr;
+    A = nullptr;
+    yS = nullptr;
+    atolS = nullptr;
+    y = nullptr;
+    atol = nullptr;
+    ctx = nullptr;
     sens_initialised = false;
   }
 
@@ -85,8 +94,7 @@ struct SensitivityIntegrator::Impl {
                                &self->rhs_failed_speed);
   }
 
-  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector,
-                 N_Vector) {
+  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector, N_Vector) {
     auto* self = static_cast<Impl*>(ud);
     return cvodes_support::DenseJacobian(self->model, self->PJ0, *self->in, t, N_VGetArrayPointer(yv), J);
   }
@@ -117,8 +125,8 @@ struct SensitivityIntegrator::Impl {
   std::vector<const double*> sp;
   std::vector<double*> sdp;
 
-  static int SensRhs(int Ns, realtype t, N_Vector yv, N_Vector, N_Vector* ySv, N_Vector* ySdot,
-                     void* ud, N_Vector, N_Vector) {
+  static int SensRhs(int Ns, realtype t, N_Vector yv, N_Vector, N_Vector* ySv, N_Vector* ySdot, void* ud, N_Vector,
+                     N_Vector) {
     auto* self = static_cast<Impl*>(ud);
     self->sp.resize(Ns);
     self->sdp.resize(Ns);
@@ -185,7 +193,7 @@ struct SensitivityIntegrator::Impl {
       cvodes_support::FillAbsTol(model, opt, atol_state.data());
       Y = N_VNew_Serial(L, ctx);
       UseFastSerialOps(Y);
-      UseBlockMaxNorm(Y);   // clones (CVODES's internal vectors) inherit it
+      UseBlockMaxNorm(Y);  // clones (CVODES's internal vectors) inherit it
       std::memcpy(N_VGetArrayPointer(Y), Y0.data(), sizeof(double) * L);
       amem = CVodeCreate(CV_BDF, ctx);
       CVodeInit(amem, AugRhs, theta0, Y);
@@ -238,12 +246,11 @@ SensitivityIntegrator::SensitivityIntegrator(const EngineModel& model, const Sol
     : impl_(std::make_unique<Impl>(model, opt)) {}
 SensitivityIntegrator::~SensitivityIntegrator() = default;
 
-SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
-                                           const OperatingInputs& in, const Eigen::VectorXd& y0,
-                                           const std::vector<Direction>& dirs, double theta0,
-                                           double theta_end, const std::vector<double>& grid,
-                                           Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
-                                           Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end) {
+SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params, const OperatingInputs& in,
+                                           const Eigen::VectorXd& y0, const std::vector<Direction>& dirs, double theta0,
+                                           double theta_end, const std::vector<double>& grid, Eigen::MatrixXd* states,
+                                           std::vector<Eigen::MatrixXd>* sens, Eigen::VectorXd* y_end,
+                                           Eigen::MatrixXd* s_end) {
   Impl& I = *impl_;
   const EngineModel& m = I.model;
   const int n = m.num_states();
@@ -310,8 +317,8 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
           for (int k = 0; k < w; ++k) (*sens)[g](i, c0 + k) = yy[i].v[k];
         }
       };
-      const fixed_step::Outcome o = fixed_step::Rk4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps,
-                                                    grid.data(), ng, put, &I.ws);
+      const fixed_step::Outcome o =
+          fixed_step::Rk4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps, grid.data(), ng, put, &I.ws);
       s.steps += o.steps;
       s.rhs_evals += o.rhs;
       if (!o.ok) {
@@ -369,7 +376,8 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
     const double* yd = N_VGetArrayPointer(yv);
     state = Eigen::Map<const Eigen::RowVectorXd>(yd, n);
     S.resize(n, ns);
-    if (aug) S = Eigen::Map<const Eigen::MatrixXd>(yd + n, n, ns);
+    if (aug)
+      S = Eigen::Map<const Eigen::MatrixXd>(yd + n, n, ns);
     else
       for (int j = 0; j < ns; ++j) S.col(j) = Eigen::Map<const Eigen::VectorXd>(N_VGetArrayPointer(I.yS[j]), n);
   };
@@ -401,7 +409,7 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
   stats_.Add(last_stats_);
   if (!st.ok) return st;
   Eigen::RowVectorXd ye(n);
-  read(ye, *s_end);   // (a contiguous row: inner stride 1)
+  read(ye, *s_end);  // (a contiguous row: inner stride 1)
   *y_end = ye.transpose();
   if (!y_end->allFinite() || !s_end->allFinite()) {
     st.ok = false;
@@ -411,19 +419,21 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params,
   return st;
 }
 
-void SensitivityIntegrator::SetFixedSteps(int steps_per_cycle) { impl_->fixed_steps = std::max(0, steps_per_cycle); }
+void SensitivityIntegrator::SetFixedSteps(int steps_per_cycle) {
+  impl_->fixed_steps = std::max(0, steps_per_cycle);
+}
 
 PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::vector<double>& p,
                                              const OperatingPoint& op, const SolverOptions& opt,
                                              const std::vector<double>& angles,
-                                             const std::vector<ParameterDirection>* directions,
-                                             CycleIntegrator* cycle, SensitivityIntegrator* sens,
-                                             const PeriodicResult* known, const PeriodicStart* start) {
+                                             const std::vector<ParameterDirection>* directions, CycleIntegrator* cycle,
+                                             SensitivityIntegrator* sens, const PeriodicResult* known,
+                                             const PeriodicStart* start) {
   PeriodicSensitivity R;
   R.angles = angles;
   if (known && known->status.ok && known->extra_states.rows() == static_cast<long>(angles.size())) {
     R.pss = *known;
-    R.pss.cycle_equivalents = 0.0;   // nothing integrated for it here
+    R.pss.cycle_equivalents = 0.0;  // nothing integrated for it here
   } else {
     R.pss = SolvePeriodic(m, p, op, opt, cycle, &angles, start);
   }
@@ -453,8 +463,10 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
   for (int j = 0; j < nu + nx; ++j) dirs[j].dy0 = Eigen::VectorXd::Zero(ns_state);
   for (int j = 0; j < nz; ++j) dirs[j].dy0[j] = sz[j];
   if (has_u) {
-    if (op.balance == Balance::kFriction) dirs[nz].d_friction_scale = sz[nz];
-    else dirs[nz].d_load = sz[nz];
+    if (op.balance == Balance::kFriction)
+      dirs[nz].d_friction_scale = sz[nz];
+    else
+      dirs[nz].d_load = sz[nz];
   }
   for (int j = 0; j < nx; ++j) dirs[nu + j].dp = (*directions)[j].dp;
 
@@ -512,10 +524,9 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
     const auto& sv = svd.singularValues();
     R.map_conditioning = sv[0] > 0 ? sv[sv.size() - 1] / sv[0] : 0.0;
   }
-  const Eigen::MatrixXd D = -cod.solve(G.rightCols(nx));   // scaled d(z, u)/dx
+  const Eigen::MatrixXd D = -cod.solve(G.rightCols(nx));  // scaled d(z, u)/dx
   R.dstates.assign(angles.size(), Eigen::MatrixXd());
-  for (size_t k = 0; k < sorted.size(); ++k)
-    R.dstates[order[k]] = S[k].leftCols(nu) * D + S[k].rightCols(nx);
+  for (size_t k = 0; k < sorted.size(); ++k) R.dstates[order[k]] = S[k].leftCols(nu) * D + S[k].rightCols(nx);
   const Eigen::MatrixXd dend = S_end.leftCols(nu) * D + S_end.rightCols(nx);
   R.d_cycle_time = dend.row(it);
   R.d_balance = Eigen::RowVectorXd::Zero(nx);

@@ -15,11 +15,10 @@
 // so they are identical whether or not derivatives were asked for.
 #pragma once
 
+#include <Eigen/Dense>
 #include <memory>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Dense>
 
 #include "model/simulator.h"
 
@@ -34,16 +33,16 @@ struct ParameterDirection {
 
 struct PeriodicSensitivity {
   SimStatus status;
-  PeriodicResult pss;                 // the periodic solution (states, balance, energies)
-  std::vector<double> angles;         // requested encoder angles [rad] in [0, 4π]
-  Eigen::MatrixXd states;             // rows: angles; state layout of engine.h
+  PeriodicResult pss;          // the periodic solution (states, balance, energies)
+  std::vector<double> angles;  // requested encoder angles [rad] in [0, 4π]
+  Eigen::MatrixXd states;      // rows: angles; state layout of engine.h
   // Only when directions were given: total derivatives through the periodic steady
   // state, balance re-solved: dstates[k] is (2N × n_x) at angles[k].
   std::vector<Eigen::MatrixXd> dstates;
-  Eigen::RowVectorXd d_cycle_time;    // ∂T/∂x [s]
-  Eigen::RowVectorXd d_balance;       // ∂u/∂x (friction scale [-] or load [N m])
-  double cycle_equivalents = 0.0;     // periodic solve + (1 + N_s) for the sensitivity cycle
-  SolverStats sens_stats;             // the sensitivity cycle's integrator statistics
+  Eigen::RowVectorXd d_cycle_time;  // ∂T/∂x [s]
+  Eigen::RowVectorXd d_balance;     // ∂u/∂x (friction scale [-] or load [N m])
+  double cycle_equivalents = 0.0;   // periodic solve + (1 + N_s) for the sensitivity cycle
+  SolverStats sens_stats;           // the sensitivity cycle's integrator statistics
   // Smallest singular value / largest of the scaled augmented cycle-map Jacobian, and
   // its numerical rank deficiency (neutral directions).
   double map_conditioning = 0.0;
@@ -72,10 +71,9 @@ class SensitivityIntegrator {
   // Integrates one stretch θ_e ∈ [theta0, theta_end] from y0 with the directions;
   // at each grid angle stores the state (row of *states) and the sensitivities
   // ((*sens)[k], 2N × N_s). The end state and sensitivities go to *y_end, *s_end.
-  SimStatus Integrate(const std::vector<double>& params, const OperatingInputs& in,
-                      const Eigen::VectorXd& y0, const std::vector<Direction>& dirs,
-                      double theta0, double theta_end, const std::vector<double>& grid,
-                      Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
+  SimStatus Integrate(const std::vector<double>& params, const OperatingInputs& in, const Eigen::VectorXd& y0,
+                      const std::vector<Direction>& dirs, double theta0, double theta_end,
+                      const std::vector<double>& grid, Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
                       Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end);
   // Fixed-step RK4 with this many steps per 4π (0: CVODES): the same steps as the
   // cycle integrator's, run on Jets, so the sensitivities are the exact derivatives of
@@ -94,13 +92,11 @@ class SensitivityIntegrator {
 // The periodic steady state with its states at `angles` and, if `directions` is not
 // null, their total derivatives with respect to the directions' coordinates.
 // Integrators may be passed for reuse (one pair per thread), or null.
-PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& model,
-                                             const std::vector<double>& params,
+PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& model, const std::vector<double>& params,
                                              const OperatingPoint& op, const SolverOptions& opt,
                                              const std::vector<double>& angles,
                                              const std::vector<ParameterDirection>* directions,
-                                             CycleIntegrator* cycle = nullptr,
-                                             SensitivityIntegrator* sens = nullptr,
+                                             CycleIntegrator* cycle = nullptr, SensitivityIntegrator* sens = nullptr,
                                              const PeriodicResult* known = nullptr,
                                              const PeriodicStart* start = nullptr);
 // `known`: the periodic solution already found for these parameters, operating point,

@@ -1,21 +1,21 @@
 #include "model/simulator.h"
 
+#include <cvodes/cvodes.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_context.h>
+#include <sunmatrix/sunmatrix_dense.h>
+#include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
+
 #include <algorithm>
 #include <cmath>
 #include <complex>
 #include <cstdio>
 #include <cstring>
-
-#include <cvodes/cvodes.h>
-#include <nvector/nvector_serial.h>
-#include <sundials/sundials_context.h>
-#include "model/dense_inverse_solver.h"
-#include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
-#include <sunmatrix/sunmatrix_dense.h>
 #include <unsupported/Eigen/MatrixFunctions>
 
 #include "ceres/jet.h"
 #include "model/cvodes_support.h"
+#include "model/dense_inverse_solver.h"
 #include "model/fixed_step.h"
 
 namespace flywheel {
@@ -71,12 +71,10 @@ struct CycleIntegrator::Impl {
   }
 
   // Exact Jacobian ∂f/∂y by forward-mode differentiation (ceres::Jet) in chunks.
-  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector,
-                 N_Vector) {
+  static int Jac(realtype t, N_Vector yv, N_Vector, SUNMatrix J, void* ud, N_Vector, N_Vector, N_Vector) {
     auto* self = static_cast<Impl*>(ud);
     return cvodes_support::DenseJacobian(self->model, self->PJ, *self->in, t, N_VGetArrayPointer(yv), J);
   }
-
 
   void Setup(const Eigen::VectorXd& y0, double theta0) {
     const int n = model.num_states();
@@ -112,13 +110,16 @@ struct CycleIntegrator::Impl {
 CycleIntegrator::CycleIntegrator(const EngineModel& model, const SolverOptions& opt)
     : impl_(std::make_unique<Impl>(model, opt)) {}
 CycleIntegrator::~CycleIntegrator() = default;
-void CycleIntegrator::SetFixedSteps(int steps_per_cycle) { impl_->fixed_steps = std::max(0, steps_per_cycle); }
-int CycleIntegrator::fixed_steps() const { return impl_->fixed_steps; }
+void CycleIntegrator::SetFixedSteps(int steps_per_cycle) {
+  impl_->fixed_steps = std::max(0, steps_per_cycle);
+}
+int CycleIntegrator::fixed_steps() const {
+  return impl_->fixed_steps;
+}
 
 SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const OperatingInputs& in,
                                      const Eigen::VectorXd& y0, double theta0, double theta_end,
-                                     const std::vector<double>* grid, Eigen::MatrixXd* out,
-                                     Eigen::VectorXd* y_end) {
+                                     const std::vector<double>* grid, Eigen::MatrixXd* out, Eigen::VectorXd* y_end) {
   Impl& I = *impl_;
   const EngineModel& m = I.model;
   const int n = m.num_states();
@@ -225,9 +226,8 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
 // ---------------------------------------------------------------------------
 // Linear model and helpers
 // ---------------------------------------------------------------------------
-std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vector<double>& p,
-                                          const OperatingInputs& in, const std::vector<double>& grid,
-                                          const Eigen::MatrixXd& states) {
+std::vector<ElementTangent> OrbitTangents(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
+                                          const std::vector<double>& grid, const Eigen::MatrixXd& states) {
   using J1 = ceres::Jet<double, 2>;
   const int n = m.num_masses();
   const Resolved<double> P = Resolve(m, p.data(), in);
@@ -272,16 +272,21 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
     const int a = e.from, b = e.to;
     // Δ = α θ_a − β θ_b: K block [[α²k, −αβk], [−αβk, β²k]] (from V = ½kΔ²).
     const double al = e.a(), be = e.b();
-    L.K(a, a) += al * al * k; L.K(a, b) -= al * be * k; L.K(b, a) -= al * be * k; L.K(b, b) += be * be * k;
-    L.C(a, a) += al * al * c; L.C(a, b) -= al * be * c; L.C(b, a) -= al * be * c; L.C(b, b) += be * be * c;
+    L.K(a, a) += al * al * k;
+    L.K(a, b) -= al * be * k;
+    L.K(b, a) -= al * be * k;
+    L.K(b, b) += be * be * k;
+    L.C(a, a) += al * al * c;
+    L.C(a, b) -= al * be * c;
+    L.C(b, a) -= al * be * c;
+    L.C(b, b) += be * be * c;
   }
   for (int i = 0; i < n; ++i) L.C_abs(i, i) = p[m.masses[i].absolute_damping];
   L.C += friction_scale * L.C_abs;
   return L;
 }
 
-StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, double friction_scale,
-                            double w) {
+StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, double friction_scale, double w) {
   const int n = m.num_masses();
   const LinearModel L = Linearise(m, p, friction_scale);
   Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n, 2 * n);
@@ -323,8 +328,8 @@ std::vector<double> CycleGrid(double step) {
 
 // Torques on each mass along rigid rotation at speed w, at encoder angle th
 // (everything in the model: gas, mass torque −m_A s' s'' ω², extensions, load, friction).
-void RigidTorques(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in,
-                  double th, double w, double* tau) {
+void RigidTorques(const EngineModel& m, const Resolved<double>& P, const OperatingInputs& in, double th, double w,
+                  double* tau) {
   const int n = m.num_masses();
   std::vector<double> t(n), o(n), jd(n);
   for (int i = 0; i < n; ++i) {
@@ -336,8 +341,7 @@ void RigidTorques(const EngineModel& m, const Resolved<double>& P, const Operati
 
 // Linear harmonic response x(θ_e) of J̄ẍ + Cẋ + Kx = τ_rigid(θ_e) (harmonic balance),
 // returned as the section state z (q and ω) at θ_e = 0.
-Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p,
-                              const OperatingInputs& in, double w) {
+Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in, double w) {
   const int n = m.num_masses();
   const LinearModel L = Linearise(m, p, in.friction_scale);
   const Resolved<double> P = Resolve(m, p.data(), in);
@@ -368,12 +372,12 @@ Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p
       F[i] = 2.0 * acc / double(M);  // x(θ) = Re Σ X_k e^{i k θ/2}
     }
     const double nu = 0.5 * k * w;
-    Eigen::MatrixXcd D = L.K.cast<cd>() - nu * nu * L.J.asDiagonal().toDenseMatrix().cast<cd>() +
-                         cd(0, nu) * L.C.cast<cd>();
+    Eigen::MatrixXcd D =
+        L.K.cast<cd>() - nu * nu * L.J.asDiagonal().toDenseMatrix().cast<cd>() + cd(0, nu) * L.C.cast<cd>();
     Eigen::VectorXcd X = D.colPivHouseholderQr().solve(F);
     for (int i = 0; i < n; ++i) {
-      x0[i] += X[i].real();                 // at θ = 0
-      v0[i] += (cd(0, nu) * X[i]).real();   // time derivative at θ = 0
+      x0[i] += X[i].real();                // at θ = 0
+      v0[i] += (cd(0, nu) * X[i]).real();  // time derivative at θ = 0
     }
   }
   Eigen::VectorXd z(2 * n - 1);
@@ -387,8 +391,8 @@ Eigen::VectorXd HarmonicStart(const EngineModel& m, const std::vector<double>& p
 
 }  // namespace
 
-TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
-                            const OperatingInputs& in, const CycleTrace& tr) {
+TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
+                            const CycleTrace& tr) {
   const int n = m.num_masses(), ne = static_cast<int>(m.elements.size());
   const int np = static_cast<int>(tr.theta.size());
   TraceSignals s;
@@ -401,8 +405,7 @@ TraceSignals ComputeSignals(const EngineModel& m, const std::vector<double>& p,
   for (int k = 0; k < np; ++k) {
     const Eigen::VectorXd y = tr.y.row(k).transpose();
     Unpack(m, tr.theta[k], y.data(), th.data(), om.data());
-    Accelerations(m, P, in, th.data(), om.data(), acc.data(), static_cast<double*>(nullptr),
-                  et.data());
+    Accelerations(m, P, in, th.data(), om.data(), acc.data(), static_cast<double*>(nullptr), et.data());
     for (int i = 0; i < n; ++i) {
       s.theta(k, i) = th[i];
       s.omega(k, i) = om[i];
@@ -432,7 +435,7 @@ struct PeriodicProblem {
   OperatingInputs in_rigid;   // the rigid estimate's inputs (the harmonic start's)
   double w = 0.0;             // mean speed [rad/s]
   double u = 0.0, u_rigid = 0.0;
-  Eigen::VectorXd sx;         // unknowns' scales (tolerances; u's set by the chord)
+  Eigen::VectorXd sx;  // unknowns' scales (tolerances; u's set by the chord)
   Eigen::VectorXd z, harmonic;
   // Grids: the internal cycle grid (no coarser than 0.25°, for the bookkeeping), every
   // sub-th point of it the output; merged with the caller's extra angles.
@@ -803,10 +806,9 @@ double TraceDifference(const EngineModel& m, const CycleTrace& a, const CycleTra
 
 }  // namespace
 
-PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
-                             const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator, const std::vector<double>* extra_angles,
-                             const PeriodicStart* start) {
+PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p, const OperatingPoint& op,
+                             const SolverOptions& opt, CycleIntegrator* integrator,
+                             const std::vector<double>* extra_angles, const PeriodicStart* start) {
   std::unique_ptr<CycleIntegrator> own;
   if (!integrator) {
     own = std::make_unique<CycleIntegrator>(m, opt);
@@ -876,7 +878,8 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   };
   for (int refine = 0;; ++refine) {
     if (!a.R.status.ok) {
-      const std::string why = "periodic solve at " + std::to_string(n) + " steps per cycle failed: " + a.R.status.message;
+      const std::string why =
+          "periodic solve at " + std::to_string(n) + " steps per cycle failed: " + a.R.status.message;
       if (autom) return give_up(why);
       a.R.status.message = "rk4: " + why;
       return done(a, std::numeric_limits<double>::quiet_NaN());
@@ -886,7 +889,8 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     integrator->SetFixedSteps(2 * n);
     Attempt b = SolveFrom(base, integrator, &a.R);
     work += b.R.cycle_equivalents * 2.0 * n;
-    if (!b.R.status.ok) return give_up("step-doubling solve at " + std::to_string(2 * n) + " steps failed: " + b.R.status.message);
+    if (!b.R.status.ok)
+      return give_up("step-doubling solve at " + std::to_string(2 * n) + " steps failed: " + b.R.status.message);
     // RK4 is fourth order: e(n) ≈ (y_n − y_2n) · 2⁴/(2⁴ − 1).
     const double est = TraceDifference(m, a.fine, b.fine) * 16.0 / 15.0;
     if (est <= tol || opt.fixed_steps > 0) return done(a, est);  // a given step count is estimated, not refined
@@ -898,7 +902,8 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
     std::snprintf(why, sizeof why, "error estimate %.3g rpm at %d steps per cycle exceeds the trace tolerance %.3g rpm",
                   est * 30.0 / M_PI, n, tol * 30.0 / M_PI);
     if (n_new > opt.max_fixed_steps || refine >= 4)
-      return give_up(std::string(why) + " and refining would exceed max_fixed_steps " + std::to_string(opt.max_fixed_steps));
+      return give_up(std::string(why) + " and refining would exceed max_fixed_steps " +
+                     std::to_string(opt.max_fixed_steps));
     if (n_new == 2 * n) {
       n = n_new;
       a = std::move(b);
@@ -911,9 +916,8 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   }
 }
 
-TransientResult SimulateTransient(const EngineModel& m, const std::vector<double>& p,
-                                  const OperatingInputs& in, const Eigen::VectorXd& y0,
-                                  int cycles, const SolverOptions& opt) {
+TransientResult SimulateTransient(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
+                                  const Eigen::VectorXd& y0, int cycles, const SolverOptions& opt) {
   TransientResult R;
   CycleIntegrator integ(m, opt);
   const int ns = m.num_states();
@@ -928,8 +932,7 @@ TransientResult SimulateTransient(const EngineModel& m, const std::vector<double
     const bool last = (c + 1 == cycles);
     // Each cycle restarts at θ_e = 0: the model is 4π-periodic in θ_e and the
     // q coordinates are relative, so shifting the origin is exact.
-    SimStatus st = integ.Integrate(p, in, y, 0.0, kCycle, last ? &grid : nullptr,
-                                   last ? &out : nullptr, &ye);
+    SimStatus st = integ.Integrate(p, in, y, 0.0, kCycle, last ? &grid : nullptr, last ? &out : nullptr, &ye);
     if (!st.ok) {
       R.status = st;
       R.status.message = "transient, cycle " + std::to_string(c + 1) + ": " + st.message;

@@ -11,12 +11,11 @@
 // failure and no partial trace is returned as if it were whole.
 #pragma once
 
+#include <Eigen/Dense>
 #include <limits>
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
 
 #include "model/engine.h"
 
@@ -32,11 +31,11 @@ struct SolverOptions {
   // Linear multistep family: BDF with Newton and the exact dense Jacobian (default), or
   // Adams–Moulton with fixed-point iteration (no Jacobian, no linear solves).
   bool adams = false;
-  double max_step = M_PI / 180.0;    // [rad] of encoder angle; 0 = no cap
+  double max_step = M_PI / 180.0;     // [rad] of encoder angle; 0 = no cap
   double output_step = M_PI / 180.0;  // [rad] of encoder angle
   // Periodic steady state (cycle-map) tolerances: |Φ(z) − z| per component.
   double pss_tol_speed = 1.0e-3 * M_PI / 30.0;  // [rad/s] (0.001 rpm, as print-config solver shows)
-  double pss_tol_angle = 1.0e-7;  // [rad]
+  double pss_tol_angle = 1.0e-7;                // [rad]
   int pss_max_iterations = 25;
   // Forward sensitivities (model/sensitivity.h), error-controlled with these
   // tolerances: relative (never tighter than rtol) and the states' absolute ones
@@ -58,24 +57,27 @@ struct SolverOptions {
   enum class Method { kCvodes, kRk4, kAuto };
   Method method = Method::kAuto;
   double trace_tol_speed = 0.01 * M_PI / 30.0;  // [rad/s] (trace_tol_rpm 0.01)
-  int fixed_steps = 0;        // RK4 steps per cycle as given (estimated, not refined); 0 = chosen and certified
-  bool certify = true;        // estimate the fixed-step trace error (step doubling)
-  int max_fixed_steps = 6000; // per cycle; beyond it kAuto falls back to CVODES BDF
+  int fixed_steps = 0;         // RK4 steps per cycle as given (estimated, not refined); 0 = chosen and certified
+  bool certify = true;         // estimate the fixed-step trace error (step doubling)
+  int max_fixed_steps = 6000;  // per cycle; beyond it kAuto falls back to CVODES BDF
 };
 
 struct SimStatus {
   bool ok = true;
-  int cvode_flag = 0;          // CVODES return flag (0 = success)
-  double theta = 0.0;          // encoder angle [rad] reached (where it failed)
-  std::string message;         // human-readable reason
+  int cvode_flag = 0;   // CVODES return flag (0 = success)
+  double theta = 0.0;   // encoder angle [rad] reached (where it failed)
+  std::string message;  // human-readable reason
 };
 
 struct SolverStats {
   long steps = 0, rhs_evals = 0, jac_evals = 0, error_test_fails = 0, nonlin_iters = 0;
   long nonlin_conv_fails = 0;
   void Add(const SolverStats& o) {
-    steps += o.steps; rhs_evals += o.rhs_evals; jac_evals += o.jac_evals;
-    error_test_fails += o.error_test_fails; nonlin_iters += o.nonlin_iters;
+    steps += o.steps;
+    rhs_evals += o.rhs_evals;
+    jac_evals += o.jac_evals;
+    error_test_fails += o.error_test_fails;
+    nonlin_iters += o.nonlin_iters;
     nonlin_conv_fails += o.nonlin_conv_fails;
   }
 };
@@ -89,10 +91,10 @@ enum class Balance {
 
 struct OperatingPoint {
   std::string name;
-  double mean_speed = 0.0;     // ω̄ [rad/s], time mean over a cycle (4π / cycle time)
-  double load_torque = 0.0;    // T_L [N m], > 0 brakes
+  double mean_speed = 0.0;   // ω̄ [rad/s], time mean over a cycle (4π / cycle time)
+  double load_torque = 0.0;  // T_L [N m], > 0 brakes
   Balance balance = Balance::kFriction;
-  double friction_scale = 1.0; // used as given when balance != kFriction
+  double friction_scale = 1.0;  // used as given when balance != kFriction
   PressureSet pressure;
 };
 
@@ -108,9 +110,8 @@ class CycleIntegrator {
   // Integrates from θ_e = theta0 (state y0, size 2N) to theta_end. If grid is given
   // (increasing encoder angles in [theta0, theta_end]) the state at each is stored
   // as a row of *out. The final state goes to *y_end.
-  SimStatus Integrate(const std::vector<double>& params, const OperatingInputs& in,
-                      const Eigen::VectorXd& y0, double theta0, double theta_end,
-                      const std::vector<double>* grid, Eigen::MatrixXd* out,
+  SimStatus Integrate(const std::vector<double>& params, const OperatingInputs& in, const Eigen::VectorXd& y0,
+                      double theta0, double theta_end, const std::vector<double>* grid, Eigen::MatrixXd* out,
                       Eigen::VectorXd* y_end);
 
   const SolverStats& stats() const { return stats_; }
@@ -129,9 +130,9 @@ class CycleIntegrator {
 
 // One cycle of the angle-domain solution on the output grid.
 struct CycleTrace {
-  std::vector<double> theta;   // encoder angle grid [rad], [0, 4π) step output_step
-  Eigen::MatrixXd y;           // rows: grid points; columns: state layout (engine.h)
-  Eigen::VectorXd y_end;       // state at 4π
+  std::vector<double> theta;  // encoder angle grid [rad], [0, 4π) step output_step
+  Eigen::MatrixXd y;          // rows: grid points; columns: state layout (engine.h)
+  Eigen::VectorXd y_end;      // state at 4π
 };
 
 // A start for the chord iteration taken from an earlier periodic solution of the same
@@ -141,24 +142,24 @@ struct CycleTrace {
 // the new and old parameters (so that a change of the indicated work carries over) and
 // adds the change of the harmonic start to the orbit.
 struct PeriodicStart {
-  Eigen::VectorXd z;     // section state (2N − 1)
-  double u = 0.0;        // friction scale (kFriction) or load torque (kLoad) as solved
-  double u_rigid = 0.0;  // the rigid-rotation estimate of u at those parameters
+  Eigen::VectorXd z;         // section state (2N − 1)
+  double u = 0.0;            // friction scale (kFriction) or load torque (kLoad) as solved
+  double u_rigid = 0.0;      // the rigid-rotation estimate of u at those parameters
   Eigen::VectorXd harmonic;  // the harmonic start at those parameters (2N − 1)
   bool valid() const { return z.size() > 0; }
 };
 
 struct PeriodicResult {
   SimStatus status;
-  Eigen::VectorXd y0;          // periodic initial state at θ_e = 0 (t = 0)
-  double friction_scale = 1.0; // as solved (kFriction) or as given
-  double load_torque = 0.0;    // as solved (kLoad) or as given
-  double mean_speed = 0.0;     // 4π / cycle time [rad/s]
-  double cycle_time = 0.0;     // [s]
-  int iterations = 0;          // cycles integrated
+  Eigen::VectorXd y0;           // periodic initial state at θ_e = 0 (t = 0)
+  double friction_scale = 1.0;  // as solved (kFriction) or as given
+  double load_torque = 0.0;     // as solved (kLoad) or as given
+  double mean_speed = 0.0;      // 4π / cycle time [rad/s]
+  double cycle_time = 0.0;      // [s]
+  int iterations = 0;           // cycles integrated
   double cycle_equivalents = 0.0;
   std::vector<double> residual_history;  // max |Φ(z) − z| speed part per iteration [rad/s]
-  CycleTrace trace;            // the last (converged) cycle
+  CycleTrace trace;                      // the last (converged) cycle
   SolverStats stats;
   double dissipated_absolute = 0.0;  // energy per cycle in absolute dampers [J]
   double dissipated_relative = 0.0;  // energy per cycle in relative dampers [J]
@@ -195,11 +196,9 @@ struct PeriodicResult {
 // rotation; where `start` is given (a fit's previous solution at nearby parameters),
 // it is that orbit plus the change of the harmonic response since (about one cycle
 // fewer). The converged solution is the same within the periodic tolerances either way.
-PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params,
-                             const OperatingPoint& op, const SolverOptions& opt,
-                             CycleIntegrator* integrator = nullptr,
-                             const std::vector<double>* extra_angles = nullptr,
-                             const PeriodicStart* start = nullptr);
+PeriodicResult SolvePeriodic(const EngineModel& model, const std::vector<double>& params, const OperatingPoint& op,
+                             const SolverOptions& opt, CycleIntegrator* integrator = nullptr,
+                             const std::vector<double>* extra_angles = nullptr, const PeriodicStart* start = nullptr);
 
 // Initial state for rigid rotation at mean speed w (angles zero, ω_i = ρ_i w).
 Eigen::VectorXd RigidState(const EngineModel& model, double w);
@@ -214,8 +213,8 @@ struct TransientResult {
   SolverStats stats;
 };
 TransientResult SimulateTransient(const EngineModel& model, const std::vector<double>& params,
-                                  const OperatingInputs& in, const Eigen::VectorXd& y0,
-                                  int cycles, const SolverOptions& opt);
+                                  const OperatingInputs& in, const Eigen::VectorXd& y0, int cycles,
+                                  const SolverOptions& opt);
 
 // |λ|max of the mean-inertia linear model (friction_scale applied) per rad of encoder
 // angle at mean encoder speed w [rad/s], and the RK4 step counts per cycle that it asks
@@ -226,18 +225,18 @@ struct StepChoice {
   int stable_steps = 0;
   int steps = 0;
 };
-StepChoice ChooseFixedSteps(const EngineModel& model, const std::vector<double>& params,
-                            double friction_scale, double w);
+StepChoice ChooseFixedSteps(const EngineModel& model, const std::vector<double>& params, double friction_scale,
+                            double w);
 
 // Derived signals on a trace: absolute angles, speeds, element torques per grid point.
 struct TraceSignals {
-  Eigen::MatrixXd theta;          // [rad] rows: grid points, cols: masses
-  Eigen::MatrixXd omega;          // [rad/s]
-  Eigen::MatrixXd element_torque; // [N m]
-  Eigen::VectorXd time;           // [s]
+  Eigen::MatrixXd theta;           // [rad] rows: grid points, cols: masses
+  Eigen::MatrixXd omega;           // [rad/s]
+  Eigen::MatrixXd element_torque;  // [N m]
+  Eigen::VectorXd time;            // [s]
 };
-TraceSignals ComputeSignals(const EngineModel& model, const std::vector<double>& params,
-                            const OperatingInputs& in, const CycleTrace& trace);
+TraceSignals ComputeSignals(const EngineModel& model, const std::vector<double>& params, const OperatingInputs& in,
+                            const CycleTrace& trace);
 
 // Mean-inertia linear model: J̄ (diagonal), K, C (C includes friction_scale·C_abs).
 struct LinearModel {
@@ -248,8 +247,8 @@ struct LinearModel {
 struct ElementTangent {
   double stiffness = 0.0, damping = 0.0;
 };
-LinearModel Linearise(const EngineModel& model, const std::vector<double>& params,
-                      double friction_scale, const std::vector<ElementTangent>* tangents = nullptr);
+LinearModel Linearise(const EngineModel& model, const std::vector<double>& params, double friction_scale,
+                      const std::vector<ElementTangent>* tangents = nullptr);
 // Each element's tangent averaged over the states of a trace (rows of `states` at `grid`).
 std::vector<ElementTangent> OrbitTangents(const EngineModel& model, const std::vector<double>& params,
                                           const OperatingInputs& in, const std::vector<double>& grid,

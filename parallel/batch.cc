@@ -15,10 +15,9 @@
 #include <functional>
 #include <iostream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <thread>
-
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "io/errors.h"
@@ -97,10 +96,11 @@ std::string Resolve(const std::string& batch_file, const std::string& p) {
 
 void CheckName(const JsonNode& node, const std::string& name) {
   bool ok = !name.empty() && name.size() <= 64 && name[0] != '-' && name != "logs";
-  for (char c : name)
-    ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
+  for (char c : name) ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
   if (!ok)
-    node.Fail("name", "a job name of 1-64 characters A-Z a-z 0-9 _ - (not starting with '-', not \"logs\"): it names the job's folder",
+    node.Fail("name",
+              "a job name of 1-64 characters A-Z a-z 0-9 _ - (not starting with '-', not \"logs\"): it names the job's "
+              "folder",
               "\"" + name + "\"");
 }
 
@@ -120,10 +120,11 @@ BatchSpec LoadBatchSpec(const std::string& file, const std::string& out_dir) {
   if (!(S.rank_timeout_s >= 1.0 && S.rank_timeout_s <= 86400.0))
     root.Fail("rank_timeout_s", "a number of seconds in [1, 86400]", std::to_string(S.rank_timeout_s));
   S.lost_retries = root.Integer("lost_retries", 1);
-  if (S.lost_retries < 0 || S.lost_retries > 10) root.Fail("lost_retries", "an integer in [0, 10]", std::to_string(S.lost_retries));
+  if (S.lost_retries < 0 || S.lost_retries > 10)
+    root.Fail("lost_retries", "an integer in [0, 10]", std::to_string(S.lost_retries));
   const JsonNode jobs = root.Child("jobs");
   if (jobs.ArraySize() == 0) root.Fail("jobs", "a non-empty array of jobs", "an empty array");
-  std::map<std::string, std::string> where;   // job name → key path that made it
+  std::map<std::string, std::string> where;  // job name → key path that made it
   for (size_t i = 0; i < jobs.ArraySize(); ++i) {
     const JsonNode jn = jobs.At(i);
     jn.ExpectObject({"name", "command", "config", "options", "grid", "after", "expected_s", "timeout_s", "note"});
@@ -137,7 +138,8 @@ BatchSpec LoadBatchSpec(const std::string& file, const std::string& out_dir) {
       if (!g.json().is_object() || g.json().empty())
         jn.Fail("grid", "an object of placeholder name → non-empty array of values", Describe(g.json()));
       for (const auto& [k, vals] : g.json().items()) {
-        if (!IsIdentifier(k) || k == "dir") g.Fail(k, "a placeholder name of letters, digits and _ (not \"dir\")", "\"" + k + "\"");
+        if (!IsIdentifier(k) || k == "dir")
+          g.Fail(k, "a placeholder name of letters, digits and _ (not \"dir\")", "\"" + k + "\"");
         if (!vals.is_array() || vals.empty()) g.Fail(k, "a non-empty array of strings or numbers", Describe(vals));
         std::vector<std::map<std::string, std::string>> next;
         for (const auto& c : combos)
@@ -164,21 +166,29 @@ BatchSpec LoadBatchSpec(const std::string& file, const std::string& out_dir) {
       J.name = Substitute(jn.String("name"), vars, jn, "name");
       CheckName(jn, J.name);
       if (where.count(J.name))
-        jn.Fail("name", "a name no other job has (after the grid's placeholders)", "\"" + J.name + "\", also made by " + where[J.name]);
+        jn.Fail("name", "a name no other job has (after the grid's placeholders)",
+                "\"" + J.name + "\", also made by " + where[J.name]);
       where[J.name] = jn.KeyPath("name");
       J.config = Resolve(file, Substitute(jn.String("config"), vars, jn, "config"));
       if (J.config.find(out_dir) != 0 && !fs::is_regular_file(J.config))
-        jn.Fail("config", "an existing config file (relative paths resolve against the batch file's folder)", "\"" + J.config + "\"");
+        jn.Fail("config", "an existing config file (relative paths resolve against the batch file's folder)",
+                "\"" + J.config + "\"");
       if (jn.Has("options")) {
         const JsonNode on = jn.Child("options");
-        if (!on.json().is_object()) jn.Fail("options", "an object of command-line options (name without --: value)", Describe(on.json()));
+        if (!on.json().is_object())
+          jn.Fail("options", "an object of command-line options (name without --: value)", Describe(on.json()));
         for (const auto& [k, v] : on.json().items()) {
           if (kManagedOptions.count(k))
-            on.Fail(k, "an option other than --out, --force, --help, --junit, --export-model (the batch places the outputs)", "\"" + k + "\"");
+            on.Fail(
+                k,
+                "an option other than --out, --force, --help, --junit, --export-model (the batch places the outputs)",
+                "\"" + k + "\"");
           if (k.empty() || k[0] == '-') on.Fail(k, "an option name without the leading --", "\"" + k + "\"");
           std::vector<json> vals;
-          if (v.is_array()) vals.assign(v.begin(), v.end());
-          else vals.push_back(v);
+          if (v.is_array())
+            vals.assign(v.begin(), v.end());
+          else
+            vals.push_back(v);
           for (const json& e : vals) {
             if (e.is_boolean()) {
               if (e.get<bool>()) J.options.push_back("--" + k);
@@ -213,7 +223,7 @@ BatchSpec LoadBatchSpec(const std::string& file, const std::string& out_dir) {
                          "names of jobs of this batch", "\"" + d + "\" (job " + J.name + ")");
       if (d == J.name) throw InputError(file, where[J.name], "a job that does not wait for itself", "\"" + d + "\"");
     }
-  std::vector<int> state(S.jobs.size(), 0);   // 0 new, 1 on the path, 2 done
+  std::vector<int> state(S.jobs.size(), 0);  // 0 new, 1 on the path, 2 done
   std::function<void(int)> visit = [&](int i) {
     if (state[i] == 2) return;
     if (state[i] == 1)
@@ -241,7 +251,8 @@ void CheckBatchOutput(const BatchSpec& spec, const BatchOptions& opt) {
       throw InputError(opt.out, "--out", "a folder whose parent exists", "no folder " + out.parent_path().string());
     return;
   }
-  if (!fs::is_directory(out)) throw InputError(opt.out, "--out", "a folder (new, empty, or a batch folder with --force)", "a file");
+  if (!fs::is_directory(out))
+    throw InputError(opt.out, "--out", "a folder (new, empty, or a batch folder with --force)", "a file");
   if (fs::is_empty(out)) return;
   const fs::path record = out / "batch.json";
   bool ours = false;
@@ -255,7 +266,8 @@ void CheckBatchOutput(const BatchSpec& spec, const BatchOptions& opt) {
     throw InputError(opt.out, "--out", "a new or empty folder, or (with --force) one flywheel batch wrote",
                      "a folder holding other files");
   if (!opt.force)
-    throw InputError(opt.out, "--out", "a new or empty folder (it holds an earlier batch: --force runs the jobs again in it)",
+    throw InputError(opt.out, "--out",
+                     "a new or empty folder (it holds an earlier batch: --force runs the jobs again in it)",
                      "an earlier batch's folder");
 }
 
@@ -266,7 +278,9 @@ namespace {
 
 enum Tag : int { kHello = 1, kDone = 2, kBeat = 3, kJob = 10, kStop = 11 };
 
-double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+double Now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
 
 std::string UtcNow() {
   const std::time_t t = std::time(nullptr);
@@ -290,17 +304,17 @@ std::string HostName() {
 // What rank 0 sends a rank for one run of a job.
 struct Order {
   int job = -1, attempt = 0;
-  std::vector<std::string> argv;   // after the executable
+  std::vector<std::string> argv;  // after the executable
   std::string out, stdout_path, stderr_path;
-  bool make_out = false;           // simulate: its --out is a prefix inside DIR/<job>/
+  bool make_out = false;  // simulate: its --out is a prefix inside DIR/<job>/
   double timeout_s = 0.0;
 };
 struct Outcome {
   int job = -1, attempt = 0;
-  int exit_code = -1, signal = 0;   // signal: the child died of it
+  int exit_code = -1, signal = 0;  // signal: the child died of it
   bool timed_out = false, started = true;
   double wall_s = 0.0;
-  std::string error;               // could not start
+  std::string error;  // could not start
 };
 
 std::string Pack(const Order& o) {
@@ -418,8 +432,14 @@ class Child {
     const pid_t w = waitpid(pid_, &st, WNOHANG);
     if (w != pid_) return false;
     pid_ = -1;
-    *r = Outcome{order_.job, order_.attempt, WIFEXITED(st) ? WEXITSTATUS(st) : -1, WIFSIGNALED(st) ? WTERMSIG(st) : 0,
-                 timed_out_, true, Now() - started_, ""};
+    *r = Outcome{order_.job,
+                 order_.attempt,
+                 WIFEXITED(st) ? WEXITSTATUS(st) : -1,
+                 WIFSIGNALED(st) ? WTERMSIG(st) : 0,
+                 timed_out_,
+                 true,
+                 Now() - started_,
+                 ""};
     return true;
   }
   void Kill() {
@@ -440,9 +460,13 @@ class Child {
 };
 
 volatile std::sig_atomic_t g_signal = 0;
-void OnSignal(int s) { g_signal = s; }
+void OnSignal(int s) {
+  g_signal = s;
+}
 
-void Nap() { std::this_thread::sleep_for(std::chrono::milliseconds(10)); }
+void Nap() {
+  std::this_thread::sleep_for(std::chrono::milliseconds(10));
+}
 
 }  // namespace
 
@@ -485,16 +509,18 @@ int RunBatchWorker(mpi::Session* session) {
 namespace {
 
 struct JobState {
-  std::string status = "pending";   // pending, running, ok, failed, crashed, timeout, lost, skipped, not_run
+  std::string status = "pending";  // pending, running, ok, failed, crashed, timeout, lost, skipped, not_run
   int rank = -1, exit_code = -1, signal = 0, attempts = 0;
   double wall_s = 0.0;
   std::string started_utc, finished_utc, note;
   json runs = json::array();
 };
-bool Terminal(const std::string& s) { return s != "pending" && s != "running"; }
+bool Terminal(const std::string& s) {
+  return s != "pending" && s != "running";
+}
 
 struct RankState {
-  std::string state = "starting";   // starting, idle, busy, lost
+  std::string state = "starting";  // starting, idle, busy, lost
   int job = -1, pid = 0, jobs_run = 0;
   std::string host;
   double last_heard = 0.0;
@@ -564,19 +590,31 @@ int RunBatchRank0(const BatchSpec& spec, const BatchOptions& opt, mpi::Session* 
     }
     json ranks = json::array();
     for (int r = 0; r < nranks; ++r)
-      ranks.push_back({{"rank", r}, {"state", rs[r].state}, {"pid", rs[r].pid}, {"host", rs[r].host},
-                       {"jobs_run", rs[r].jobs_run}, {"job", rs[r].job >= 0 ? json(spec.jobs[rs[r].job].name) : json()}});
+      ranks.push_back({{"rank", r},
+                       {"state", rs[r].state},
+                       {"pid", rs[r].pid},
+                       {"host", rs[r].host},
+                       {"jobs_run", rs[r].jobs_run},
+                       {"job", rs[r].job >= 0 ? json(spec.jobs[rs[r].job].name) : json()}});
     j["ranks"] = ranks;
     json jobs = json::array();
     for (int i = 0; i < nj; ++i) {
       const BatchJob& J = spec.jobs[i];
       const Order o = order_for(i);
-      json e = {{"name", J.name}, {"command", J.command}, {"status", js[i].status},
+      json e = {{"name", J.name},
+                {"command", J.command},
+                {"status", js[i].status},
                 {"exit_code", js[i].exit_code >= 0 ? json(js[i].exit_code) : json()},
                 {"signal", js[i].signal ? json(js[i].signal) : json()},
-                {"wall_s", js[i].wall_s}, {"rank", js[i].rank >= 0 ? json(js[i].rank) : json()},
-                {"attempts", js[i].attempts}, {"expected_s", J.expected_s}, {"out", o.out},
-                {"stdout", o.stdout_path}, {"stderr", o.stderr_path}, {"argv", o.argv}, {"after", J.after},
+                {"wall_s", js[i].wall_s},
+                {"rank", js[i].rank >= 0 ? json(js[i].rank) : json()},
+                {"attempts", js[i].attempts},
+                {"expected_s", J.expected_s},
+                {"out", o.out},
+                {"stdout", o.stdout_path},
+                {"stderr", o.stderr_path},
+                {"argv", o.argv},
+                {"after", J.after},
                 {"runs", js[i].runs}};
       if (!js[i].started_utc.empty()) e["started_utc"] = js[i].started_utc;
       if (!js[i].finished_utc.empty()) e["finished_utc"] = js[i].finished_utc;
@@ -598,11 +636,17 @@ int RunBatchRank0(const BatchSpec& spec, const BatchOptions& opt, mpi::Session* 
     s.signal = r.signal;
     s.wall_s = r.wall_s;
     s.finished_utc = UtcNow();
-    if (!r.started) s.status = "failed", s.note = r.error;
-    else if (r.timed_out) s.status = "timeout";
-    else if (r.signal) s.status = "crashed";
-    else s.status = r.exit_code == 0 ? "ok" : "failed";
-    s.runs.push_back({{"rank", rank}, {"status", s.status}, {"exit_code", r.exit_code >= 0 ? json(r.exit_code) : json()},
+    if (!r.started)
+      s.status = "failed", s.note = r.error;
+    else if (r.timed_out)
+      s.status = "timeout";
+    else if (r.signal)
+      s.status = "crashed";
+    else
+      s.status = r.exit_code == 0 ? "ok" : "failed";
+    s.runs.push_back({{"rank", rank},
+                      {"status", s.status},
+                      {"exit_code", r.exit_code >= 0 ? json(r.exit_code) : json()},
                       {"wall_s", r.wall_s}});
     char b[160];
     std::snprintf(b, sizeof b, "%s %s on rank %d (exit %d%s, %.1f s)", spec.jobs[r.job].name.c_str(), s.status.c_str(),
@@ -634,7 +678,8 @@ int RunBatchRank0(const BatchSpec& spec, const BatchOptions& opt, mpi::Session* 
   std::signal(SIGINT, OnSignal);
   Child local;
   write_record();
-  say(std::to_string(nj) + " jobs on " + std::to_string(nranks) + " rank(s); record in " + (out / "batch.json").string());
+  say(std::to_string(nj) + " jobs on " + std::to_string(nranks) + " rank(s); record in " +
+      (out / "batch.json").string());
   for (;;) {
     bool changed = false;
     // Messages from the workers.
@@ -642,7 +687,7 @@ int RunBatchRank0(const BatchSpec& spec, const BatchOptions& opt, mpi::Session* 
     while (session->active() && mpi::Probe(&src, &tag)) {
       const std::string msg = mpi::Recv(src, tag);
       RankState& R = rs[src];
-      if (R.state == "lost") continue;   // late word from a rank already given up
+      if (R.state == "lost") continue;  // late word from a rank already given up
       R.last_heard = Now();
       if (tag == kHello) {
         mpi::Unpacker u(msg);

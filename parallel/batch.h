@@ -22,18 +22,18 @@
 namespace flywheel {
 
 struct BatchJob {
-  std::string name, command, config;   // config resolved against the batch file's folder
-  std::vector<std::string> options;    // the command's options (batch adds --out, --force)
-  std::vector<std::string> after;      // jobs that must succeed first
-  double expected_s = 0.0;             // for the order: longest expected first
-  double timeout_s = 0.0;              // 0: none
+  std::string name, command, config;  // config resolved against the batch file's folder
+  std::vector<std::string> options;   // the command's options (batch adds --out, --force)
+  std::vector<std::string> after;     // jobs that must succeed first
+  double expected_s = 0.0;            // for the order: longest expected first
+  double timeout_s = 0.0;             // 0: none
 };
 
 struct BatchSpec {
   std::string file, name, description;
   std::vector<BatchJob> jobs;
-  double rank_timeout_s = 60.0;        // a busy rank silent this long is lost
-  int lost_retries = 1;                // runs again of a job whose rank was lost
+  double rank_timeout_s = 60.0;  // a busy rank silent this long is lost
+  int lost_retries = 1;          // runs again of a job whose rank was lost
 };
 
 // Reads and checks a flywheel-batch/1 config (InputError naming file, key and expected).
@@ -41,8 +41,8 @@ struct BatchSpec {
 BatchSpec LoadBatchSpec(const std::string& file, const std::string& out_dir);
 
 struct BatchOptions {
-  std::string out;        // DIR
-  bool force = false;     // reuse a batch folder; passed on to the jobs
+  std::string out;     // DIR
+  bool force = false;  // reuse a batch folder; passed on to the jobs
   bool quiet = false;
 };
 

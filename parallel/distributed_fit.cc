@@ -57,9 +57,7 @@ std::string PackAll(const std::vector<std::pair<int, BlockOutcome>>& outs, doubl
 }  // namespace
 
 MpiBlockService::MpiBlockService(const FitSpec& spec, const mpi::Session& session)
-    : spec_(std::make_unique<FitSpec>(spec)),
-      session_(session),
-      num_blocks_(static_cast<int>(BlockList(spec).size())) {
+    : spec_(std::make_unique<FitSpec>(spec)), session_(session), num_blocks_(static_cast<int>(BlockList(spec).size())) {
   spec_->block_service.reset();
   local_ = std::make_unique<BlockServer>(*spec_, CyclicBlocks(num_blocks_, 0, session.size()));
 }
@@ -79,7 +77,9 @@ bool MpiBlockService::RemapPressures(const std::vector<double>& x) {
   return every;
 }
 
-MpiBlockService::~MpiBlockService() { Stop(); }
+MpiBlockService::~MpiBlockService() {
+  Stop();
+}
 
 void MpiBlockService::Stop() {
   if (stopped_) return;

@@ -18,10 +18,10 @@ namespace flywheel {
 
 // Traffic of a distributed fit, counted on rank 0 (payload bytes of the messages).
 struct FitTraffic {
-  long evaluations = 0;            // broadcasts of x (solve and report)
+  long evaluations = 0;  // broadcasts of x (solve and report)
   long jacobian_evaluations = 0;
-  double bytes_sent = 0;           // rank 0 → workers (x, times the workers)
-  double bytes_received = 0;       // workers → rank 0 (residuals, Jacobians, ...)
+  double bytes_sent = 0;      // rank 0 → workers (x, times the workers)
+  double bytes_received = 0;  // workers → rank 0 (residuals, Jacobians, ...)
   // Summed over evaluations: the whole round on rank 0 (broadcast, its own blocks, gather),
   // rank 0's own blocks, the slowest rank's blocks, the ranks' mean. round − slowest is
   // what broadcast and gather cost beyond the work; slowest − mean is the imbalance.
@@ -43,7 +43,7 @@ class MpiBlockService : public BlockService {
   void Stop();
 
  private:
-  std::unique_ptr<FitSpec> spec_;   // own copy (remapped in place)
+  std::unique_ptr<FitSpec> spec_;  // own copy (remapped in place)
   const mpi::Session& session_;
   std::unique_ptr<BlockServer> local_;
   int num_blocks_ = 0;

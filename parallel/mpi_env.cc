@@ -108,12 +108,22 @@ std::vector<std::string> Gather(const std::string& mine, int root) {
 
 Session::Session() {}
 Session::~Session() {}
-void Session::Abort(int code) { std::exit(code); }
-void Send(int, int, const std::string&) { throw std::logic_error("MPI Send without MPI"); }
-bool Probe(int*, int*) { return false; }
-std::string Recv(int, int) { throw std::logic_error("MPI Recv without MPI"); }
+void Session::Abort(int code) {
+  std::exit(code);
+}
+void Send(int, int, const std::string&) {
+  throw std::logic_error("MPI Send without MPI");
+}
+bool Probe(int*, int*) {
+  return false;
+}
+std::string Recv(int, int) {
+  throw std::logic_error("MPI Recv without MPI");
+}
 void Broadcast(std::string*, int) {}
-std::vector<std::string> Gather(const std::string& mine, int) { return {mine}; }
+std::vector<std::string> Gather(const std::string& mine, int) {
+  return {mine};
+}
 
 #endif
 

@@ -28,7 +28,8 @@ int main(int argc, char** argv) {
     const std::string name = arg.substr(0, eq), file = arg.substr(eq + 1);
     std::ifstream f(file, std::ios::binary);
     if (!f) {
-      std::cerr << "flywheel_embed_js: cannot read " << file << " (run `make deps`: it installs the plotting library)\n";
+      std::cerr << "flywheel_embed_js: cannot read " << file
+                << " (run `make deps`: it installs the plotting library)\n";
       return 2;
     }
     std::stringstream ss;

@@ -15,10 +15,18 @@ extern const std::size_t kVegaJs_size;
 extern const char kVegaLiteJs[];
 extern const std::size_t kVegaLiteJs_size;
 
-const char* ProjectVersion() { return FLYWHEEL_VERSION; }
-const char* VegaVersion() { return FLYWHEEL_VEGA_VERSION; }
-const char* VegaLiteVersion() { return FLYWHEEL_VEGA_LITE_VERSION; }
-std::size_t LibraryBytes() { return kVegaJs_size + kVegaLiteJs_size; }
+const char* ProjectVersion() {
+  return FLYWHEEL_VERSION;
+}
+const char* VegaVersion() {
+  return FLYWHEEL_VEGA_VERSION;
+}
+const char* VegaLiteVersion() {
+  return FLYWHEEL_VEGA_LITE_VERSION;
+}
+std::size_t LibraryBytes() {
+  return kVegaJs_size + kVegaLiteJs_size;
+}
 
 namespace {
 
@@ -27,11 +35,20 @@ std::string Esc(const std::string& s) {
   o.reserve(s.size());
   for (char c : s) {
     switch (c) {
-      case '<': o += "&lt;"; break;
-      case '>': o += "&gt;"; break;
-      case '&': o += "&amp;"; break;
-      case '"': o += "&quot;"; break;
-      default: o += c;
+      case '<':
+        o += "&lt;";
+        break;
+      case '>':
+        o += "&gt;";
+        break;
+      case '&':
+        o += "&amp;";
+        break;
+      case '"':
+        o += "&quot;";
+        break;
+      default:
+        o += c;
     }
   }
   return o;
@@ -142,7 +159,8 @@ std::string RenderHtml(const std::vector<Section>& sections, const Provenance& p
   o << "</script>\n<!-- Vega-Lite " << VegaLiteVersion()
     << " (BSD-3-Clause, https://github.com/vega/vega-lite), inlined -->\n<script>";
   o.write(kVegaLiteJs, static_cast<std::streamsize>(kVegaLiteJs_size));
-  o << "</script>\n</head>\n<body>\n<header>\n<h1>" << Esc(title) << "</h1>\n<table class=\"facts\" id=\"provenance\">\n";
+  o << "</script>\n</head>\n<body>\n<header>\n<h1>" << Esc(title)
+    << "</h1>\n<table class=\"facts\" id=\"provenance\">\n";
   o << "<tr><td>made by</td><td><code>" << Esc(prov.command) << "</code></td></tr>\n";
   o << "<tr><td>project version</td><td>flywheel " << ProjectVersion() << " (plots: Vega " << VegaVersion()
     << ", Vega-Lite " << VegaLiteVersion() << ")</td></tr>\n";
@@ -155,7 +173,8 @@ std::string RenderHtml(const std::vector<Section>& sections, const Provenance& p
       << "</td></tr>\n";
   }
   o << "</table>\n<nav>";
-  for (size_t k = 0; k < sections.size(); ++k) o << "<a href=\"#section-" << k << "\">" << Esc(sections[k].title) << "</a>";
+  for (size_t k = 0; k < sections.size(); ++k)
+    o << "<a href=\"#section-" << k << "\">" << Esc(sections[k].title) << "</a>";
   o << "</nav>\n</header>\n<main>\n";
   for (size_t k = 0; k < sections.size(); ++k) {
     const Section& s = sections[k];

@@ -3,10 +3,9 @@
 // every plot's spec and data are inlined: the file opens offline, from a file.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "report/plot_specs.h"
 
@@ -14,8 +13,8 @@ namespace flywheel::report {
 
 // Who made the report: shown at its top.
 struct Provenance {
-  std::string command;                 // the command line that wrote the report
-  std::vector<std::string> inputs;     // the result files read (empty for a command's --report)
+  std::string command;              // the command line that wrote the report
+  std::vector<std::string> inputs;  // the result files read (empty for a command's --report)
 };
 
 // The whole page. Plot ids must be unique across sections (std::invalid_argument otherwise).

@@ -41,7 +41,9 @@ std::vector<std::string> Strings(const JsonNode& n, const std::string& key) {
   }
   return v;
 }
-bool Flag(const JsonNode& n, const std::string& key, bool fallback) { return n.Bool(key, fallback); }
+bool Flag(const JsonNode& n, const std::string& key, bool fallback) {
+  return n.Bool(key, fallback);
+}
 // A number that may be null (NaN/inf are written as null by the JSON library).
 double NumberOrNaN(const JsonNode& n, const std::string& key) {
   if (!n.Has(key) || n.json().at(key).is_null()) return std::numeric_limits<double>::quiet_NaN();
@@ -60,7 +62,9 @@ std::string Fmt(double v, const char* f = "%.4g") {
   return b;
 }
 // A number for a spec: JSON has no NaN/inf; a non-finite value becomes null (Vega skips it).
-json Val(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
+json Val(double v) {
+  return std::isfinite(v) ? json(v) : json(nullptr);
+}
 
 // ---- Vega-Lite building blocks ------------------------------------------------------------
 json Field(const std::string& field, const std::string& type, const std::string& title) {
@@ -82,7 +86,9 @@ json Selector(const std::vector<std::string>& options, const std::string& label)
                        {"value", options.empty() ? "" : options.front()},
                        {"bind", {{"input", "select"}, {"options", options}, {"name", label + " "}}}}});
 }
-json FilterSel(const std::string& field) { return {{"filter", "datum['" + field + "'] === sel"}}; }
+json FilterSel(const std::string& field) {
+  return {{"filter", "datum['" + field + "'] === sel"}};
+}
 
 Plot MakePlot(const std::string& id, const std::string& title, json spec, const std::string& caption = "") {
   Plot p{id, title, caption, std::move(spec)};
@@ -155,9 +161,9 @@ Section SimulateSection(const json& j, const std::string& file, const std::strin
   s.title = "Simulation: " + engine + " at " + op.String("name");
   AddFact(&s, "result of", "flywheel simulate");
   AddFact(&s, "engine", engine + (root.Has("engine_file") ? " (" + root.String("engine_file") + ")" : ""));
-  AddFact(&s, "operating point", op.String("name") + ": " + Fmt(op.Number("speed_rpm"), "%.1f") + " rpm, load " +
-                                     Fmt(op.Number("load_torque_Nm"), "%.1f") + " N m, " + op.String("balance") +
-                                     " balance");
+  AddFact(&s, "operating point",
+          op.String("name") + ": " + Fmt(op.Number("speed_rpm"), "%.1f") + " rpm, load " +
+              Fmt(op.Number("load_torque_Nm"), "%.1f") + " N m, " + op.String("balance") + " balance");
   AddFact(&s, "pressure", op.String("pressure_source", ""));
   const JsonNode tr = root.Child("trace");
   const std::vector<double> th = Numbers(tr, "theta_deg"), sp = Numbers(tr, "speed_rpm");
@@ -187,7 +193,8 @@ Section SimulateSection(const json& j, const std::string& file, const std::strin
                  {"mark", {{"type", "rule"}, {"strokeDash", {6, 4}}, {"color", "#888"}}},
                  {"encoding", {{"y", {{"field", "mean"}, {"type", "quantitative"}}}}}};
     spec["layer"] = json::array({line, rule});
-    s.plots.push_back(MakePlot(p + "sim-speed", t, spec, "dashed: the time-mean speed; peak-to-peak is taken on a 0.05° grid of the solution"));
+    s.plots.push_back(MakePlot(p + "sim-speed", t, spec,
+                               "dashed: the time-mean speed; peak-to-peak is taken on a 0.05° grid of the solution"));
   }
   {
     // Order amplitudes of the trace (one 720° cycle), up to order 12 or the grid's Nyquist order.
@@ -257,7 +264,7 @@ Section ModalSection(const json& j, const std::string& file, const std::string& 
       const JsonNode m = dm.At(k);
       const double f = m.Number("natural_hz"), fd = m.Number("frequency_hz");
       const double z = NumberOrNaN(m, "damping_ratio");
-      if (!(f > 0) || !std::isfinite(z)) continue;   // the rigid mode has no frequency
+      if (!(f > 0) || !std::isfinite(z)) continue;  // the rigid mode has no frequency
       values.push_back({{"mode", "mode " + std::to_string(k)}, {"natural_hz", f}, {"damped_hz", fd}, {"zeta", z}});
     }
     const std::string t = "Natural frequencies and damping ratios (damped modes, mean inertias)";
@@ -265,17 +272,19 @@ Section ModalSection(const json& j, const std::string& file, const std::string& 
     spec["width"] = 640;
     spec["height"] = 240;
     spec["data"] = {{"values", values}};
-    json pts = {{"name", "modes"}, {"mark", {{"type", "point"}, {"filled", true}, {"size", 90}, {"tooltip", true}}},
+    json pts = {{"name", "modes"},
+                {"mark", {{"type", "point"}, {"filled", true}, {"size", 90}, {"tooltip", true}}},
                 {"encoding",
                  {{"x", Field("natural_hz", "quantitative", "natural frequency [Hz]")},
                   {"y", Field("zeta", "quantitative", "damping ratio ζ [-]")}}}};
     pts["encoding"]["x"]["scale"] = {{"type", "log"}};
-    json lab = {{"mark", {{"type", "text"}, {"dy", -10}, {"fontSize", 10}}},
-                {"encoding",
-                 {{"x", {{"field", "natural_hz"}, {"type", "quantitative"}}},
-                  {"y", {{"field", "zeta"}, {"type", "quantitative"}}},
-                  {"text", {{"field", "label"}}}}},
-                {"transform", json::array({{{"calculate", "format(datum.natural_hz, '.1f') + ' Hz'"}, {"as", "label"}}})}};
+    json lab = {
+        {"mark", {{"type", "text"}, {"dy", -10}, {"fontSize", 10}}},
+        {"encoding",
+         {{"x", {{"field", "natural_hz"}, {"type", "quantitative"}}},
+          {"y", {{"field", "zeta"}, {"type", "quantitative"}}},
+          {"text", {{"field", "label"}}}}},
+        {"transform", json::array({{{"calculate", "format(datum.natural_hz, '.1f') + ' Hz'"}, {"as", "label"}}})}};
     spec["layer"] = json::array({pts, lab});
     s.plots.push_back(MakePlot(p + "modal-frequencies", t, spec));
   }
@@ -321,13 +330,14 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
   AddFact(&s, "config", root.String("config", ""));
   AddFact(&s, "campaign", root.String("campaign", ""));
   AddFact(&s, "engine", root.String("engine"));
-  AddFact(&s, "outcome", root.String("termination") + " after " + std::to_string(root.Integer("iterations")) +
-                             " iterations (" + root.String("message") + ")");
-  AddFact(&s, "cost", Fmt(root.Number("initial_cost"), "%.6g") + " → " + Fmt(root.Number("final_cost"), "%.6g") +
-                          "; χ²/dof " + Fmt(root.Number("sigma2_hat")) + " with " +
-                          std::to_string(root.Integer("dof")) + " dof");
+  AddFact(&s, "outcome",
+          root.String("termination") + " after " + std::to_string(root.Integer("iterations")) + " iterations (" +
+              root.String("message") + ")");
+  AddFact(&s, "cost",
+          Fmt(root.Number("initial_cost"), "%.6g") + " → " + Fmt(root.Number("final_cost"), "%.6g") + "; χ²/dof " +
+              Fmt(root.Number("sigma2_hat")) + " with " + std::to_string(root.Integer("dof")) + " dof");
   if (root.Has("pressure_uncertainty")) AddFact(&s, "pressure", root.Child("pressure_uncertainty").String("note", ""));
-  s.warnings = Strings(root, "warnings");   // the fit's own, misfit and correlation warnings among them
+  s.warnings = Strings(root, "warnings");  // the fit's own, misfit and correlation warnings among them
 
   // ---- per block: traces, residual orders ---------------------------------------------
   const JsonNode blocks = root.Child("blocks");
@@ -353,8 +363,12 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     RequireEqualSize(t, "theta_deg", th.size(), "residual_rpm", re.size());
     // One row per block with its samples as arrays (flattened in the chart after the
     // selector's filter): no key repeated per sample, so a large campaign stays small.
-    trace.push_back({{"block", label}, {"theta_deg", th}, {"measured_rpm", me}, {"simulated_rpm", si},
-                     {"sigma_rpm", sg}, {"residual_rpm", re}});
+    trace.push_back({{"block", label},
+                     {"theta_deg", th},
+                     {"measured_rpm", me},
+                     {"simulated_rpm", si},
+                     {"sigma_rpm", sg},
+                     {"residual_rpm", re}});
     const std::vector<double> on = Numbers(bl, "residual_orders"), oa = Numbers(bl, "residual_order_amplitude_rpm");
     RequireEqualSize(bl, "residual_orders", on.size(), "residual_order_amplitude_rpm", oa.size());
     const double unit = OrderNoiseUnit(sg);
@@ -371,33 +385,39 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     json spec = Base(t, "one block (operating point × instrument) at a time: choose it below the chart");
     spec["params"] = Selector(labels, sel_label);
     spec["data"] = {{"values", trace}};
-    spec["transform"] = json::array(
-        {FilterSel("block"),
-         {{"flatten", {"theta_deg", "measured_rpm", "simulated_rpm", "sigma_rpm", "residual_rpm"}}},
-         {{"calculate", "datum.measured_rpm - 2 * datum.sigma_rpm"}, {"as", "lo"}},
-         {{"calculate", "datum.measured_rpm + 2 * datum.sigma_rpm"}, {"as", "hi"}}});
+    spec["transform"] =
+        json::array({FilterSel("block"),
+                     {{"flatten", {"theta_deg", "measured_rpm", "simulated_rpm", "sigma_rpm", "residual_rpm"}}},
+                     {{"calculate", "datum.measured_rpm - 2 * datum.sigma_rpm"}, {"as", "lo"}},
+                     {{"calculate", "datum.measured_rpm + 2 * datum.sigma_rpm"}, {"as", "hi"}}});
     json x = Field("theta_deg", "quantitative", "crank angle [deg]");
     x["scale"] = {{"domain", {0, 720}}};
     x["axis"] = {{"values", {0, 90, 180, 270, 360, 450, 540, 630, 720}}};
-    json band = {{"mark", {{"type", "area"}, {"opacity", 0.25}, {"color", "#4c78a8"}}},
-                 {"encoding", {{"x", x}, {"y", {{"field", "lo"}, {"type", "quantitative"}, {"title", "speed [rpm]"}, {"scale", {{"zero", false}}}}},
-                               {"y2", {{"field", "hi"}}}}}};
-    json meas = {{"name", "measured"}, {"mark", {{"type", "point"}, {"size", 14}, {"filled", true}, {"color", "#4c78a8"}, {"tooltip", true}}},
+    json band = {
+        {"mark", {{"type", "area"}, {"opacity", 0.25}, {"color", "#4c78a8"}}},
+        {"encoding",
+         {{"x", x},
+          {"y", {{"field", "lo"}, {"type", "quantitative"}, {"title", "speed [rpm]"}, {"scale", {{"zero", false}}}}},
+          {"y2", {{"field", "hi"}}}}}};
+    json meas = {{"name", "measured"},
+                 {"mark", {{"type", "point"}, {"size", 14}, {"filled", true}, {"color", "#4c78a8"}, {"tooltip", true}}},
                  {"encoding", {{"x", x}, {"y", {{"field", "measured_rpm"}, {"type", "quantitative"}}}}}};
     json sim = {{"mark", {{"type", "line"}, {"color", "#e45756"}, {"strokeWidth", 1.5}}},
                 {"encoding", {{"x", x}, {"y", {{"field", "simulated_rpm"}, {"type", "quantitative"}}}}}};
     json top = {{"width", 640}, {"height", 240}, {"layer", json::array({band, meas, sim})}};
-    json res = {{"width", 640},
-                {"height", 120},
-                {"layer",
-                 json::array({{{"mark", {{"type", "rule"}, {"color", "#999"}}},
-                               {"encoding", {{"y", {{"datum", 0}, {"type", "quantitative"}}}}}},
-                              {{"mark", {{"type", "line"}, {"point", {{"size", 10}}}, {"color", "#54a24b"}, {"tooltip", true}}},
-                               {"encoding", {{"x", x}, {"y", Field("residual_rpm", "quantitative", "residual [rpm]")}}}}})}};
+    json res = {
+        {"width", 640},
+        {"height", 120},
+        {"layer",
+         json::array({{{"mark", {{"type", "rule"}, {"color", "#999"}}},
+                       {"encoding", {{"y", {{"datum", 0}, {"type", "quantitative"}}}}}},
+                      {{"mark", {{"type", "line"}, {"point", {{"size", 10}}}, {"color", "#54a24b"}, {"tooltip", true}}},
+                       {"encoding", {{"x", x}, {"y", Field("residual_rpm", "quantitative", "residual [rpm]")}}}}})}};
     spec["vconcat"] = json::array({top, res});
-    s.plots.push_back(MakePlot(p + "fit-trace", t, spec,
-                               "points: measured interval means with the ±2σ band of their stated uncertainty; red line: "
-                               "the model at the estimate; below: residual = measured − simulated"));
+    s.plots.push_back(
+        MakePlot(p + "fit-trace", t, spec,
+                 "points: measured interval means with the ±2σ band of their stated uncertainty; red line: "
+                 "the model at the estimate; below: residual = measured − simulated"));
   }
   {
     const std::string t = "Residual order spectrum against its noise floor";
@@ -417,8 +437,9 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
   }
   {
     const std::string t = "Residual order × operating point: χ² per cell";
-    json spec = Base(t, "χ² = (A / σ_rms·√(2/N))², 2 dof per cell under white noise (flywheel diagnose gives the "
-                        "correlated-noise map with the fit projected out)");
+    json spec = Base(t,
+                     "χ² = (A / σ_rms·√(2/N))², 2 dof per cell under white noise (flywheel diagnose gives the "
+                     "correlated-noise map with the fit projected out)");
     spec["data"] = {{"values", cells}};
     spec["width"] = std::max<int>(320, 26 * static_cast<int>(all_orders.size()));
     spec["height"] = {{"step", 16}};
@@ -428,7 +449,8 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
                         {"color", Field("chi2", "quantitative", "χ² (2 dof)")}};
     spec["encoding"]["y"]["sort"] = labels;
     spec["encoding"]["color"]["scale"] = {{"type", "symlog"}, {"scheme", "orangered"}};
-    s.plots.push_back(MakePlot(p + "fit-order-map", t, spec, "χ² above 13.8 is beyond the 99.9 % quantile of one cell"));
+    s.plots.push_back(
+        MakePlot(p + "fit-order-map", t, spec, "χ² above 13.8 is beyond the 99.9 % quantile of one cell"));
   }
   // ---- parameters ------------------------------------------------------------------------
   const JsonNode est = root.Child("estimates");
@@ -465,7 +487,8 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
         row.Fail("", std::to_string(names.size()) + " values", std::to_string(row.ArraySize()));
       for (size_t c = 0; c < names.size(); ++c) {
         const json& v = row.json()[c];
-        values.push_back({{"a", names[r]}, {"b", names[c]}, {"r", v.is_number() ? json(v.get<double>()) : json(nullptr)}});
+        values.push_back(
+            {{"a", names[r]}, {"b", names[c]}, {"r", v.is_number() ? json(v.get<double>()) : json(nullptr)}});
       }
     }
     const std::string t = "Correlation matrix of the estimates";
@@ -488,7 +511,8 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     const std::vector<double> sv = Numbers(root, "singular_values");
     const std::vector<std::string> und = Strings(root, "undetermined");
     json values = json::array();
-    for (size_t k = 0; k < sv.size(); ++k) values.push_back({{"index", static_cast<int>(k + 1)}, {"sigma", Val(sv[k])}});
+    for (size_t k = 0; k < sv.size(); ++k)
+      values.push_back({{"index", static_cast<int>(k + 1)}, {"sigma", Val(sv[k])}});
     std::string sub = und.empty() ? "no combination below 1e-6·σ_max: every fitted coordinate is determined"
                                   : std::to_string(und.size()) + " undetermined combination(s): ";
     for (size_t k = 0; k < und.size(); ++k) sub += (k ? "; " : "") + und[k];
@@ -524,7 +548,8 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     }
     json values = json::array();
     for (size_t k = 0; k < cost.size(); ++k)
-      values.push_back({{"iteration", static_cast<int>(k)}, {"cost", Val(cost[k])},
+      values.push_back({{"iteration", static_cast<int>(k)},
+                        {"cost", Val(cost[k])},
                         {"step", k == 0 ? "start" : (acc[k] ? "accepted" : "rejected")}});
     const std::string t = "Optimiser cost per iteration (½ Σ whitened residual², priors included)";
     json spec = Base(t, cost.empty() ? "this result predates the cost history" : "");
@@ -533,12 +558,13 @@ Section FitSection(const json& j, const std::string& file, const std::string& p)
     spec["height"] = 200;
     json x = Field("iteration", "quantitative", "iteration");
     x["axis"] = {{"tickMinStep", 1}};
-    spec["layer"] = json::array(
-        {{{"mark", {{"type", "line"}, {"color", "#999"}}},
-          {"encoding", {{"x", x}, {"y", Field("cost", "quantitative", "cost [-]")}}}},
-         {{"mark", {{"type", "point"}, {"filled", true}, {"size", 50}, {"tooltip", true}}},
-          {"encoding", {{"x", x}, {"y", {{"field", "cost"}, {"type", "quantitative"}, {"scale", {{"type", "log"}}}}},
-                        {"color", Field("step", "nominal", "step")}}}}});
+    spec["layer"] = json::array({{{"mark", {{"type", "line"}, {"color", "#999"}}},
+                                  {"encoding", {{"x", x}, {"y", Field("cost", "quantitative", "cost [-]")}}}},
+                                 {{"mark", {{"type", "point"}, {"filled", true}, {"size", 50}, {"tooltip", true}}},
+                                  {"encoding",
+                                   {{"x", x},
+                                    {"y", {{"field", "cost"}, {"type", "quantitative"}, {"scale", {{"type", "log"}}}}},
+                                    {"color", Field("step", "nominal", "step")}}}}});
     spec["layer"][0]["encoding"]["y"]["scale"] = {{"type", "log"}};
     s.plots.push_back(MakePlot(p + "fit-cost", t, spec));
   }
@@ -570,7 +596,8 @@ Section CheckSection(const json& j, const std::string& file, const std::string& 
     tb.rows.push_back({c.String("name"), ok ? "PASS" : "FAIL", c.String("detail", "")});
     tb.row_class.push_back(ok ? "" : "bad");
   }
-  tb.title = "Thresholds: " + std::to_string(o.ArraySize() - fails) + " of " + std::to_string(o.ArraySize()) + " passed";
+  tb.title =
+      "Thresholds: " + std::to_string(o.ArraySize() - fails) + " of " + std::to_string(o.ArraySize()) + " passed";
   AddFact(&s, "verdict", fails ? "FAILED (" + std::to_string(fails) + " threshold(s))" : "passed");
   s.tables.push_back(tb);
   s.warnings = Strings(root, "warnings");
@@ -589,8 +616,9 @@ Section SensitivitySection(const json& j, const std::string& file, const std::st
   AddFact(&s, "result of", "flywheel sensitivity");
   AddFact(&s, "engine", root.String("engine") + " (" + root.String("engine_file", "") + ")");
   AddFact(&s, "campaign", root.String("campaign", ""));
-  AddFact(&s, "coordinates", "ln p for log parameters (a unit is an e-fold), p/scale for linear ones; derivatives in "
-                             "rpm of each order's cosine and sine part");
+  AddFact(&s, "coordinates",
+          "ln p for log parameters (a unit is an e-fold), p/scale for linear ones; derivatives in "
+          "rpm of each order's cosine and sine part");
   const JsonNode pts = root.Child("points");
   std::vector<std::string> labels;
   json ranked = json::array(), heat = json::array();
@@ -607,14 +635,16 @@ Section SensitivitySection(const json& j, const std::string& file, const std::st
     for (size_t i = 0; i < se.ArraySize(); ++i) {
       const JsonNode d = se.At(i);
       const std::string par = d.String("parameter");
-      ranked.push_back({{"point", label}, {"parameter", par}, {"norm_rpm", d.Number("norm_rpm")},
+      ranked.push_back({{"point", label},
+                        {"parameter", par},
+                        {"norm_rpm", d.Number("norm_rpm")},
                         {"dominant_order", d.Number("dominant_order")}});
       const std::vector<double> dc = Numbers(d, "d_cos_rpm"), ds = Numbers(d, "d_sin_rpm");
       RequireEqualSize(pt, "orders", ord.size(), "sensitivities[" + std::to_string(i) + "].d_cos_rpm", dc.size());
       RequireEqualSize(pt, "orders", ord.size(), "sensitivities[" + std::to_string(i) + "].d_sin_rpm", ds.size());
       for (size_t o = 0; o < ord.size(); ++o)
-        heat.push_back({{"point", label}, {"parameter", par}, {"order", ord[o]},
-                        {"magnitude_rpm", std::hypot(dc[o], ds[o])}});
+        heat.push_back(
+            {{"point", label}, {"parameter", par}, {"order", ord[o]}, {"magnitude_rpm", std::hypot(dc[o], ds[o])}});
     }
   }
   {
@@ -622,10 +652,10 @@ Section SensitivitySection(const json& j, const std::string& file, const std::st
     json spec = Base(t, "norm over all orders of d(cos, sin parts)/dx [rpm per unit coordinate]");
     spec["params"] = Selector(labels, "operating point:");
     spec["data"] = {{"values", ranked}};
-    spec["transform"] = json::array(
-        {FilterSel("point"),
-         {{"window", json::array({{{"op", "rank"}, {"as", "rank"}}})}, {"sort", json::array({{{"field", "norm_rpm"}, {"order", "descending"}}})}},
-         {{"filter", "datum.rank <= 15"}}});
+    spec["transform"] = json::array({FilterSel("point"),
+                                     {{"window", json::array({{{"op", "rank"}, {"as", "rank"}}})},
+                                      {"sort", json::array({{{"field", "norm_rpm"}, {"order", "descending"}}})}},
+                                     {{"filter", "datum.rank <= 15"}}});
     spec["width"] = 480;
     spec["height"] = {{"step", 16}};
     spec["mark"] = {{"type", "bar"}, {"tooltip", true}};
@@ -652,10 +682,9 @@ Section SensitivitySection(const json& j, const std::string& file, const std::st
   }
   if (root.Has("identifiability")) {
     const JsonNode id = root.Child("identifiability");
-    AddFact(&s, "identifiability", std::to_string(id.Integer("weak", 0)) + " weak and " +
-                                       std::to_string(id.Integer("structurally_null", 0)) +
-                                       " structurally null combination(s) of " + std::to_string(id.Integer("columns", 0)) +
-                                       " coordinates");
+    AddFact(&s, "identifiability",
+            std::to_string(id.Integer("weak", 0)) + " weak and " + std::to_string(id.Integer("structurally_null", 0)) +
+                " structurally null combination(s) of " + std::to_string(id.Integer("columns", 0)) + " coordinates");
   }
   if (root.Has("perturbation_study") && !root.json()["perturbation_study"].is_null()) {
     const JsonNode st = root.Child("perturbation_study");
@@ -718,10 +747,10 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
     const JsonNode v = root.Child("verdict");
     std::string cls;
     for (const auto& c : Strings(v, "classes")) cls += (cls.empty() ? "" : ", ") + c;
-    AddFact(&s, "verdict", (cls.empty() ? std::string("no effect added") : "effects added: " + cls) + "; χ² " +
-                               Fmt(v.Number("initial_chi2"), "%.1f") + " → " + Fmt(v.Number("final_chi2"), "%.1f") +
-                               ", fraction of the significant cells' χ² explained " +
-                               Fmt(v.Number("fraction_explained", 0), "%.2f"));
+    AddFact(&s, "verdict",
+            (cls.empty() ? std::string("no effect added") : "effects added: " + cls) + "; χ² " +
+                Fmt(v.Number("initial_chi2"), "%.1f") + " → " + Fmt(v.Number("final_chi2"), "%.1f") +
+                ", fraction of the significant cells' χ² explained " + Fmt(v.Number("fraction_explained", 0), "%.2f"));
   }
   const double alpha = root.Number("alpha", 0.01);
   const JsonNode steps = root.Child("steps");
@@ -746,9 +775,14 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
       if (seen.insert(b).second) blocks.push_back(b);
       const double pa = NumberOrNaN(cell, "p_adjusted");
       const double sig = std::isfinite(pa) ? std::min(16.0, -std::log10(std::max(pa, 1e-16))) : 0.0;
-      gap.push_back({{"step", step_labels[k]}, {"block", b}, {"order", cell.Number("order")},
-                     {"amplitude_rpm", cell.Number("amplitude_rpm")}, {"floor_rpm", cell.Number("floor_rpm")},
-                     {"chi2", cell.Number("chi2")}, {"p_adjusted", Val(pa)}, {"significance", sig},
+      gap.push_back({{"step", step_labels[k]},
+                     {"block", b},
+                     {"order", cell.Number("order")},
+                     {"amplitude_rpm", cell.Number("amplitude_rpm")},
+                     {"floor_rpm", cell.Number("floor_rpm")},
+                     {"chi2", cell.Number("chi2")},
+                     {"p_adjusted", Val(pa)},
+                     {"significance", sig},
                      {"significant", std::isfinite(pa) && pa < alpha}});
     }
   }
@@ -785,9 +819,11 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
     json x = Field("order", "ordinal", "order [periods per revolution]");
     spec["layer"] = json::array(
         {{{"mark", {{"type", "bar"}, {"tooltip", true}}},
-          {"encoding", {{"x", x}, {"xOffset", {{"field", "step"}, {"type", "nominal"}, {"sort", step_labels}}},
-                        {"y", Field("amplitude_rpm", "quantitative", "amplitude [rpm]")},
-                        {"color", {{"field", "step"}, {"type", "nominal"}, {"title", "step"}, {"sort", step_labels}}}}}},
+          {"encoding",
+           {{"x", x},
+            {"xOffset", {{"field", "step"}, {"type", "nominal"}, {"sort", step_labels}}},
+            {"y", Field("amplitude_rpm", "quantitative", "amplitude [rpm]")},
+            {"color", {{"field", "step"}, {"type", "nominal"}, {"title", "step"}, {"sort", step_labels}}}}}},
          {{"mark", {{"type", "tick"}, {"color", "#333"}, {"strokeDash", {3, 2}}}},
           {"transform", json::array({{{"filter", {{"field", "step"}, {"equal", step_labels.front()}}}}})},
           {"encoding", {{"x", x}, {"y", {{"field", "floor_rpm"}, {"type", "quantitative"}}}}}}});
@@ -799,26 +835,39 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
     Table tb;
     tb.id = p + "diag-candidate-table";
     tb.title = "Candidate ranking per step (refitted candidates, by ΔBIC)";
-    tb.header = {"step", "candidate", "class", "dof", "score", "p (adj.)", "LR", "LR p (adj.)", "ΔBIC",
-                 "held-out χ² change"};
+    tb.header = {"step",     "candidate", "class",       "dof",  "score",
+                 "p (adj.)", "LR",        "LR p (adj.)", "ΔBIC", "held-out χ² change"};
     for (size_t k = 0; k < steps.ArraySize(); ++k) {
       const JsonNode cands = steps.At(k).Child("candidates");
-      struct Row { double bic; std::vector<std::string> cells; json v; };
+      struct Row {
+        double bic;
+        std::vector<std::string> cells;
+        json v;
+      };
       std::vector<Row> rows;
       for (size_t c = 0; c < cands.ArraySize(); ++c) {
         const JsonNode cand = cands.At(c);
         if (!cand.Has("refit") || cand.json()["refit"].is_null()) continue;
         const JsonNode r = cand.Child("refit");
         if (!r.Bool("ok", false)) continue;
-        const double dbic = r.Number("delta_bic"), dh = r.Number("holdout_chi2_after") - r.Number("holdout_chi2_before");
+        const double dbic = r.Number("delta_bic"),
+                     dh = r.Number("holdout_chi2_after") - r.Number("holdout_chi2_before");
         Row row;
         row.bic = dbic;
-        row.cells = {step_labels[k], cand.String("name"), cand.String("class"), std::to_string(cand.Integer("dof")),
-                     Fmt(cand.Number("score"), "%.4g"), Fmt(NumberOrNaN(cand, "p_adjusted"), "%.3g"),
-                     Fmt(r.Number("lr"), "%.4g"), Fmt(NumberOrNaN(r, "lr_p_adjusted"), "%.3g"), Fmt(dbic, "%.4g"),
+        row.cells = {step_labels[k],
+                     cand.String("name"),
+                     cand.String("class"),
+                     std::to_string(cand.Integer("dof")),
+                     Fmt(cand.Number("score"), "%.4g"),
+                     Fmt(NumberOrNaN(cand, "p_adjusted"), "%.3g"),
+                     Fmt(r.Number("lr"), "%.4g"),
+                     Fmt(NumberOrNaN(r, "lr_p_adjusted"), "%.3g"),
+                     Fmt(dbic, "%.4g"),
                      Fmt(dh, "%+.4g")};
-        row.v = {{"step", step_labels[k]}, {"candidate", cand.String("name")}, {"class", cand.String("class")},
-                 {"score", cand.Number("score")}, {"lr", r.Number("lr")}, {"delta_bic", dbic}, {"holdout_change", dh}};
+        row.v = {{"step", step_labels[k]},        {"candidate", cand.String("name")},
+                 {"class", cand.String("class")}, {"score", cand.Number("score")},
+                 {"lr", r.Number("lr")},          {"delta_bic", dbic},
+                 {"holdout_change", dh}};
         rows.push_back(row);
       }
       std::sort(rows.begin(), rows.end(), [](const Row& a, const Row& b) { return a.bic < b.bic; });
@@ -839,7 +888,8 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
       return json{{"width", 180},
                   {"height", {{"step", 18}}},
                   {"mark", {{"type", "bar"}, {"tooltip", true}}},
-                  {"encoding", {{"y", y}, {"x", Field(f, "quantitative", title)}, {"color", Field("class", "nominal", "class")}}}};
+                  {"encoding",
+                   {{"y", y}, {"x", Field(f, "quantitative", title)}, {"color", Field("class", "nominal", "class")}}}};
     }("delta_bic", "ΔBIC");
     json two = one;
     two["encoding"]["x"] = Field("lr", "quantitative", "likelihood ratio LR");
@@ -858,17 +908,19 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
     Table tb;
     tb.id = p + "diag-steps";
     tb.title = "Steps: χ² before and after each effect";
-    tb.header = {"step", "effect", "class", "χ² before", "χ² after", "ratio", "held-out χ² before", "held-out χ² after",
-                 "stop reason"};
+    tb.header = {
+        "step",       "effect", "class", "χ² before", "χ² after", "ratio", "held-out χ² before", "held-out χ² after",
+        "stop reason"};
     for (size_t k = 0; k < steps.ArraySize(); ++k) {
       const JsonNode st = steps.At(k);
       if (st.Has("effect"))
-        tb.rows.push_back({step_labels[k], st.String("effect"), st.String("class", ""), Fmt(st.Number("chi2_before"), "%.2f"),
-                           Fmt(st.Number("chi2_after"), "%.2f"), Fmt(st.Number("ratio"), "%.3f"),
-                           Fmt(st.Number("holdout_chi2_before"), "%.2f"), Fmt(st.Number("holdout_chi2_after"), "%.2f"), ""});
+        tb.rows.push_back({step_labels[k], st.String("effect"), st.String("class", ""),
+                           Fmt(st.Number("chi2_before"), "%.2f"), Fmt(st.Number("chi2_after"), "%.2f"),
+                           Fmt(st.Number("ratio"), "%.3f"), Fmt(st.Number("holdout_chi2_before"), "%.2f"),
+                           Fmt(st.Number("holdout_chi2_after"), "%.2f"), ""});
       else
-        tb.rows.push_back({step_labels[k], "", "", Fmt(st.Number("chi2"), "%.2f"), "", "", Fmt(st.Number("holdout_chi2"), "%.2f"),
-                           "", st.String("stop_reason", "")});
+        tb.rows.push_back({step_labels[k], "", "", Fmt(st.Number("chi2"), "%.2f"), "", "",
+                           Fmt(st.Number("holdout_chi2"), "%.2f"), "", st.String("stop_reason", "")});
       tb.row_class.push_back("");
     }
     s.tables.push_back(tb);
@@ -890,7 +942,8 @@ Section DiagnoseSection(const json& j, const std::string& file, const std::strin
       }
     }
     if (tb.rows.empty()) {
-      tb.rows.push_back({"", "none", "", "", "no pair of top candidates from different classes is indistinguishable", ""});
+      tb.rows.push_back(
+          {"", "none", "", "", "no pair of top candidates from different classes is indistinguishable", ""});
       tb.row_class.push_back("");
     }
     s.tables.push_back(tb);

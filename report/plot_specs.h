@@ -9,33 +9,32 @@
 // two-instrument fit gives one selector of 40 blocks, not 40 charts.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <utility>
 #include <vector>
 
-#include <nlohmann/json.hpp>
-
 namespace flywheel::report {
 
 struct Plot {
-  std::string id;         // unique in a report ("fit-trace"); the HTML element is data-plot=id
-  std::string title;      // what it shows (also the spec's title)
-  std::string caption;    // how to read it (may be empty)
-  nlohmann::json spec;    // Vega-Lite, data inline
+  std::string id;       // unique in a report ("fit-trace"); the HTML element is data-plot=id
+  std::string title;    // what it shows (also the spec's title)
+  std::string caption;  // how to read it (may be empty)
+  nlohmann::json spec;  // Vega-Lite, data inline
 };
 
 struct Table {
   std::string id, title;
   std::vector<std::string> header;
   std::vector<std::vector<std::string>> rows;
-  std::vector<std::string> row_class;   // per row: "" or "bad" (a failed check, a bound hit)
+  std::vector<std::string> row_class;  // per row: "" or "bad" (a failed check, a bound hit)
 };
 
 struct Section {
-  std::string kind;       // simulate, modal, fit, check, sensitivity, diagnose
-  std::string file;       // the result file read ("" for a command's own --report)
+  std::string kind;  // simulate, modal, fit, check, sensitivity, diagnose
+  std::string file;  // the result file read ("" for a command's own --report)
   std::string title;
-  std::vector<std::pair<std::string, std::string>> facts;   // command, config, campaign, engine, ...
+  std::vector<std::pair<std::string, std::string>> facts;  // command, config, campaign, engine, ...
   std::vector<std::string> warnings;
   std::vector<Plot> plots;
   std::vector<Table> tables;

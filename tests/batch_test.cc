@@ -1,15 +1,15 @@
 // flywheel batch without MPI (issue 14): the config's checks, the serial run and its record;
 // and the fit through a BlockService (the path fit --distributed takes) against the plain
 // fit, in one process. The same under mpirun: tests/mpi_test.cc.
+#include "parallel/batch.h"
+
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
-
 #include <nlohmann/json.hpp>
 
 #include "estimator/block_server.h"
-#include "parallel/batch.h"
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
 #include "tests/test_utilities.h"
@@ -41,7 +41,8 @@ struct TempDir {
   }
 };
 
-json Job(const std::string& name, const std::string& command, const std::string& config, json options = json::object()) {
+json Job(const std::string& name, const std::string& command, const std::string& config,
+         json options = json::object()) {
   return {{"name", name}, {"command", command}, {"config", config}, {"options", options}};
 }
 json With(json j, const json& patch) {
@@ -67,15 +68,17 @@ TEST(BatchConfig, BadInputNamesFileFieldAndExpected) {
   cases.push_back({Batch(json::array({Job("a/b", "simulate", d12)})), "jobs[0].name", "job name"});
   cases.push_back({Batch(json::array({good, good})), "jobs[1].name", "no other job"});
   cases.push_back({Batch(json::array({Job("a", "simulate", "no_such.json")})), "jobs[0].config", "existing config"});
-  cases.push_back({Batch(json::array({Job("a", "simulate", d12, {{"out", "x"}})})), "jobs[0].options.out",
-                   "other than --out"});
+  cases.push_back(
+      {Batch(json::array({Job("a", "simulate", d12, {{"out", "x"}})})), "jobs[0].options.out", "other than --out"});
   cases.push_back({Batch(json::array({Job("a_{seed}", "simulate", d12)})), "jobs[0].name", "placeholders"});
   cases.push_back({Batch(json::array({With(good, {{"after", {"nobody"}}}), Job("c", "simulate", d12)})),
                    "jobs[0].after", "names of jobs"});
-  cases.push_back({Batch(json::array({With(good, {{"after", {"c"}}}), With(Job("c", "simulate", d12), {{"after", {"a"}}})})),
-                   "jobs[0].name", "no cycle"});
+  cases.push_back(
+      {Batch(json::array({With(good, {{"after", {"c"}}}), With(Job("c", "simulate", d12), {{"after", {"a"}}})})),
+       "jobs[0].name", "no cycle"});
   cases.push_back({Batch(json::array({With(good, {{"colour", "red"}})})), "colour", ""});
-  cases.push_back({Batch(json::array({With(good, {{"grid", {{"k", json::array()}}}})})), "jobs[0].grid.k", "non-empty array"});
+  cases.push_back(
+      {Batch(json::array({With(good, {{"grid", {{"k", json::array()}}}})})), "jobs[0].grid.k", "non-empty array"});
 
   for (size_t i = 0; i < cases.size(); ++i) {
     const std::string f = t.Write("bad" + std::to_string(i) + ".json", cases[i].batch);
@@ -91,8 +94,8 @@ TEST(BatchConfig, BadInputNamesFileFieldAndExpected) {
 
 TEST(BatchConfig, OutputFolderMustBeNewEmptyOrAnEarlierBatchWithForce) {
   TempDir t("outdir");
-  const std::string f =
-      t.Write("b.json", Batch(json::array({Job("sim", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 60}})})));
+  const std::string f = t.Write(
+      "b.json", Batch(json::array({Job("sim", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 60}})})));
   fs::create_directories(t.path / "foreign");
   std::ofstream(t.path / "foreign" / "notes.txt") << "mine";
   auto r = RunFlywheel("batch " + Q(f) + " --out " + Q((t.path / "foreign").string()) + " --quiet");
@@ -112,10 +115,13 @@ TEST(BatchConfig, OutputFolderMustBeNewEmptyOrAnEarlierBatchWithForce) {
 TEST(Batch, SerialRunRecordsEveryJobAndGoesOnAfterAFailure) {
   TempDir t("serial");
   json jobs = json::array();
-  jobs.push_back(With(Job("sim_{step}", "simulate", Src("configs/d12_simple.json"), {{"step-deg", "{step}"}}), {{"grid", {{"step", {30, 60}}}}, {"expected_s", 1}}));
+  jobs.push_back(With(Job("sim_{step}", "simulate", Src("configs/d12_simple.json"), {{"step-deg", "{step}"}}),
+                      {{"grid", {{"step", {30, 60}}}}, {"expected_s", 1}}));
   jobs.push_back(Job("bad_fit", "fit", Src("tests/data/fit_small_impossible.json"), {{"quiet", true}}));
-  jobs.push_back(With(Job("after_bad", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 60}}), {{"after", {"bad_fit"}}}));
-  jobs.push_back(With(Job("after_sim", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 90}}), {{"after", {"sim_30"}}}));
+  jobs.push_back(
+      With(Job("after_bad", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 60}}), {{"after", {"bad_fit"}}}));
+  jobs.push_back(
+      With(Job("after_sim", "simulate", Src("configs/d12_simple.json"), {{"step-deg", 90}}), {{"after", {"sim_30"}}}));
   const std::string f = t.Write("b.json", Batch(jobs));
   const std::string out = (t.path / "out").string();
   const auto r = RunFlywheel("batch " + Q(f) + " --out " + Q(out));
@@ -154,9 +160,10 @@ TEST(Batch, SerialRunRecordsEveryJobAndGoesOnAfterAFailure) {
 
 TEST(Batch, JobTimeoutIsRecorded) {
   TempDir t("timeout");
-  const std::string f = t.Write(
-      "b.json", Batch(json::array({With(Job("slow", "fit", Src("configs/fits/d12_simple_truth.json"), {{"quiet", true}}),
-                                        {{"timeout_s", 0.3}})})));
+  const std::string f =
+      t.Write("b.json",
+              Batch(json::array({With(Job("slow", "fit", Src("configs/fits/d12_simple_truth.json"), {{"quiet", true}}),
+                                      {{"timeout_s", 0.3}})})));
   const std::string out = (t.path / "out").string();
   const auto r = RunFlywheel("batch " + Q(f) + " --out " + Q(out) + " --quiet");
   EXPECT_EQ(r.code, 1) << r.err;
@@ -212,8 +219,9 @@ TEST(BatchConfig, SeedStudyExampleExpandsToSynthAndFitPerSeed) {
     EXPECT_NE(std::find(syn.options.begin(), syn.options.end(), std::to_string(k)), syn.options.end());
     EXPECT_EQ(fit.name, "fit_s" + std::to_string(k));
     EXPECT_EQ(fit.after, std::vector<std::string>{syn.name});
-    EXPECT_NE(std::find(fit.options.begin(), fit.options.end(), dir + "/truth_s" + std::to_string(k) + "/campaign.json"),
-              fit.options.end());
+    EXPECT_NE(
+        std::find(fit.options.begin(), fit.options.end(), dir + "/truth_s" + std::to_string(k) + "/campaign.json"),
+        fit.options.end());
     EXPECT_GT(fit.expected_s, syn.expected_s);
   }
 }

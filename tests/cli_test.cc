@@ -1,5 +1,6 @@
 // The flywheel command line: exit codes (0 ok, 1 gate, 2 bad input/usage,
 // 3 numerical failure), JSON outputs, and that failed runs write nothing.
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -7,13 +8,11 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "tests/test_utilities.h"
 
@@ -22,12 +21,14 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-using flywheel_test::Src;
 using flywheel_test::Q;
+using flywheel_test::Src;
 using Result = flywheel_test::CliResult;
 
 // Runs `flywheel ARGS` from the source root; returns exit code, stdout and stderr.
-Result Flywheel(const std::string& args) { return flywheel_test::RunFlywheel(args); }
+Result Flywheel(const std::string& args) {
+  return flywheel_test::RunFlywheel(args);
+}
 
 std::set<std::string> Listing(const fs::path& dir) {
   std::set<std::string> s;
@@ -47,8 +48,7 @@ class Cli : public ::testing::Test {
  protected:
   void SetUp() override {
     static int counter = 0;
-    dir_ = fs::temp_directory_path() /
-           ("flywheel_cli_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
+    dir_ = fs::temp_directory_path() / ("flywheel_cli_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
     fs::remove_all(dir_);
     fs::create_directories(dir_);
   }
@@ -141,18 +141,18 @@ TEST_F(Cli, UnknownOptionExits2) {
 
 TEST_F(Cli, UsageErrorsExit2) {
   const std::vector<std::string> cases = {
-      "simulate",                                     // no config
-      "simulate " + kEngine + " " + kEngine,          // two configs
-      "simulate " + kEngine + " --step-deg",          // option without value
-      "simulate " + kEngine + " --step-deg abc",      // not a number
-      "simulate " + kEngine + " --step-deg 7",        // does not divide 720
-      "simulate " + kEngine + " --step-deg 0",        //
-      "simulate " + kEngine + " --json=1",            // flag with a value
-      "modal",                                        //
-      "modal " + kEngine + " --friction-scale -1",    //
-      "orders",                                       //
-      "print-config",                                 //
-      "print-config engine solver",                   //
+      "simulate",                                   // no config
+      "simulate " + kEngine + " " + kEngine,        // two configs
+      "simulate " + kEngine + " --step-deg",        // option without value
+      "simulate " + kEngine + " --step-deg abc",    // not a number
+      "simulate " + kEngine + " --step-deg 7",      // does not divide 720
+      "simulate " + kEngine + " --step-deg 0",      //
+      "simulate " + kEngine + " --json=1",          // flag with a value
+      "modal",                                      //
+      "modal " + kEngine + " --friction-scale -1",  //
+      "orders",                                     //
+      "print-config",                               //
+      "print-config engine solver",                 //
   };
   for (const auto& c : cases) {
     const Result r = Flywheel(c);
@@ -230,8 +230,8 @@ TEST_F(Cli, SimulateExportModelWritesOneFile) {
 
 TEST_F(Cli, SimulateBadEngineExits2AndWritesNothing) {
   const std::string bad = BadEngine();
-  const Result r = Flywheel("simulate " + Q(bad) + " --step-deg 10 --out " + Q(File("x")) +
-                            " --export-model " + Q(File("m.json")));
+  const Result r =
+      Flywheel("simulate " + Q(bad) + " --step-deg 10 --out " + Q(File("x")) + " --export-model " + Q(File("m.json")));
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.err.find("bad_engine.json"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("masses[8].inertia"), std::string::npos) << r.err;
@@ -412,8 +412,8 @@ TEST_F(CliOrders, OrdersOtherColumnAndMaxOrder) {
 TEST_F(CliOrders, OrdersNotWholeCyclesExits2) {
   ASSERT_EQ(code(), 0);
   std::string text = Slurp(Csv());
-  text.pop_back();                              // trailing newline
-  text.erase(text.rfind('\n') + 1);             // drop the last row: 71 samples, 710 deg
+  text.pop_back();                   // trailing newline
+  text.erase(text.rfind('\n') + 1);  // drop the last row: 71 samples, 710 deg
   const std::string cut = Write("cut.csv", text);
   const Result r = Flywheel("orders " + Q(cut) + " --json");
   EXPECT_EQ(r.code, 2) << r.out;

@@ -15,16 +15,17 @@
 //    p'' is integrable but unbounded) for C¹ data, while a kink leaves an O(1) jump that does
 //    not shrink with h. Halving the step must therefore shrink the largest jump (≤ 0.8×;
 //    h^0.7 gives 0.62×, h gives 0.5×, a kink 1.0×). The detector is shown to fire on a kink.
+#include "model/combustion.h"
+
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
 #include "io/config.h"
-#include "model/combustion.h"
 #include "model/kinematics.h"
 #include "model/simulator.h"
 
@@ -45,10 +46,8 @@ double Vol(const CombustionParams& P, double phi_deg) {
 // ∫ p dV from a to b (degrees, a < b, multiples of the trace step so pieces align);
 // 4-point Gauss per 0.1° panel.
 double PartialWork(const PeriodicHermite& t, double a_deg, double b_deg) {
-  static const double gx[4] = {-0.8611363115940526, -0.3399810435848563, 0.3399810435848563,
-                               0.8611363115940526};
-  static const double gw[4] = {0.3478548451374538, 0.6521451548625461, 0.6521451548625461,
-                               0.3478548451374538};
+  static const double gx[4] = {-0.8611363115940526, -0.3399810435848563, 0.3399810435848563, 0.8611363115940526};
+  static const double gw[4] = {0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.3478548451374538};
   const int n = static_cast<int>(std::lround((b_deg - a_deg) / 0.1));
   const double A = PistonArea(kGeom), r = 0.5 * kGeom.stroke, l = kGeom.conrod;
   double w = 0.0;
@@ -129,8 +128,7 @@ TEST(Combustion, HeatWorkMatchesClosedFormAndOttoLimit) {
   const PeriodicHermite tf = SynthesizePressure(kGeom, P, fuel, 0.1, &rf);
   EXPECT_NEAR(rf.heat_released, fuel * P.lhv * P.eta_c, 1e-9);
   EXPECT_NEAR(rf.heat_to_gas, rf.heat_released * (1.0 - P.wall_heat_fraction), 1e-9);
-  const double wq = PartialWork(tf, P.ivc_deg, P.evo_deg) -
-                    PartialWork(t0, P.ivc_deg, P.evo_deg) * rf.p_ivc / r0.p_ivc;
+  const double wq = PartialWork(tf, P.ivc_deg, P.evo_deg) - PartialWork(t0, P.ivc_deg, P.evo_deg) * rf.p_ivc / r0.p_ivc;
   // ∫ x'(ψ) [1 − (V(ψ)/V_evo)^{n−1}] dψ, 2-point Gauss on 0.01° panels.
   const double v_evo = Vol(P, P.evo_deg);
   double eta = 0.0;
@@ -156,8 +154,7 @@ TEST(Combustion, HeatWorkMatchesClosedFormAndOttoLimit) {
   // With the D12 map's exponents (n_c 1.35 → n_e 1.28) at full load: realistic and below
   // the Otto limit of the larger exponent.
   const LoadPointSynthesis R = SynthesizeLoadPoint(kGeom, {1500, 1.0}, 6, 0.2);
-  const double eff_map =
-      IndicatedWork(kGeom, R.trace) / (R.fuel_per_cylinder_kg * R.params.lhv * R.params.eta_c);
+  const double eff_map = IndicatedWork(kGeom, R.trace) / (R.fuel_per_cylinder_kg * R.params.lhv * R.params.eta_c);
   EXPECT_LT(eff_map, 1.0 - std::pow(R.params.compression_ratio, 1.0 - R.params.n_c));
   EXPECT_GT(eff_map, 0.42);  // [E] heavy-duty net indicated efficiency 0.45–0.50
   EXPECT_LT(eff_map, 0.52);
@@ -171,8 +168,8 @@ TEST(Combustion, TraceIsC1AtEveryJointAndTheSeam) {
     CombustionParams P;
     double fuel;
   };
-  for (const Case& c : {Case{"motored", full, 0.0}, Case{"full load", full, 220e-6},
-                        Case{"light load", light, 60e-6}}) {
+  for (const Case& c :
+       {Case{"motored", full, 0.0}, Case{"full load", full, 220e-6}, Case{"light load", light, 60e-6}}) {
     SCOPED_TRACE(c.name);
     SynthesisReport rep;
     const PeriodicHermite a = SynthesizePressure(kGeom, c.P, c.fuel, 0.1, &rep);
@@ -194,8 +191,7 @@ TEST(Combustion, TraceIsC1AtEveryJointAndTheSeam) {
     // The seam (knot 0, 720° → 0°) is no different from its neighbours.
     auto at = [](double k) { return [k](double d) { return std::abs(d - k) < 1e-9; }; };
     const double seam = MaxSecantJump(a.y(), 0.1, at(0.0));
-    const double next = std::max(MaxSecantJump(a.y(), 0.1, at(0.1)),
-                                 MaxSecantJump(a.y(), 0.1, at(719.9)));
+    const double next = std::max(MaxSecantJump(a.y(), 0.1, at(0.1)), MaxSecantJump(a.y(), 0.1, at(719.9)));
     EXPECT_LT(seam, 1.5 * next + 1e-6 * smax);
     // The interpolant's own slope is continuous across the seam.
     double v1, d1, v2, d2;
@@ -232,8 +228,7 @@ TEST(Combustion, FullLoadPeakPressureAndMapFigures) {
     // Plausibility [E]: λ 1.4–2.5 at full load, BSFC 180–215 g/kWh, boost 2–3 bar.
     EXPECT_GT(R.lambda, 1.4);
     EXPECT_LT(R.lambda, 2.5);
-    const double bsfc = 6.0 * R.fuel_per_cylinder_kg * rpm / 120.0 /
-                        (R.brake_torque * rpm * M_PI / 30.0) * 3.6e9;
+    const double bsfc = 6.0 * R.fuel_per_cylinder_kg * rpm / 120.0 / (R.brake_torque * rpm * M_PI / 30.0) * 3.6e9;
     EXPECT_GT(bsfc, 180.0);
     EXPECT_LT(bsfc, 215.0);
     EXPECT_GE(R.params.p_boost, 2.0e5);
@@ -283,8 +278,7 @@ TEST(Combustion, FrictionPositiveAndTorqueBalanceClosesOverTheMap) {
       EXPECT_GT(R.fuel_per_cylinder_kg, 0.0);
       EXPECT_NEAR(R.brake_torque, load * FullLoadBrakeTorque(rpm), 1e-9);
       // Indicated (from ∮ p dV of the trace) = brake + friction.
-      EXPECT_NEAR(R.indicated_torque, R.brake_torque + R.friction_torque,
-                  2e-6 * R.indicated_torque);
+      EXPECT_NEAR(R.indicated_torque, R.brake_torque + R.friction_torque, 2e-6 * R.indicated_torque);
       // FMEP written out here (Chen–Flynn with model/combustion.h's constants: 0.3 bar +
       // 0.005·p_max + 0.08 bar/(m/s)·c_m + 0.0006 bar/(m/s)²·c_m², c_m = 2·stroke·n/60) at the
       // peak of the trace read off its samples, and the friction torque FMEP·V_d·6/(4π).
@@ -392,8 +386,7 @@ TEST(Combustion, SynthesisedTraceDrivesTheSimulator) {
   // The 1500 rpm full-load trace in the bundled D12 model: the periodic solve succeeds, its
   // gas work equals 6 × ∮ p dV of the trace, and CVODES needs no more steps and error-test
   // failures than with the bundled (Mendes-derived, 1500 rpm / 1700 N m) trace.
-  const EngineConfig cfg =
-      LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
+  const EngineConfig cfg = LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
   OperatingPoint op = LoadOperatingPoint(cfg.default_operating_point, 6);
   const PeriodicResult base = SolvePeriodic(cfg.model, cfg.params, op, SolverOptions());
   ASSERT_TRUE(base.status.ok) << base.status.message;

@@ -1,16 +1,15 @@
 // Strict config loading: every bad input is a flywheel::InputError that names the
 // file, the key path and what was expected. Bad variants are made by mutating the
 // golden configs (tests/golden/) in memory or by writing temp files.
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <functional>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "io/config.h"
 #include "io/errors.h"
@@ -24,12 +23,14 @@ using nlohmann::json;
 
 using flywheel_test::Src;
 
-json Golden(const std::string& name) { return flywheel::ReadJsonFile(Src("tests/golden/" + name)); }
+json Golden(const std::string& name) {
+  return flywheel::ReadJsonFile(Src("tests/golden/" + name));
+}
 
 // Runs f; requires an InputError with exactly this file and key path and an
 // expected() containing `expected_part`. Returns the error's found() ("" if none).
-std::string CheckInputError(const std::function<void()>& f, const std::string& file,
-                            const std::string& path, const std::string& expected_part) {
+std::string CheckInputError(const std::function<void()>& f, const std::string& file, const std::string& path,
+                            const std::string& expected_part) {
   try {
     f();
   } catch (const flywheel::InputError& e) {
@@ -52,10 +53,10 @@ std::string CheckInputError(const std::function<void()>& f, const std::string& f
   return "";
 }
 
-#define EXPECT_INPUT_ERROR(stmt, file, path, expected_part)                            \
-  do {                                                                                  \
-    SCOPED_TRACE(#stmt);                                                                \
-    CheckInputError([&] { stmt; }, file, path, expected_part);                          \
+#define EXPECT_INPUT_ERROR(stmt, file, path, expected_part)    \
+  do {                                                         \
+    SCOPED_TRACE(#stmt);                                       \
+    CheckInputError([&] { stmt; }, file, path, expected_part); \
   } while (0)
 
 // ---------------------------------------------------------------------------
@@ -63,9 +64,13 @@ std::string CheckInputError(const std::function<void()>& f, const std::string& f
 
 const std::string kEng = "bad_engine.json";
 
-void ParseEngine(const json& j) { flywheel::ParseEngineConfig(j, kEng); }
+void ParseEngine(const json& j) {
+  flywheel::ParseEngineConfig(j, kEng);
+}
 
-TEST(ConfigErrorsEngine, GoldenParses) { EXPECT_NO_THROW(ParseEngine(Golden("engine.json"))); }
+TEST(ConfigErrorsEngine, GoldenParses) {
+  EXPECT_NO_THROW(ParseEngine(Golden("engine.json")));
+}
 
 TEST(ConfigErrorsEngine, UnknownTopLevelKey) {
   json j = Golden("engine.json");
@@ -177,8 +182,7 @@ TEST(ConfigErrorsEngine, NonPositiveGeometry) {
 TEST(ConfigErrorsEngine, CylinderOnUnknownMass) {
   json j = Golden("engine.json");
   j["cylinders"][2]["mass"] = "throw9";
-  const std::string found =
-      CheckInputError([&] { ParseEngine(j); }, kEng, "cylinders[2].mass", "the name of a mass");
+  const std::string found = CheckInputError([&] { ParseEngine(j); }, kEng, "cylinders[2].mass", "the name of a mass");
   EXPECT_NE(found.find("throw9"), std::string::npos) << found;
 }
 
@@ -210,8 +214,8 @@ TEST(ConfigErrorsEngine, MassesNotAllConnected) {
 TEST(ConfigErrorsEngine, InconsistentGearLoop) {
   json j = Golden("engine.json");
   // A second path from the hub to the pump at a different ratio.
-  j["elements"].push_back({{"name", "pump_belt"}, {"from", "damper_hub"}, {"to", "pump"},
-                           {"stiffness", 1e4}, {"ratio", 3.0}});
+  j["elements"].push_back(
+      {{"name", "pump_belt"}, {"from", "damper_hub"}, {"to", "pump"}, {"stiffness", 1e4}, {"ratio", 3.0}});
   EXPECT_INPUT_ERROR(ParseEngine(j), kEng, "elements", "consistently geared");
 }
 
@@ -399,7 +403,9 @@ class ConfigErrorsOp : public ConfigErrorsFiles {
   json op_;
 };
 
-TEST_F(ConfigErrorsOp, GoodVariantParses) { EXPECT_NO_THROW(Parse()); }
+TEST_F(ConfigErrorsOp, GoodVariantParses) {
+  EXPECT_NO_THROW(Parse());
+}
 
 TEST_F(ConfigErrorsOp, UnknownKey) {
   op_["speed"] = 1500;
@@ -623,9 +629,13 @@ TEST_F(ConfigErrorsOp, MeasuredCylinderOutOfRange) {
 // Solver options
 
 const std::string kSol = "bad_solver.json";
-void ParseSolver(const json& j) { flywheel::ParseSolverOptions(j, kSol); }
+void ParseSolver(const json& j) {
+  flywheel::ParseSolverOptions(j, kSol);
+}
 
-TEST(ConfigErrorsSolver, GoldenParses) { EXPECT_NO_THROW(ParseSolver(Golden("solver.json"))); }
+TEST(ConfigErrorsSolver, GoldenParses) {
+  EXPECT_NO_THROW(ParseSolver(Golden("solver.json")));
+}
 
 TEST(ConfigErrorsSolver, UnknownKey) {
   json j = Golden("solver.json");

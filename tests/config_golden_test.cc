@@ -1,5 +1,6 @@
 // Golden configs (tests/golden/): one of each kind, every parsed value asserted;
 // the shipped configs load; the print-config templates parse back through the loaders.
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -8,12 +9,10 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "io/errors.h"
@@ -30,7 +29,9 @@ using flywheel::SolverOptions;
 constexpr double kDeg = M_PI / 180.0;
 
 using flywheel_test::Src;
-std::string Norm(const std::string& p) { return fs::path(p).lexically_normal().string(); }
+std::string Norm(const std::string& p) {
+  return fs::path(p).lexically_normal().string();
+}
 
 double Param(const EngineConfig& c, const std::string& name) {
   const int i = c.model.registry.Find(name);
@@ -95,7 +96,7 @@ TEST(ConfigGolden, EngineMassesAndStructure) {
   EXPECT_EQ(m.name, "golden_six");
   EXPECT_NE(m.description.find("Golden engine"), std::string::npos);
 
-  const std::vector<std::string> names = {"damper_ring", "damper_hub", "throw1", "throw2", "throw3",
+  const std::vector<std::string> names = {"damper_ring", "damper_hub", "throw1", "throw2",   "throw3",
                                           "throw4",      "throw5",     "throw6", "flywheel", "pump"};
   const std::vector<double> inertia = {0.2, 0.05, 0.1, 0.07, 0.1, 0.1, 0.07, 0.105, 2.5, 0.01};
   const std::vector<double> absd = {0, 0, 0.4, 0.4, 0.4, 0.4, 0.4, 0.4, 0, 0.05};
@@ -245,10 +246,9 @@ TEST(ConfigGolden, OperatingPointTraceClosedShiftedAndRescaled) {
   // File samples [bar] at 0, 45, ..., 720 deg; closure "mean" sets 0 deg to (1.0 + 1.2)/2
   // and drops the 720 deg duplicate; peak_bar 150 rescales the 60 bar peak by 2.5;
   // firing_tdc_deg 360 moves file angle 360 to the cylinder's 0.
-  const std::map<int, double> file_bar = {{0, 1.1},    {45, 0.9},  {90, 0.9},  {135, 1.2},
-                                          {180, 2.0},  {225, 5.0}, {270, 12.0}, {315, 30.0},
-                                          {360, 60.0}, {405, 40.0}, {450, 15.0}, {495, 6.0},
-                                          {540, 3.0},  {585, 1.5}, {630, 1.1},  {675, 1.0}};
+  const std::map<int, double> file_bar = {{0, 1.1},    {45, 0.9},   {90, 0.9},   {135, 1.2},  {180, 2.0},  {225, 5.0},
+                                          {270, 12.0}, {315, 30.0}, {360, 60.0}, {405, 40.0}, {450, 15.0}, {495, 6.0},
+                                          {540, 3.0},  {585, 1.5},  {630, 1.1},  {675, 1.0}};
   ASSERT_EQ(t.x().size(), 16u);
   ASSERT_EQ(t.y().size(), 16u);
   EXPECT_DOUBLE_EQ(t.period(), 4.0 * M_PI);
@@ -258,10 +258,10 @@ TEST(ConfigGolden, OperatingPointTraceClosedShiftedAndRescaled) {
     const double want = 2.5 * file_bar.at((phi + 360) % 720) * 1e5;
     EXPECT_NEAR(t.y()[k], want, 1e-6 * want) << "cylinder angle " << phi;
   }
-  EXPECT_NEAR(t.Max(), 150e5, 1e-6);           // the stated peak
-  EXPECT_NEAR(t(0.0), 150e5, 1e-6);            // at the cylinder's firing TDC
-  EXPECT_NEAR(t(4.0 * M_PI), t(0.0), 1e-6);    // periodic
-  EXPECT_NEAR(t(2.0 * M_PI), 2.75e5, 1e-6);    // file 0 deg: the closed value 1.1 bar x 2.5
+  EXPECT_NEAR(t.Max(), 150e5, 1e-6);         // the stated peak
+  EXPECT_NEAR(t(0.0), 150e5, 1e-6);          // at the cylinder's firing TDC
+  EXPECT_NEAR(t(4.0 * M_PI), t(0.0), 1e-6);  // periodic
+  EXPECT_NEAR(t(2.0 * M_PI), 2.75e5, 1e-6);  // file 0 deg: the closed value 1.1 bar x 2.5
   // Continuous across the seam (720 deg -> 0).
   EXPECT_NEAR(t(4.0 * M_PI - 1e-9), t(1e-9), 1.0);
 }
@@ -317,8 +317,7 @@ TEST(ConfigGolden, ShippedD12SimpleLoads) {
 }
 
 TEST(ConfigGolden, ShippedD12OperatingPointLoads) {
-  const OperatingPoint op =
-      flywheel::LoadOperatingPoint(Src("configs/operating_points/d12_1500rpm_1700Nm.json"), 6);
+  const OperatingPoint op = flywheel::LoadOperatingPoint(Src("configs/operating_points/d12_1500rpm_1700Nm.json"), 6);
   EXPECT_EQ(op.name, "d12_1500rpm_1700Nm");
   EXPECT_NEAR(op.mean_speed * 30.0 / M_PI, 1500.0, 1e-9);
   EXPECT_DOUBLE_EQ(op.load_torque, 1700.0);
@@ -347,8 +346,7 @@ TEST(ConfigGolden, ShippedD12OperatingPointLoads) {
 TEST(ConfigGolden, ShippedD12DefaultOperatingPointLoadsThroughEngine) {
   const EngineConfig c = flywheel::LoadEngineConfig(Src("configs/d12_simple.json"));
   ASSERT_FALSE(c.default_operating_point.empty());
-  EXPECT_NO_THROW(flywheel::LoadOperatingPoint(c.default_operating_point,
-                                               static_cast<int>(c.model.cylinders.size())));
+  EXPECT_NO_THROW(flywheel::LoadOperatingPoint(c.default_operating_point, static_cast<int>(c.model.cylinders.size())));
 }
 
 // ---------------------------------------------------------------------------
@@ -423,9 +421,8 @@ TEST(ConfigGolden, SolverTemplateEqualsBuiltInDefaults) {
   EXPECT_EQ(t.max_steps, d.max_steps);
   EXPECT_EQ(t.max_error_test_failures, d.max_error_test_failures);
   EXPECT_DOUBLE_EQ(t.output_step, d.output_step);
-  EXPECT_DOUBLE_EQ(t.pss_tol_speed, d.pss_tol_speed)
-      << "template pss_tol_rpm 0.001 = " << 0.001 * M_PI / 30.0 << " rad/s, built-in default "
-      << d.pss_tol_speed << " rad/s";
+  EXPECT_DOUBLE_EQ(t.pss_tol_speed, d.pss_tol_speed) << "template pss_tol_rpm 0.001 = " << 0.001 * M_PI / 30.0
+                                                     << " rad/s, built-in default " << d.pss_tol_speed << " rad/s";
   EXPECT_DOUBLE_EQ(t.pss_tol_angle, d.pss_tol_angle);
   EXPECT_EQ(t.pss_max_iterations, d.pss_max_iterations);
   EXPECT_DOUBLE_EQ(t.sens_rtol, d.sens_rtol);

@@ -9,14 +9,14 @@
 //
 // A one-throw engine with D12 geometry makes the rod term visible: with six throws at
 // 120° the throws' β'² sum is nearly constant (the order-2 parts cancel).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
 #include <iostream>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -27,20 +27,26 @@
 namespace flywheel {
 namespace {
 
-constexpr double kR = 0.077, kL = 0.255;           // crank radius (stroke/2), rod length [m]
+constexpr double kR = 0.077, kL = 0.255;             // crank radius (stroke/2), rod length [m]
 constexpr double kRodMass = 4.05, kCog = 1.0 / 3.0;  // m_B = (1 − a) m = 2.7 kg (d12)
 constexpr double kMa = 4.5, kMb = 2.7;               // d12 statically equivalent masses [kg]
 constexpr double kDJ = -0.03;                        // ΔJ [kg m²] used below
 constexpr double kJThrow = 0.0971, kJFly = 2.8, kShaftK = 3.498e6;
 
 // J_rod for a given ΔJ: ΔJ + m a (1 − a) l².
-double RodInertia(double dj) { return dj + kRodMass * kCog * (1.0 - kCog) * kL * kL; }
+double RodInertia(double dj) {
+  return dj + kRodMass * kCog * (1.0 - kCog) * kL * kL;
+}
 
 EngineConfig OneThrow(bool rod, double dj = kDJ) {
   nlohmann::json j = {
       {"name", "one_throw"},
-      {"geometry", {{"bore", 0.127}, {"stroke", 2 * kR}, {"conrod_length", kL},
-                    {"reciprocating_mass", kMa}, {"rotating_mass", kMb}}},
+      {"geometry",
+       {{"bore", 0.127},
+        {"stroke", 2 * kR},
+        {"conrod_length", kL},
+        {"reciprocating_mass", kMa},
+        {"rotating_mass", kMb}}},
       {"masses", {{{"name", "throw"}, {"inertia", kJThrow}}, {{"name", "flywheel"}, {"inertia", kJFly}}}},
       {"elements", {{{"name", "shaft"}, {"from", "throw"}, {"to", "flywheel"}, {"stiffness", kShaftK}}}},
       {"cylinders", {{{"name", "cyl1"}, {"mass", "throw"}}}},
@@ -48,8 +54,8 @@ EngineConfig OneThrow(bool rod, double dj = kDJ) {
       {"load_mass", "flywheel"},
       {"encoder_mass", "flywheel"}};
   if (rod)
-    j["extensions"] = {{{"type", "conrod_dynamic"}, {"rod_mass", kRodMass}, {"cog_fraction", kCog},
-                        {"rod_inertia", RodInertia(dj)}}};
+    j["extensions"] = {
+        {{"type", "conrod_dynamic"}, {"rod_mass", kRodMass}, {"cog_fraction", kCog}, {"rod_inertia", RodInertia(dj)}}};
   return ParseEngineConfig(j, std::string(FLYWHEEL_SOURCE_DIR) + "/tests/one_throw.json");
 }
 
@@ -208,8 +214,9 @@ TEST(Conrod, InertiaMatchesRodKineticEnergy) {
       EXPECT_NEAR(direct, formula, 1e-8 * formula) << "theta " << th << ", dJ " << dj;
     }
     // The statically equivalent rod (ΔJ = 0) is not the rod: the gap is ΔJ β'².
-    max_static_gap = std::max(max_static_gap, std::abs(RodAndPistonInertia(th, kRodMass, kCog, RodInertia(kDJ), m_piston) -
-                                                       (kMa * kin.ds * kin.ds + kMb * kR * kR)));
+    max_static_gap =
+        std::max(max_static_gap, std::abs(RodAndPistonInertia(th, kRodMass, kCog, RodInertia(kDJ), m_piston) -
+                                          (kMa * kin.ds * kin.ds + kMb * kR * kR)));
     // (ii) the model: throw and flywheel at the same angle (no twist), speed w.
     double theta[2] = {th, th}, omega[2] = {w, w}, tau[2], jd[2];
     Torques(m, P, in, theta, omega, tau, jd);
@@ -218,7 +225,8 @@ TEST(Conrod, InertiaMatchesRodKineticEnergy) {
     EXPECT_DOUBLE_EQ(jd[1], kJFly);
     const double hh = 1e-3;
     const double dI = (RodAndPistonInertia(th + hh, kRodMass, kCog, RodInertia(kDJ), m_piston) -
-                       RodAndPistonInertia(th - hh, kRodMass, kCog, RodInertia(kDJ), m_piston)) / (2 * hh);
+                       RodAndPistonInertia(th - hh, kRodMass, kCog, RodInertia(kDJ), m_piston)) /
+                      (2 * hh);
     const double expect = -0.5 * dI * w * w;
     max_tau = std::max(max_tau, std::abs(expect));
     EXPECT_NEAR(tau[0], expect, 1e-5 * 0.5 * (kMa * kR * kR) * w * w) << "model torque at " << th;
@@ -227,8 +235,8 @@ TEST(Conrod, InertiaMatchesRodKineticEnergy) {
   // ΔJ β'² peaks at |ΔJ| λ² (β' = λ at TDC): 0.03·0.0912 = 2.7e-3 kg m², sampled
   // 2.5° from TDC at worst (cos² ≥ 0.998).
   EXPECT_NEAR(max_static_gap, std::abs(kDJ) * lam * lam, 3e-3 * std::abs(kDJ) * lam * lam);
-  std::cout << "[conrod] max |dJ beta'^2| = " << max_static_gap << " kg m^2, max inertia torque "
-            << max_tau << " N m at " << w << " rad/s\n";
+  std::cout << "[conrod] max |dJ beta'^2| = " << max_static_gap << " kg m^2, max inertia torque " << max_tau
+            << " N m at " << w << " rad/s\n";
 }
 
 // ---- mean inertia ----------------------------------------------------------------------------
@@ -245,9 +253,10 @@ TEST(Conrod, InertiaMatchesRodKineticEnergy) {
 // throw's inertia raised by ΔJ ⟨β'²⟩ (1e-9 relative: the same matrices).
 TEST(Conrod, MeanInertiaIsCycleMeanOfModelInertia) {
   for (double dj : {0.0, kDJ}) {
-    nlohmann::json j = nlohmann::json::parse(std::ifstream(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json"));
-    j["extensions"] = {{{"type", "conrod_dynamic"}, {"rod_mass", kRodMass}, {"cog_fraction", kCog},
-                        {"rod_inertia", RodInertia(dj)}}};
+    nlohmann::json j =
+        nlohmann::json::parse(std::ifstream(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json"));
+    j["extensions"] = {
+        {{"type", "conrod_dynamic"}, {"rod_mass", kRodMass}, {"cog_fraction", kCog}, {"rod_inertia", RodInertia(dj)}}};
     const EngineConfig cfg = ParseEngineConfig(j, std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
     const EngineModel& m = cfg.model;
     const int n = m.num_masses();
@@ -278,7 +287,8 @@ TEST(Conrod, MeanInertiaIsCycleMeanOfModelInertia) {
       const double ph = 2.0 * M_PI * k / N, sn = std::sin(ph);
       mb2 += lam * lam * std::cos(ph) * std::cos(ph) / (1.0 - lam * lam * sn * sn) / N;
     }
-    nlohmann::json js = nlohmann::json::parse(std::ifstream(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json"));
+    nlohmann::json js =
+        nlohmann::json::parse(std::ifstream(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json"));
     for (auto& ms : js["masses"])
       if (ms["name"].get<std::string>().rfind("throw", 0) == 0) ms["inertia"] = ms["inertia"].get<double>() + dj * mb2;
     const EngineConfig st = ParseEngineConfig(js, std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
@@ -287,8 +297,9 @@ TEST(Conrod, MeanInertiaIsCycleMeanOfModelInertia) {
     for (size_t k = 1; k < a.modes.size(); ++k)
       EXPECT_NEAR(a.modes[k].frequency_hz, b.modes[k].frequency_hz, 1e-9 * b.modes[k].frequency_hz)
           << "dJ = " << dj << ", mode " << k;
-    std::cout << "[conrod] dJ = " << dj << ": <beta'^2> = " << mb2 << ", first crankshaft mode " << a.modes[2].frequency_hz
-              << " Hz (rod model) vs " << b.modes[2].frequency_hz << " Hz (static rod + dJ<beta'^2>)\n";
+    std::cout << "[conrod] dJ = " << dj << ": <beta'^2> = " << mb2 << ", first crankshaft mode "
+              << a.modes[2].frequency_hz << " Hz (rod model) vs " << b.modes[2].frequency_hz
+              << " Hz (static rod + dJ<beta'^2>)\n";
   }
 }
 

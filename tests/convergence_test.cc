@@ -8,12 +8,12 @@
 // three decades), and at rtol 1e-8 the flywheel speed is within 1e-3 rpm of the
 // reference everywhere on the cycle. The reference's own error is checked against an
 // rtol 1e-10 run: it must be ≤ 1/10 of the smallest error compared.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "io/config.h"
 #include "model/simulator.h"
@@ -35,8 +35,7 @@ SolverOptions WithRtol(double rt) {
 }
 
 TEST(Convergence, ErrorFallsWithTolerance) {
-  const EngineConfig cfg =
-      LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
+  const EngineConfig cfg = LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
   const EngineModel& m = cfg.model;
   const OperatingPoint op = LoadOperatingPoint(cfg.default_operating_point, 6);
   const PeriodicResult pss = SolvePeriodic(m, cfg.params, op, SolverOptions());

@@ -2,15 +2,15 @@
 // inverse-based direct solver on dense and block-diagonal matrices, its failure on a
 // singular matrix, the block-max error norm, and the vectorised serial operations
 // against SUNDIALS's own serial implementations.
-#include <cmath>
-#include <random>
-#include <vector>
-
-#include <Eigen/Dense>
 #include <gtest/gtest.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
 #include <sunmatrix/sunmatrix_dense.h>
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <random>
+#include <vector>
 
 #include "model/dense_inverse_solver.h"
 
@@ -29,7 +29,7 @@ Eigen::MatrixXd NewtonLike(int n, unsigned seed) {
   Eigen::MatrixXd J(n, n);
   for (int i = 0; i < n; ++i)
     for (int j = 0; j < n; ++j) J(i, j) = N(g);
-  return Eigen::MatrixXd::Identity(n, n) - 0.3 * J;   // I − γJ
+  return Eigen::MatrixXd::Identity(n, n) - 0.3 * J;  // I − γJ
 }
 
 TEST(DenseInverseSolver, SolvesDenseSystemsAsLu) {
@@ -84,7 +84,8 @@ TEST(DenseInverseSolver, BlockDiagonalSystemSolvesEveryBlock) {
   ASSERT_EQ(SUNLinSolSetup(LS, A), SUNLS_SUCCESS);
   N_Vector b = N_VNew_Serial(n * blocks, ctx.c), x = N_VNew_Serial(n * blocks, ctx.c);
   Eigen::Map<Eigen::MatrixXd> bm(N_VGetArrayPointer(b), n, blocks), xm(N_VGetArrayPointer(x), n, blocks);
-  for (int k = 0; k < blocks; ++k) bm.col(k) = Eigen::VectorXd::Constant(n, 1.0 + k) + Eigen::VectorXd::LinSpaced(n, 0, k);
+  for (int k = 0; k < blocks; ++k)
+    bm.col(k) = Eigen::VectorXd::Constant(n, 1.0 + k) + Eigen::VectorXd::LinSpaced(n, 0, k);
   ASSERT_EQ(SUNLinSolSolve(LS, A, x, b, 0.0), SUNLS_SUCCESS);
   const Eigen::MatrixXd ref = B.partialPivLu().solve(bm);
   EXPECT_LT((xm - ref).norm(), 1e-13 * ref.norm());
@@ -100,7 +101,7 @@ TEST(BlockMaxNorm, IsTheLargestBlockRms) {
   const int n = 3, blocks = 3;
   N_Vector x = N_VNew_Serial(n * blocks, ctx.c), w = N_VNew_Serial(n * blocks, ctx.c);
   UseBlockMaxNorm(x);
-  N_Vector y = N_VClone(x);   // clones keep the norm
+  N_Vector y = N_VClone(x);  // clones keep the norm
   double* xd = N_VGetArrayPointer(x);
   const double vals[9] = {1, 1, 1, 3, 0, 4, 0.5, 0.5, 0.5};
   for (int i = 0; i < 9; ++i) xd[i] = vals[i];
@@ -148,14 +149,17 @@ TEST(FastSerialOps, MatchSundialsSerialOperations) {
     N_VScale_Serial(1.0, R[k], F[k]);
   }
   for (int k = 0; k < 3; ++k) {
-    RY[k] = N_VClone(ref); FY[k] = N_VClone(fast); RZ[k] = N_VClone(ref); FZ[k] = N_VClone(fast);
+    RY[k] = N_VClone(ref);
+    FY[k] = N_VClone(fast);
+    RZ[k] = N_VClone(ref);
+    FZ[k] = N_VClone(fast);
     fill(RY[k]);
     N_VScale_Serial(1.0, RY[k], FY[k]);
   }
   N_VLinearSum(0.7, R[0], -1.3, R[1], ref);
   N_VLinearSum(0.7, F[0], -1.3, F[1], fast);
   EXPECT_LT(diff(ref, fast), 1e-15);
-  N_VLinearSum(1.0, R[2], 1.0, R[0], R[0]);   // aliased output
+  N_VLinearSum(1.0, R[2], 1.0, R[0], R[0]);  // aliased output
   N_VLinearSum(1.0, F[2], 1.0, F[0], F[0]);
   EXPECT_LT(diff(R[0], F[0]), 1e-15);
   N_VScale(-2.5, R[1], ref);

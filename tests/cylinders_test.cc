@@ -1,6 +1,8 @@
 // flywheel cylinders (issue 15): the bundled table 3.2 offset point p3m1 and its balanced
 // neighbour, the fast linear path against the nonlinear solve, the split engine against
 // the original model, and bad configs.
+#include "estimator/cylinders.h"
+
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -8,11 +10,9 @@
 #include <fstream>
 #include <functional>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <set>
 
-#include <nlohmann/json.hpp>
-
-#include "estimator/cylinders.h"
 #include "estimator/fit_config.h"
 #include "estimator/fit_problem.h"
 #include "io/dataset.h"
@@ -21,11 +21,11 @@
 namespace {
 
 namespace fs = std::filesystem;
-using nlohmann::json;
 using flywheel_test::Q;
 using flywheel_test::ReadText;
 using flywheel_test::RunFlywheel;
 using flywheel_test::Src;
+using nlohmann::json;
 
 class CylindersTest : public ::testing::Test {
  protected:
@@ -182,10 +182,16 @@ TEST_F(CylindersTest, BadConfigsExitTwoNamingFileAndKey) {
       {"shape", "shape", [](json& j) { j["shape"] = "square"; }},
       {"spread", "spread_pct", [](json& j) { j["spread_pct"] = -1; }},
       {"misfire fraction", "misfire_work_fraction", [](json& j) { j["misfire_work_fraction"] = 1.5; }},
-      {"fast path order", "max_order", [](json& j) { j["fast_path"] = {{"max_order", 6.3}}; }},
+      {"fast path order", "max_order",
+       [](json& j) {
+         j["fast_path"] = {{"max_order", 6.3}};
+       }},
       {"holdout", "holdout", [](json& j) { j["data"]["holdout"] = {"1500rpm_50pct"}; }},
       {"unknown point", "points", [](json& j) { j["data"]["points"] = {"1500rpm_50pct_p7"}; }},
-      {"reference file", "reference", [](json& j) { j["reference"] = {{"point", "/nonexistent/p.json"}}; }},
+      {"reference file", "reference",
+       [](json& j) {
+         j["reference"] = {{"point", "/nonexistent/p.json"}};
+       }},
       {"reference word", "reference", [](json& j) { j["reference"] = "balanced"; }},
       {"threads", "threads", [](json& j) { j["options"]["threads"] = 0; }},
   };

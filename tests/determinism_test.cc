@@ -5,7 +5,6 @@
 
 #include <filesystem>
 #include <map>
-
 #include <nlohmann/json.hpp>
 
 #include "test_utilities.h"
@@ -37,8 +36,7 @@ fs::path Temp(const std::string& tag) {
 TEST(Determinism, SynthRerunsByteForByte) {
   const fs::path d = Temp("synth");
   for (const char* run : {"a", "b"}) {
-    const CliResult r =
-        RunFlywheel("synth configs/synth/d12_simple_truth.json --quiet --out " + Q((d / run).string()));
+    const CliResult r = RunFlywheel("synth configs/synth/d12_simple_truth.json --quiet --out " + Q((d / run).string()));
     ASSERT_EQ(r.code, 0) << r.err;
   }
   const auto a = Files(d / "a"), b = Files(d / "b");

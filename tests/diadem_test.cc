@@ -2,6 +2,9 @@
 // of the binary files checked against the byte order and layout the header claims, a
 // hand-written German header, every bad-input case as an InputError naming file,
 // position and expectation, and no leftovers after a failed write.
+#include "io/diadem.h"
+
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -18,9 +21,6 @@
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
-#include "io/diadem.h"
 #include "io/errors.h"
 
 namespace {
@@ -96,7 +96,9 @@ DatChannel Explicit(const std::string& name, DatType type, const std::string& fi
   return c;
 }
 
-bool Contains(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
+bool Contains(const std::string& s, const std::string& part) {
+  return s.find(part) != std::string::npos;
+}
 
 // Runs f; requires an InputError whose file(), path() and expected() contain the
 // given parts, and whose message names file and position. Returns what().
@@ -127,7 +129,8 @@ std::string CheckInputError(const std::function<void()>& f, const std::string& f
 TEST_F(DiademTest, Real64RoundTripIsBitExact) {
   const std::vector<double> a = {0.1, 1.0 / 3.0, -1e-300, 1e300, M_PI, -0.0, 5e-324};
   const std::vector<double> b = {2.5, -7.25, 1e-10};
-  WriteDat(P("r64.DAT"), {Explicit("a", DatType::kReal64, "r64.R64", a, "Nm"), Explicit("b", DatType::kReal64, "r64.R64", b)},
+  WriteDat(P("r64.DAT"),
+           {Explicit("a", DatType::kReal64, "r64.R64", a, "Nm"), Explicit("b", DatType::kReal64, "r64.R64", b)},
            ByteOrder::kLittle, "CHANNEL", {{101, "round trip"}});
 
   EXPECT_EQ(fs::file_size(P("r64.R64")), (a.size() + b.size()) * 8);
@@ -174,7 +177,8 @@ TEST_F(DiademTest, Real32RoundsToFloatAndResolvesAbout7p6MicrosecondsAt100s) {
   // Tooth time stamps 1 us apart near 100 s: REAL64 keeps them, REAL32 cannot.
   std::vector<double> t;
   for (int i = 0; i <= 40; ++i) t.push_back(100.0 + i * 1e-6);
-  WriteDat(P("ts.DAT"), {Explicit("t32", DatType::kReal32, "ts.R32", t, "s"), Explicit("t64", DatType::kReal64, "ts.R64", t, "s")},
+  WriteDat(P("ts.DAT"),
+           {Explicit("t32", DatType::kReal32, "ts.R32", t, "s"), Explicit("t64", DatType::kReal64, "ts.R64", t, "s")},
            ByteOrder::kLittle, "CHANNEL");
   const DatFile f = ReadDat(P("ts.DAT"));
   EXPECT_EQ(f.Channel("t64").values, t);
@@ -203,7 +207,8 @@ TEST_F(DiademTest, Real32RoundsToFloatAndResolvesAbout7p6MicrosecondsAt100s) {
 TEST_F(DiademTest, IntegerRoundTripAndRangeChecks) {
   const std::vector<double> i16 = {-32768, -1, 0, 1, 258, 32767};
   const std::vector<double> i32 = {-2147483648.0, -1, 0, 16909060, 2147483647.0};
-  WriteDat(P("int.DAT"), {Explicit("i16", DatType::kInt16, "int.I16", i16), Explicit("i32", DatType::kInt32, "int.I32", i32)},
+  WriteDat(P("int.DAT"),
+           {Explicit("i16", DatType::kInt16, "int.I16", i16), Explicit("i32", DatType::kInt32, "int.I32", i32)},
            ByteOrder::kBig, "CHANNEL");
   EXPECT_EQ(fs::file_size(P("int.I16")), i16.size() * 2);
   EXPECT_EQ(fs::file_size(P("int.I32")), i32.size() * 4);
@@ -214,9 +219,12 @@ TEST_F(DiademTest, IntegerRoundTripAndRangeChecks) {
   EXPECT_EQ(f.Channel("i32").values, i32);
 
   const auto before = Listing();
-  for (const auto& [type, v] : std::vector<std::pair<DatType, double>>{
-           {DatType::kInt16, 1.5}, {DatType::kInt16, 40000}, {DatType::kInt16, -32769}, {DatType::kInt32, 3e9},
-           {DatType::kInt32, NAN}, {DatType::kReal32, 1e39}}) {
+  for (const auto& [type, v] : std::vector<std::pair<DatType, double>>{{DatType::kInt16, 1.5},
+                                                                       {DatType::kInt16, 40000},
+                                                                       {DatType::kInt16, -32769},
+                                                                       {DatType::kInt32, 3e9},
+                                                                       {DatType::kInt32, NAN},
+                                                                       {DatType::kReal32, 1e39}}) {
     EXPECT_THROW(WriteDat(P("bad.DAT"), {Explicit("x", type, "bad.BIN", {0, v})}, ByteOrder::kLittle, "CHANNEL"),
                  std::invalid_argument)
         << v;
@@ -236,8 +244,8 @@ TEST_F(DiademTest, ImplicitChannelsAreGenerated) {
   for (int i = 0; i < 1000; ++i) y[i] = std::sin(i * 0.01);
   WriteDat(P("imp.DAT"), {time, Explicit("y", DatType::kReal64, "imp.R64", y)}, ByteOrder::kLittle, "CHANNEL");
   const std::string header = ReadBytes(P("imp.DAT"));
-  for (const char* line : {"\n210,IMPLICIT\n", "\n220,1000\n", "\n240,0.5\n", "\n241,0.001\n", "\n250,0.5\n",
-                           "\n253,increasing\n"})
+  for (const char* line :
+       {"\n210,IMPLICIT\n", "\n220,1000\n", "\n240,0.5\n", "\n241,0.001\n", "\n250,0.5\n", "\n253,increasing\n"})
     EXPECT_TRUE(Contains(header, line)) << line << "\n" << header;
   EXPECT_EQ(Listing(), (std::set<std::string>{"imp.DAT", "imp.R64"}));  // no file for the implicit one
 
@@ -273,8 +281,9 @@ TEST_F(DiademTest, BlockStorageIsRecordWise) {
   ASSERT_EQ(i16.size(), 4u * 2u * 2u);
   EXPECT_EQ(Hex(i16, 0, 8), "64 00 FF FF C8 00 FE FF");  // 100, -1, 200, -2
   const std::string header = ReadBytes(P("blk.DAT"));
-  EXPECT_TRUE(Contains(header, "200,c\n201,comment of c\n202,\n210,EXPLICIT\n211,blk.R64\n213,BLOCK\n214,REAL64\n"
-                               "220,4\n221,3\n222,3\n"))
+  EXPECT_TRUE(Contains(header,
+                       "200,c\n201,comment of c\n202,\n210,EXPLICIT\n211,blk.R64\n213,BLOCK\n214,REAL64\n"
+                       "220,4\n221,3\n222,3\n"))
       << header;
 
   const DatFile f = ReadDat(P("blk.DAT"));
@@ -287,10 +296,11 @@ TEST_F(DiademTest, BlockStorageIsRecordWise) {
 
   // Channels sharing a BLOCK file need equal counts; nothing is written otherwise.
   const auto before = Listing();
-  EXPECT_THROW(WriteDat(P("uneq.DAT"),
-                        {Explicit("a", DatType::kReal64, "uneq.R64", {1, 2}), Explicit("b", DatType::kReal64, "uneq.R64", {1})},
-                        ByteOrder::kLittle, "BLOCK"),
-               std::invalid_argument);
+  EXPECT_THROW(
+      WriteDat(P("uneq.DAT"),
+               {Explicit("a", DatType::kReal64, "uneq.R64", {1, 2}), Explicit("b", DatType::kReal64, "uneq.R64", {1})},
+               ByteOrder::kLittle, "BLOCK"),
+      std::invalid_argument);
   EXPECT_EQ(Listing(), before);
 }
 
@@ -302,10 +312,12 @@ TEST_F(DiademTest, ByteOrderInTheFileIsTheOneTheHeaderStates) {
       SCOPED_TRACE(storage);
       fs::remove_all(dir_);
       fs::create_directories(dir_);
-      WriteDat(P("bo.DAT"),
-               {Explicit("d", DatType::kReal64, "bo.R64", {1.0, -2.0}), Explicit("f", DatType::kReal32, "bo.R32", {1.0, 0.5}),
-                Explicit("s", DatType::kInt16, "bo.I16", {258, -2}), Explicit("l", DatType::kInt32, "bo.I32", {16909060, -2})},
-               order, storage);
+      WriteDat(
+          P("bo.DAT"),
+          {Explicit("d", DatType::kReal64, "bo.R64", {1.0, -2.0}),
+           Explicit("f", DatType::kReal32, "bo.R32", {1.0, 0.5}), Explicit("s", DatType::kInt16, "bo.I16", {258, -2}),
+           Explicit("l", DatType::kInt32, "bo.I32", {16909060, -2})},
+          order, storage);
       const std::string header = ReadBytes(P("bo.DAT"));
       EXPECT_TRUE(Contains(header, big ? "\n112,High -> Low\n" : "\n112,Low -> High\n")) << header;
       EXPECT_EQ(Hex(ReadBytes(P("bo.R64")), 0, 8), big ? "3F F0 00 00 00 00 00 00" : "00 00 00 00 00 00 F0 3F");
@@ -484,7 +496,8 @@ TEST_F(DiademBadInput, BaselineReads) {
 
 TEST_F(DiademBadInput, MissingChannelFile) {
   const std::string dat = Set(13, "211,gone.R64");
-  const std::string what = CheckInputError([&] { ReadDat(dat); }, dat, {"line 13", "key 211", "channel 'x'"}, "gone.R64");
+  const std::string what =
+      CheckInputError([&] { ReadDat(dat); }, dat, {"line 13", "key 211", "channel 'x'"}, "gone.R64");
   EXPECT_TRUE(Contains(what, "no such file")) << what;
 }
 
@@ -517,8 +530,7 @@ TEST_F(DiademBadInput, BlockFileShorterNamesTheFirstMissingValue) {
 TEST_F(DiademBadInput, MissingEndChannelHeader) {
   lines_.pop_back();  // no #ENDCHANNELHEADER at all
   const std::string dat = Header();
-  const std::string what =
-      CheckInputError([&] { ReadDat(dat); }, dat, {"line 17"}, "#ENDCHANNELHEADER");
+  const std::string what = CheckInputError([&] { ReadDat(dat); }, dat, {"line 17"}, "#ENDCHANNELHEADER");
   EXPECT_TRUE(Contains(what, "opened at line 9")) << what;
   EXPECT_TRUE(Contains(what, "channel 'x'")) << what;
   EXPECT_TRUE(Contains(what, "end of file")) << what;
@@ -542,8 +554,8 @@ TEST_F(DiademBadInput, UnknownDataType) {
   for (const char* bad : {"214,REAL128", "214,WORD8", "214,"}) {
     SCOPED_TRACE(bad);
     const std::string dat = Set(15, bad);
-    const std::string what =
-        CheckInputError([&] { ReadDat(dat); }, dat, {"line 15", "key 214", "channel 'x'"}, "REAL32, REAL64, INT16 or INT32");
+    const std::string what = CheckInputError([&] { ReadDat(dat); }, dat, {"line 15", "key 214", "channel 'x'"},
+                                             "REAL32, REAL64, INT16 or INT32");
     EXPECT_TRUE(Contains(what, std::string(bad).substr(4))) << what;
   }
   lines_.erase(lines_.begin() + 14);  // no 214 at all
@@ -601,7 +613,8 @@ TEST_F(DiademBadInput, StorageReadingsCheckedAgainstEachOther) {
   lines_[25] = "221,2";
   lines_[15] = "220,4";
   dat = Header();
-  CheckInputError([&] { ReadDat(dat); }, dat, {"line 25", "key 220", "channel 'y'"}, "the number of values of channel 'x'");
+  CheckInputError([&] { ReadDat(dat); }, dat, {"line 25", "key 220", "channel 'y'"},
+                  "the number of values of channel 'x'");
   // A BLOCK file whose size fits the CHANNEL reading instead gets a hint: records of
   // 3 values (222,3) would need 48 bytes, two channels of 2 values fill the 32.
   lines_[15] = "220,2";
@@ -626,7 +639,8 @@ TEST_F(DiademBadInput, StructureErrors) {
   dat = Set(11, "DIAEXTENDED  {@:ENGLISH");
   CheckInputError([&] { ReadDat(dat); }, dat, {"line 11"}, "first line");
   dat = Set(11, "240,0.5");
-  CheckInputError([&] { ReadDat(dat); }, dat, {"line 11", "key 240"}, "offset applied to stored values is not interpreted");
+  CheckInputError([&] { ReadDat(dat); }, dat, {"line 11", "key 240"},
+                  "offset applied to stored values is not interpreted");
   dat = Set(11, "202,s");
   CheckInputError([&] { ReadDat(P("nope.DAT")); }, P("nope.DAT"), {}, "readable DIAdem DAT header");
   const DatFile f = ReadDat(dat);
@@ -634,8 +648,8 @@ TEST_F(DiademBadInput, StructureErrors) {
 }
 
 TEST_F(DiademBadInput, ImplicitChannelNeedsStartAndStep) {
-  lines_ = {"#BEGINGLOBALHEADER", "#ENDGLOBALHEADER", "#BEGINCHANNELHEADER", "200,t", "210,IMPLIZIT", "220,5",
-            "240,0", "241,zwei", "#ENDCHANNELHEADER"};
+  lines_ = {"#BEGINGLOBALHEADER", "#ENDGLOBALHEADER", "#BEGINCHANNELHEADER", "200,t", "210,IMPLIZIT", "220,5", "240,0",
+            "241,zwei",           "#ENDCHANNELHEADER"};
   std::string dat = Header();
   CheckInputError([&] { ReadDat(dat); }, dat, {"line 8", "key 241", "channel 't'"}, "finite number");
   lines_.erase(lines_.begin() + 7);
@@ -681,9 +695,9 @@ TEST_F(DiademTest, FailedWriteLeavesNothingBehind) {
 
   // A target that is a directory: refused before anything is staged.
   fs::create_directories(dir_ / "blocked.R64");
-  EXPECT_THROW(WriteDat(P("blocked.DAT"), {Explicit("x", DatType::kReal64, "blocked.R64", {1})}, ByteOrder::kLittle,
-                        "CHANNEL"),
-               std::runtime_error);
+  EXPECT_THROW(
+      WriteDat(P("blocked.DAT"), {Explicit("x", DatType::kReal64, "blocked.R64", {1})}, ByteOrder::kLittle, "CHANNEL"),
+      std::runtime_error);
   EXPECT_FALSE(fs::exists(P("blocked.DAT")));
   EXPECT_EQ(Listing().size(), before.size() + 1);
 
@@ -701,7 +715,8 @@ TEST_F(DiademTest, FailedWriteLeavesNothingBehind) {
 
 TEST_F(DiademTest, InvalidMarkerIsFlagged) {
   WriteDat(P("inv.DAT"),
-           {Explicit("a", DatType::kReal32, "inv.R32", {1.0, 9.9e34, 3.0}), Explicit("b", DatType::kReal64, "inv.R64", {1, 2})},
+           {Explicit("a", DatType::kReal32, "inv.R32", {1.0, 9.9e34, 3.0}),
+            Explicit("b", DatType::kReal64, "inv.R64", {1, 2})},
            ByteOrder::kLittle, "CHANNEL");
   const std::string header = ReadBytes(P("inv.DAT"));
   EXPECT_TRUE(Contains(header, "\n111,9.9e+34\n")) << header;

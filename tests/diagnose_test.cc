@@ -6,6 +6,10 @@
 //   - an effect synthesised alone is ranked first by its class; a wrong fixed stiffness is
 //     classified as a parameter error;
 //   - bad diagnosis configs are input errors (exit 2).
+#include "estimator/diagnose.h"
+
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -16,9 +20,6 @@
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
-#include "estimator/diagnose.h"
 #include "estimator/fit_config.h"
 #include "estimator/stats.h"
 #include "io/dataset.h"
@@ -76,7 +77,7 @@ TEST(Diagnose, ScoreStatisticIsTheProjectedLeastSquaresGain) {
   }
   Eigen::JacobiSVD<Eigen::MatrixXd> svd(X, Eigen::ComputeThinU);
   const Eigen::MatrixXd U = svd.matrixU();
-  r -= U * (U.transpose() * r);   // a fitted residual is orthogonal to the fitted span
+  r -= U * (U.transpose() * r);  // a fitted residual is orthogonal to the fitted span
   int rank = 0;
   const double s = ScoreStatistic(r, U, Z, &rank);
   const Eigen::MatrixXd Zt = Z - U * (U.transpose() * Z);
@@ -155,7 +156,7 @@ FitSpec CaseSpec(const std::vector<std::string>& points, const nlohmann::json& t
           sig.speed[j] = tru.speed[j];
           continue;
         }
-        if (noise > 0) sig.sigma[j] *= noise;   // a quieter (or noisier) instrument: σ as stated, noise as stated
+        if (noise > 0) sig.sigma[j] *= noise;  // a quieter (or noisier) instrument: σ as stated, noise as stated
         sig.speed[j] = tru.speed[j] + (noise > 0 ? sig.sigma[j] * z : 0.0);
       }
     }
@@ -231,8 +232,8 @@ TEST(Diagnose, PValuesAreHonestUnderTheNull) {
   int sig = 0;
   for (double q : cell_p) sig += q < 0.05;
   const double frac = double(sig) / cell_p.size();
-  std::printf("score p-values: n %zu, KS D %.3f, p %.3f; gap cells significant at 5 %%: %.3f of %zu\n",
-              score_p.size(), D, p, frac, cell_p.size());
+  std::printf("score p-values: n %zu, KS D %.3f, p %.3f; gap cells significant at 5 %%: %.3f of %zu\n", score_p.size(),
+              D, p, frac, cell_p.size());
   EXPECT_GT(p, 0.01);
   EXPECT_NEAR(frac, 0.05, 0.025);
 }
@@ -250,8 +251,10 @@ TEST(Diagnose, EachFamilyAloneIsRankedFirst) {
   using json = nlohmann::json;
   auto P = [](const char* t) { return json::parse(t); };
   const std::vector<FamilyCase> cases = {
-      {"aux_torque", P(R"({"extensions": [{"type": "aux_torque", "name": "t", "mass": "damper_ring", "order": 1.0,
-                           "cos_amplitude": 30.0}]})"), {}},
+      {"aux_torque",
+       P(R"({"extensions": [{"type": "aux_torque", "name": "t", "mass": "damper_ring", "order": 1.0,
+                           "cos_amplitude": 30.0}]})"),
+       {}},
       {"sensor_offset", P(R"({"extensions": [{"type": "sensor_offset", "offset_deg": 1.5}]})"), {}},
       {"cylinder_deviation", P(R"({"extensions": [{"type": "cylinder_deviation", "cylinder": 3, "gain": 0.05}]})"), {}},
       {"parameter_error", json::object(), {{"element.shaft_3_4.stiffness", 1.3 * 2218000.0}}},

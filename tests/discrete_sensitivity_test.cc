@@ -4,12 +4,12 @@
 // relative once the periodic solve converges to rounding. (With adaptive CVODES steps
 // central differences below h ≈ 1e-2 are dominated by the step sequence's jumps:
 // benchmarks/RESULTS.md, section 1.)
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
@@ -19,7 +19,9 @@
 namespace flywheel {
 namespace {
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+std::string Src(const std::string& rel) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel;
+}
 
 struct Coordinate {
   const char* name;
@@ -33,7 +35,8 @@ struct Coordinate {
 // whose CD truncation error (∝ h²) is itself above 1e-6 at h = 1e-4.
 void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coords, bool richardson = false) {
   const EngineConfig cfg = LoadEngineConfig(Src(engine));
-  const OperatingPoint op = LoadOperatingPoint(cfg.default_operating_point, static_cast<int>(cfg.model.cylinders.size()));
+  const OperatingPoint op =
+      LoadOperatingPoint(cfg.default_operating_point, static_cast<int>(cfg.model.cylinders.size()));
   const EngineModel& m = cfg.model;
   // The default method (rk4 here) with its certified step count, then that count fixed
   // and the periodic solve converged to the map's rounding.
@@ -99,9 +102,10 @@ TEST(DiscreteSensitivity, CentralDifferenceGradientCheckD12Simple) {
 // 2.5e-6 at h = 1e-4 (6.4e-7 at 5e-5, 9.8e-6 at 2e-4: ∝ h², the difference's own
 // truncation, measured); hence the extrapolated difference.
 TEST(DiscreteSensitivity, CentralDifferenceGradientCheckTestbed) {
-  GradientCheck("configs/d12_testbed.json", {{"element.coupling.stiffness", true, 0},
-                                             {"element.disc_mount.damping", true, 0},
-                                             {"geometry.reciprocating_mass", true, 0}},
+  GradientCheck("configs/d12_testbed.json",
+                {{"element.coupling.stiffness", true, 0},
+                 {"element.disc_mount.damping", true, 0},
+                 {"geometry.reciprocating_mass", true, 0}},
                 true);
 }
 

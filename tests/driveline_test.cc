@@ -11,14 +11,14 @@
 //      same flywheel speed, same modes;
 //  (e) energy is conserved by the geared driveline with damping, gas and load off;
 //  (f) the periodic solver converges for both trucks in ≤ 5 cycle-equivalents.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
 #include <iostream>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -41,7 +41,9 @@ nlohmann::json ReadJson(const std::string& path) {
 
 const char* kTrucks[] = {"d12_truck_moa", "d12_truck_mike"};
 
-EngineConfig Truck(const std::string& name) { return LoadEngineConfig(Src("configs/" + name + ".json")); }
+EngineConfig Truck(const std::string& name) {
+  return LoadEngineConfig(Src("configs/" + name + ".json"));
+}
 
 OperatingPoint TruckOp() {
   return LoadOperatingPoint(Src("configs/operating_points/d12_truck_1500rpm_1700Nm.json"), 6);
@@ -278,12 +280,14 @@ TEST(Driveline, ReflectedTruckIsTheSameModel) {
     const double fmax = mg.modes.back().frequency_hz;
     for (size_t k = 0; k < mg.modes.size(); ++k)  // the rigid mode is 0 in both (abs. floor)
       EXPECT_NEAR(mg.modes[k].frequency_hz, mr.modes[k].frequency_hz,
-                  std::max(1e-9 * mg.modes[k].frequency_hz, 1e-12 * fmax)) << name << " mode " << k;
+                  std::max(1e-9 * mg.modes[k].frequency_hz, 1e-12 * fmax))
+          << name << " mode " << k;
     const double wmax2 = std::pow(2 * M_PI * fmax, 2);
     for (size_t k = 0; k < mg.damped_modes.size(); ++k) {
       const double tol = 256.0 * 2.2e-16 * wmax2 / (2 * M_PI * mg.damped_modes[k].natural_hz);
       EXPECT_NEAR(mg.damped_modes[k].frequency_hz, mr.damped_modes[k].frequency_hz,
-                  tol * mg.damped_modes[k].frequency_hz) << name << " damped mode " << k;
+                  tol * mg.damped_modes[k].frequency_hz)
+          << name << " damped mode " << k;
       EXPECT_NEAR(mg.damped_modes[k].damping_ratio, mr.damped_modes[k].damping_ratio, tol)
           << name << " damping ratio " << k;
     }
@@ -313,11 +317,13 @@ TEST(Driveline, ReflectedTruckIsTheSameModel) {
     for (int i = 0; i < geared.model.num_masses(); ++i)
       if (geared.model.masses[i].name == "wheels") w = i;
     const double dw = (rg.trace.y.col(geared.model.omega_index(w)) - rr.trace.y.col(refl.model.omega_index(w)) / g)
-                          .cwiseAbs().maxCoeff() * kRpm;
+                          .cwiseAbs()
+                          .maxCoeff() *
+                      kRpm;
     EXPECT_LE(dw, 2e-5) << name;
     std::cout << "[reflect] " << name << ": max |d flywheel speed| = " << d << " rpm (trace range " << range
-              << " rpm), wheels " << dw << " rpm, friction scale " << rg.friction_scale << " vs "
-              << rr.friction_scale << ", cycles " << rg.iterations << "/" << rr.iterations << "\n";
+              << " rpm), wheels " << dw << " rpm, friction scale " << rg.friction_scale << " vs " << rr.friction_scale
+              << ", cycles " << rg.iterations << "/" << rr.iterations << "\n";
   }
 }
 
@@ -415,7 +421,8 @@ TEST(Driveline, TruckPeriodicSolveConvergesFast) {
     EXPECT_NEAR(r.load_work, 1700.0 * 4.0 * M_PI, 1e-6 * r.load_work) << name;
     // Energy balance through the gears (as in variants_test: 1e-5 of the gas work).
     EXPECT_NEAR(r.gas_work + r.extension_work, r.load_work + r.dissipated_absolute + r.dissipated_relative,
-                1e-5 * r.gas_work) << name;
+                1e-5 * r.gas_work)
+        << name;
     std::cout << "[pss] " << name << ": " << r.iterations << " cycles, residuals";
     for (double x : r.residual_history) std::cout << " " << x;
     const int e = t.model.omega_index(t.model.encoder_mass);

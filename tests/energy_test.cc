@@ -17,12 +17,12 @@
 // the twist and alone gives ≈ 3e-6 drift at rtol 1e-8.) A wrong element or mass torque
 // makes an error of order E_vib or of the crank-slider energy exchange (≈ 1e-2 E),
 // i.e. ≥ 100× the bound.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -53,8 +53,7 @@ EnergySetup::EnergySetup() {
   EXPECT_EQ(s.p[m.registry.Index("element.damper.damping")], 0.0);
   EXPECT_EQ(s.p[m.registry.Index("mass.throw1.absolute_damping")], 0.0);
   s.flat.crankcase_pressure = 1.0e5;
-  s.flat.traces.push_back(
-      PeriodicHermite({0.0, 1.0, 2.5, 7.0}, {1.0e5, 1.0e5, 1.0e5, 1.0e5}, kCycle));
+  s.flat.traces.push_back(PeriodicHermite({0.0, 1.0, 2.5, 7.0}, {1.0e5, 1.0e5, 1.0e5, 1.0e5}, kCycle));
   s.flat.trace_of_cylinder.assign(m.cylinders.size(), 0);
   s.in.pressure = &s.flat;
   s.in.load_torque = 0.0;
@@ -70,8 +69,7 @@ Eigen::VectorXd TwistedState(const EngineModel& m, double w, double twist, doubl
   return y;
 }
 
-double TotalEnergy(const EngineModel& m, const std::vector<double>& p, double th_e,
-                   const Eigen::VectorXd& y) {
+double TotalEnergy(const EngineModel& m, const std::vector<double>& p, double th_e, const Eigen::VectorXd& y) {
   std::vector<double> th(m.num_masses()), om(m.num_masses());
   Unpack(m, th_e, y.data(), th.data(), om.data());
   return KineticEnergy(m, p, th.data(), om.data()) + PotentialEnergy(m, p, th.data());
@@ -181,8 +179,10 @@ TEST(Energy, ConservedFromMechanismPositionsAndVelocities) {
     ex_min = std::min(ex_min, pist);  // the pistons' share moves: the test is not empty
     ex_max = std::max(ex_max, pist);
   }
-  std::printf("[energy] from mechanism positions and velocities: drift %.2e of E over 5 cycles; piston energy "
-              "swings %.2e of E\n", drift, (ex_max - ex_min) / e0);
+  std::printf(
+      "[energy] from mechanism positions and velocities: drift %.2e of E over 5 cycles; piston energy "
+      "swings %.2e of E\n",
+      drift, (ex_max - ex_min) / e0);
   EXPECT_LT(drift, 1e-6);
   EXPECT_GT((ex_max - ex_min) / e0, 100 * 1e-6);
 }
@@ -246,8 +246,7 @@ TEST(Energy, DissipationBalanceWithDamping) {
     const Eigen::VectorXd y = out.row(k).transpose();
     Unpack(m, grid[k], y.data(), th.data(), om.data());
     double pw = 0.0;
-    for (int i = 0; i < m.num_masses(); ++i)
-      pw += s.p[m.masses[i].absolute_damping] * om[i] * om[i];
+    for (int i = 0; i < m.num_masses(); ++i) pw += s.p[m.masses[i].absolute_damping] * om[i] * om[i];
     for (const Element& e : m.elements) {
       const double dd = om[e.from] - e.ratio * om[e.to];
       pw += s.p[e.damping] * dd * dd;

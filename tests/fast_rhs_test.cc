@@ -1,12 +1,12 @@
 // The cheaper right-hand side (issue 13): one sin/cos for all throws plus rotations,
 // and the pressure trace's interval carried from call to call, against the reference
 // path (sin and cos per throw, fmod plus binary search) over a converged cycle of states.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "ceres/jet.h"
 #include "io/config.h"
@@ -15,7 +15,9 @@
 namespace flywheel {
 namespace {
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+std::string Src(const std::string& rel) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel;
+}
 
 // Hinted lookups give Eval's value and slope bit for bit, from any hint, at angles
 // inside, below and beyond the period, in a random walk and in order.
@@ -119,7 +121,8 @@ TEST(FastRhs, AgreesWithReferencePathToRoundingOverACycle) {
       const double scale = dref.col(c).cwiseAbs().maxCoeff();
       if (scale > 0) worst_d = std::max(worst_d, (dfast.col(c) - dref.col(c)).cwiseAbs().maxCoeff() / scale);
     }
-    std::printf("%s: worst relative difference %.2e (values), %.2e (Jet derivatives)\n", engine.c_str(), worst, worst_d);
+    std::printf("%s: worst relative difference %.2e (values), %.2e (Jet derivatives)\n", engine.c_str(), worst,
+                worst_d);
     EXPECT_LE(worst, 1e-12);
     EXPECT_LE(worst_d, 1e-12);
     // The two paths are different arithmetic (the fast one is not the reference in disguise).

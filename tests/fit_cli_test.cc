@@ -1,13 +1,13 @@
 // flywheel fit and flywheel check from the command line: outputs, progress, the CI
 // gate's exit codes (0 pass, 1 a threshold failed, 2 bad input, 3 the fit could not
 // run) and its JUnit XML, on small configs in tests/data.
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
-#include <string>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "tests/test_utilities.h"
 
@@ -51,18 +51,21 @@ TEST(FitCli, WritesEstimatesQualityAndTracesWithProgress) {
 TEST(CheckCli, PassesAGoodFitAndFailsAWrongModel) {
   const fs::path d = TempDir("check");
   fs::create_directories(d);
-  const CliResult good = RunFlywheel("check tests/data/check_small_truth.json --quiet --junit " + Q((d / "good.xml").string()));
+  const CliResult good =
+      RunFlywheel("check tests/data/check_small_truth.json --quiet --junit " + Q((d / "good.xml").string()));
   EXPECT_EQ(good.code, 0) << good.out << good.err;
   const std::string gx = ReadText((d / "good.xml").string());
   EXPECT_NE(gx.find("failures=\"0\""), std::string::npos) << gx;
-  const CliResult bad = RunFlywheel("check tests/data/check_small_wrong.json --quiet --junit " + Q((d / "bad.xml").string()));
+  const CliResult bad =
+      RunFlywheel("check tests/data/check_small_wrong.json --quiet --junit " + Q((d / "bad.xml").string()));
   EXPECT_EQ(bad.code, 1) << bad.out << bad.err;
   const std::string bx = ReadText((d / "bad.xml").string());
   EXPECT_NE(bx.find("<failure message=\"chi2/n"), std::string::npos) << bx;
   EXPECT_NE(bad.out.find("FAIL chi2_per_sample[1500rpm_100pct/s6]"), std::string::npos) << bad.out;
   // The fit cannot start (half the pressure cannot carry the load): exit 3, and the
   // JUnit file says so.
-  const CliResult imp = RunFlywheel("check tests/data/check_small_impossible.json --quiet --junit " + Q((d / "imp.xml").string()));
+  const CliResult imp =
+      RunFlywheel("check tests/data/check_small_impossible.json --quiet --junit " + Q((d / "imp.xml").string()));
   EXPECT_EQ(imp.code, 3) << imp.out << imp.err;
   EXPECT_NE(imp.err.find("energy balance"), std::string::npos) << imp.err;
   EXPECT_NE(ReadText((d / "imp.xml").string()).find("fit_ran"), std::string::npos);

@@ -1,15 +1,16 @@
 // The fit's problem structure (estimator/fit_problem.h) and what FitResult keeps at the
 // solution: the whitened residual vector and Jacobian with their row map, and the SVD of
 // the Jacobian (the hat matrix's ingredients).
+#include "estimator/fit_problem.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
-#include "estimator/fit_problem.h"
 #include "io/dataset.h"
 
 namespace flywheel {
@@ -62,7 +63,7 @@ FitSpec Spec(bool holdout_second, bool per_point_shift) {
 TEST(FitProblem, LayoutColumnsAndValuesFollowThePerPointSlots) {
   const FitSpec S = Spec(false, true);
   const FitProblem P(S);
-  ASSERT_EQ(P.num_coordinates(), 2 + 2);   // two shared, the shift per point
+  ASSERT_EQ(P.num_coordinates(), 2 + 2);  // two shared, the shift per point
   EXPECT_EQ(P.blocks().size(), 4u);
   EXPECT_TRUE(P.held().empty());
   EXPECT_EQ(P.Columns(0), (std::vector<int>{0, 1, 2}));
@@ -74,13 +75,13 @@ TEST(FitProblem, LayoutColumnsAndValuesFollowThePerPointSlots) {
   EXPECT_NEAR(P.Values(x, 1)[S.params[0].index], 2.0, 1e-15);
   const auto d = P.Directions(1, P.Values(x, 1));
   ASSERT_EQ(d.size(), 3u);
-  EXPECT_NEAR(d[0].dp[0].second, 2.0, 1e-15);             // ∂J/∂ln J = J
+  EXPECT_NEAR(d[0].dp[0].second, 2.0, 1e-15);              // ∂J/∂ln J = J
   EXPECT_DOUBLE_EQ(d[2].dp[0].second, S.params[2].scale);  // linear: ∂p/∂x = scale
 }
 
 TEST(FitProblem, FitResultKeepsResidualJacobianRowsAndSvd) {
   FitSpec S = Spec(true, false);
-  S.params[2].has_prior = true;    // one prior row after the blocks' rows
+  S.params[2].has_prior = true;  // one prior row after the blocks' rows
   S.params[2].prior_value = 0.0;
   S.params[2].prior_sigma = 2.0;
   // Progress through the callback (estimator/progress.h): one line per Ceres iteration,

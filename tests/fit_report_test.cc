@@ -7,13 +7,13 @@
 //   - σ̂² = χ²/(m − n), and the covariance scaling ("stated": max(1, σ̂²); "estimated": σ̂²);
 //   - χ² quantiles (the misfit limit) against tabulated values, and the misfit warning
 //     on data whose stated σ is ten times too small, none on honest data.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <random>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"

@@ -4,18 +4,19 @@
 // AR(1) instrument noise at the bundled test bed's levels: 95 % intervals that cover
 // the truth in 90–98 % of ≥ 400 trials from ≥ 50 seeds), and failed simulations
 // inside a fit (steps rejected, fit completes; a failure at the start is reported).
-#include <cmath>
-#include <cstdio>
-#include <memory>
-#include <atomic>
-#include <random>
-#include <thread>
-#include <string>
-#include <vector>
+#include "estimator/fit.h"
 
 #include <gtest/gtest.h>
 
-#include "estimator/fit.h"
+#include <atomic>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
 #include "estimator/fit_config.h"
 #include "io/dataset.h"
 
@@ -27,8 +28,7 @@ const std::string kRoot = FLYWHEEL_SOURCE_DIR;
 // A fit of d12_simple on the sample layout, σ, ρ, pressure and load of bundled
 // test-bed points (both instruments, the Rotec's body renamed to the flywheel: the
 // simple model's disc is rigid). Speeds are replaced by the truth's simulation.
-FitSpec SyntheticSpec(const std::vector<std::string>& points, const std::vector<std::string>& params,
-                      bool rotec) {
+FitSpec SyntheticSpec(const std::vector<std::string>& points, const std::vector<std::string>& params, bool rotec) {
   FitSpec S;
   S.name = "synthetic";
   S.engine = LoadEngineConfig(kRoot + "/configs/d12_simple.json");
@@ -90,7 +90,7 @@ TEST(FitBlock, JacobianMatchesCentralDifferencesAndResidualIsUnchanged) {
     ASSERT_TRUE(b.Evaluate(p, nullptr, &r0, nullptr, &err)) << err;
     ASSERT_TRUE(b.Evaluate(p, &dirs, &r1, &J, &err)) << err;
     EXPECT_EQ((r0 - r1).cwiseAbs().maxCoeff(), 0.0) << "residual must not depend on the Jacobian request";
-    SpeedBlock fresh(S, 0, sig);   // no cache: a cold evaluation gives the same residual
+    SpeedBlock fresh(S, 0, sig);  // no cache: a cold evaluation gives the same residual
     Eigen::VectorXd r2;
     ASSERT_TRUE(fresh.Evaluate(p, &dirs, &r2, &J, &err));
     EXPECT_EQ((r0 - r2).cwiseAbs().maxCoeff(), 0.0);
@@ -114,10 +114,10 @@ TEST(FitBlock, JacobianMatchesCentralDifferencesAndResidualIsUnchanged) {
   }
 }
 
-const std::vector<std::string> kEight = {
-    "mass.flywheel.inertia",   "element.shaft_6_fw.stiffness", "element.damper.stiffness",
-    "element.damper.damping",  "mass.damper_ring.inertia",     "pressure.shift",
-    "pressure.scale",          "element.shaft_3_4.stiffness"};
+const std::vector<std::string> kEight = {"mass.flywheel.inertia",    "element.shaft_6_fw.stiffness",
+                                         "element.damper.stiffness", "element.damper.damping",
+                                         "mass.damper_ring.inertia", "pressure.shift",
+                                         "pressure.scale",           "element.shaft_3_4.stiffness"};
 
 TEST(FitRecovery, NoiseFreeRecoversEightParametersTo1e4) {
   FitSpec S = SyntheticSpec({"1000rpm_100pct", "1500rpm_100pct", "1900rpm_100pct"}, kEight, true);
@@ -166,7 +166,7 @@ TEST(FitRecovery, PerPointParametersNoiseFree) {
   S.params[1].initial *= 1.1;
   const FitResult r = RunFit(S);
   ASSERT_TRUE(r.ran) << r.message;
-  ASSERT_EQ(r.estimates.size(), 4u);   // 2 shared + 1 per point × 2 points
+  ASSERT_EQ(r.estimates.size(), 4u);  // 2 shared + 1 per point × 2 points
   EXPECT_NEAR(r.estimates[0].value / 2.8, 1.0, 1e-4);
   EXPECT_NEAR(r.estimates[1].value / 3.498e6, 1.0, 1e-4);
   EXPECT_EQ(r.estimates[2].point, "1000rpm_100pct");
@@ -279,8 +279,8 @@ TEST(FitRecovery, NoisyIntervalsCoverTheTruth) {
 }
 
 TEST(FitRobustness, FailedSimulationsAreRejectedStepsNotCrashes) {
-  FitSpec S = SyntheticSpec({"1500rpm_100pct"}, {"mass.flywheel.inertia", "element.damper.stiffness", "pressure.shift"},
-                            false);
+  FitSpec S =
+      SyntheticSpec({"1500rpm_100pct"}, {"mass.flywheel.inertia", "element.damper.stiffness", "pressure.shift"}, false);
   const std::vector<double> truth = S.engine.params;
   std::string err;
   ASSERT_TRUE(SimulateMeasurements(&S, truth, &err)) << err;

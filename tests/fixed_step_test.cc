@@ -5,12 +5,12 @@
 // The reference solves with tight periodic tolerances (1e-7 rad/s, 1e-10 rad) so that
 // its orbit is within ~1e-6 rpm of the exact one; what is left in the comparison is the
 // method under test.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "io/config.h"
 #include "io/errors.h"
@@ -21,7 +21,9 @@ namespace {
 
 constexpr double kRpm = 30.0 / M_PI;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+std::string Src(const std::string& rel) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel;
+}
 
 SolverOptions Reference() {
   SolverOptions o;
@@ -58,8 +60,7 @@ double MaxEncoderDiff(const EngineModel& m, const PeriodicResult& a, const Perio
 
 std::vector<Case> Cases() {
   return {Load("configs/d12_simple.json", 1000), Load("configs/d12_simple.json", 1500),
-          Load("configs/d12_simple.json", 1900), Load("configs/d12_testbed.json"),
-          Load("configs/d12_truck_moa.json")};
+          Load("configs/d12_simple.json", 1900), Load("configs/d12_testbed.json"), Load("configs/d12_truck_moa.json")};
 }
 
 // The default (SolverOptions{}: method auto) is RK4 here and its trace, mean speed
@@ -74,9 +75,11 @@ TEST(FixedStep, DefaultMeetsTraceTolAgainstCvodesReference) {
     ASSERT_TRUE(ref.status.ok) << ref.status.message;
     EXPECT_EQ(r.method, "rk4");
     const double d = MaxEncoderDiff(c.cfg.model, r, ref);
-    std::printf("%s: rk4 %d steps/cycle, |lambda|max %.1f /rad, estimate %.2e rpm, true %.2e rpm, mean speed %+.2e rpm, %.0f cycle-eq\n",
-                c.label.c_str(), r.steps_per_cycle, r.lambda_max, r.error_estimate * kRpm, d * kRpm,
-                (r.mean_speed - ref.mean_speed) * kRpm, r.cycle_equivalents);
+    std::printf(
+        "%s: rk4 %d steps/cycle, |lambda|max %.1f /rad, estimate %.2e rpm, true %.2e rpm, mean speed %+.2e rpm, %.0f "
+        "cycle-eq\n",
+        c.label.c_str(), r.steps_per_cycle, r.lambda_max, r.error_estimate * kRpm, d * kRpm,
+        (r.mean_speed - ref.mean_speed) * kRpm, r.cycle_equivalents);
     EXPECT_LE(d, def.trace_tol_speed);
     EXPECT_LE(std::abs(r.mean_speed - ref.mean_speed), def.trace_tol_speed);
     ASSERT_TRUE(std::isfinite(r.error_estimate));
@@ -159,10 +162,12 @@ TEST(FixedStep, SolverKeys) {
   EXPECT_EQ(t.fixed_steps, d.fixed_steps);
   EXPECT_EQ(t.max_fixed_steps, d.max_fixed_steps);
   EXPECT_EQ(t.certify, d.certify);
-  const SolverOptions o = ParseSolverOptions(
-      nlohmann::json{{"method", "rk4"}, {"trace_tol_rpm", 0.002}, {"fixed_steps", 960}, {"max_fixed_steps", 3000},
-                     {"certify", false}},
-      "s.json");
+  const SolverOptions o = ParseSolverOptions(nlohmann::json{{"method", "rk4"},
+                                                            {"trace_tol_rpm", 0.002},
+                                                            {"fixed_steps", 960},
+                                                            {"max_fixed_steps", 3000},
+                                                            {"certify", false}},
+                                             "s.json");
   EXPECT_EQ(o.method, SolverOptions::Method::kRk4);
   EXPECT_NEAR(o.trace_tol_speed, 0.002 / kRpm, 1e-15);
   EXPECT_EQ(o.fixed_steps, 960);

@@ -10,15 +10,14 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <thread>
 
-#include <nlohmann/json.hpp>
-
-#include "test_utilities.h"
 #include "estimator/fit_config.h"
 #include "estimator/report.h"
 #include "io/json_reader.h"
 #include "io/paths.h"
+#include "test_utilities.h"
 
 namespace {
 
@@ -43,23 +42,22 @@ void WriteText(const fs::path& p, const std::string& s) {
   f << s;
 }
 
-json ReadJson(const std::string& p) { return json::parse(ReadText(p)); }
+json ReadJson(const std::string& p) {
+  return json::parse(ReadText(p));
+}
 
 class Hardening : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = fs::temp_directory_path() /
-           ("flywheel_hard_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    dir_ = fs::temp_directory_path() / ("flywheel_hard_" + std::to_string(::getpid()) + "_" +
+                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::remove_all(dir_);
     fs::create_directories(dir_);
   }
   void TearDown() override { fs::remove_all(dir_); }
   std::string P(const std::string& rel) const { return (dir_ / rel).string(); }
   // A copy of the simple-truth campaign (points and raw records) under dir_/c.
-  void CopyCampaign() {
-    fs::copy(Src("datasets/d12_simple_truth"), dir_ / "c", fs::copy_options::recursive);
-  }
+  void CopyCampaign() { fs::copy(Src("datasets/d12_simple_truth"), dir_ / "c", fs::copy_options::recursive); }
   // Runs the command and checks: exit code, every needle in stderr, and that dir_
   // (inputs and would-be outputs) is byte for byte as it was.
   CliResult Refused(const std::string& args, int code, std::initializer_list<std::string> needles) {
@@ -216,7 +214,8 @@ TEST_F(Hardening, SpacingFilesAreCheckedAndRecorded) {
   json wrong_format = sp;
   wrong_format["format"] = "flywheel-raw/1";
   WriteText(dir_ / "wrong_format.json", wrong_format.dump());
-  Refused(args + " --spacing " + Q(P("wrong_format.json")), 2, {P("wrong_format.json"), "format", "flywheel-spacing/1"});
+  Refused(args + " --spacing " + Q(P("wrong_format.json")), 2,
+          {P("wrong_format.json"), "format", "flywheel-spacing/1"});
   json too_large = sp;
   too_large["s6"]["correction_rad"][3] = 0.5;
   WriteText(dir_ / "too_large.json", too_large.dump());
@@ -234,8 +233,7 @@ TEST_F(Hardening, SpacingFilesAreCheckedAndRecorded) {
 
 TEST_F(Hardening, SpacingRefusesAFiredRecord) {
   CopyCampaign();
-  Refused("spacing " + Q(P("c/raw/1500rpm_100pct.json")) + " --engine configs/d12_simple.json --out " +
-              Q(P("s.json")),
+  Refused("spacing " + Q(P("c/raw/1500rpm_100pct.json")) + " --engine configs/d12_simple.json --out " + Q(P("s.json")),
           2, {P("c/raw/1500rpm_100pct.json"), "motored"});
 }
 
@@ -270,7 +268,8 @@ TEST_F(Hardening, PointDatasetAnglesAreValidated) {
 
 TEST_F(Hardening, PressureDatasetWithoutTheNamedCylinder) {
   CopyCampaign();
-  WriteText(dir_ / "op.json", json({{"speed_rpm", 1500}, {"load_torque", 1000},
+  WriteText(dir_ / "op.json", json({{"speed_rpm", 1500},
+                                    {"load_torque", 1000},
                                     {"pressure", {{"dataset", P("c/points/1500rpm_100pct.json")}, {"cylinder", 3}}}})
                                   .dump());
   Refused("simulate configs/d12_simple.json --op " + Q(P("op.json")), 2, {"cylinder 3"});
@@ -300,11 +299,14 @@ TEST_F(Hardening, NamesThatWouldBreakCsvHeaders) {
 
 TEST_F(Hardening, APointOfAnotherEngineIsAWarningInTheOutput) {
   const std::string out = P("f");
-  const CliResult r = RunFlywheel("fit configs/fits/d12_testbed_simple.json --quiet --max-iterations 1 --out " + Q(out));
+  const CliResult r =
+      RunFlywheel("fit configs/fits/d12_testbed_simple.json --quiet --max-iterations 1 --out " + Q(out));
   ASSERT_EQ(r.code, 0) << r.err;
   const json j = ReadJson(out + "/fit.json");
   bool found = false;
-  for (const auto& w : j["warnings"]) found |= w.get<std::string>().find("recorded on engine 'd12_testbed' are fitted with engine 'd12_simple'") != std::string::npos;
+  for (const auto& w : j["warnings"])
+    found |= w.get<std::string>().find("recorded on engine 'd12_testbed' are fitted with engine 'd12_simple'") !=
+             std::string::npos;
   EXPECT_TRUE(found) << j["warnings"].dump();
 }
 
@@ -324,7 +326,8 @@ TEST_F(Hardening, GateThresholdsThatCannotBeTested) {
   json b = chk;
   b["thresholds"] = json::object();
   WriteText(dir_ / "b.json", b.dump());
-  Refused("check " + Q(P("b.json")) + " --junit " + Q(P("j.xml")), 2, {P("b.json"), "thresholds", "at least one threshold"});
+  Refused("check " + Q(P("b.json")) + " --junit " + Q(P("j.xml")), 2,
+          {P("b.json"), "thresholds", "at least one threshold"});
 }
 
 TEST(HardeningGate, AThresholdNoBlockTestedFails) {
@@ -388,7 +391,9 @@ TEST_F(Hardening, LimitsAreCheckedUpFront) {
   e["elements"] = json::array();
   for (int i = 0; i < 2009; ++i) {
     e["masses"].push_back({{"name", "m" + std::to_string(i)}, {"inertia", 0.1}});
-    if (i) e["elements"].push_back({{"from", "m" + std::to_string(i - 1)}, {"to", "m" + std::to_string(i)}, {"stiffness", 1e6}});
+    if (i)
+      e["elements"].push_back(
+          {{"from", "m" + std::to_string(i - 1)}, {"to", "m" + std::to_string(i)}, {"stiffness", 1e6}});
   }
   e["load_mass"] = e["encoder_mass"] = "m0";
   WriteText(dir_ / "chain.json", e.dump());
@@ -407,7 +412,8 @@ TEST_F(Hardening, InputProblemsExitTwoNotThree) {
   WriteText(dir_ / "a.json", a.dump());
   Refused("fit " + Q(P("a.json")), 2, {P("a.json"), "options.function_tolerance"});
   json b = fit;
-  b["data"] = {{"campaign", Src("datasets/d12_simple_truth/campaign.json")}, {"points", json::array()},
+  b["data"] = {{"campaign", Src("datasets/d12_simple_truth/campaign.json")},
+               {"points", json::array()},
                {"holdout", {"1500rpm_100pct", "1900rpm_100pct"}}};
   WriteText(dir_ / "b.json", b.dump());
   Refused("fit " + Q(P("b.json")), 2, {P("b.json"), "held out"});
@@ -448,8 +454,8 @@ TEST_F(Hardening, StaleTemporariesOfKilledRunsAreRemoved) {
 
 TEST_F(Hardening, SynthKilledMidWayLeavesTheOldFolderAndNoLitterAfterTheNextRun) {
   const std::string out = P("camp");
-  const std::string cmd = std::string(FLYWHEEL_CLI) + " synth " + Src("configs/synth/d12_simple_truth.json") +
-                          " --quiet --out " + out;
+  const std::string cmd =
+      std::string(FLYWHEEL_CLI) + " synth " + Src("configs/synth/d12_simple_truth.json") + " --quiet --out " + out;
   ASSERT_EQ(std::system((cmd + " > /dev/null 2>&1").c_str()), 0);
   const auto first = Snap(out);
   // Kill a second run part-way (it takes a few seconds).
@@ -462,7 +468,8 @@ TEST_F(Hardening, SynthKilledMidWayLeavesTheOldFolderAndNoLitterAfterTheNextRun)
   bool staging = false;
   for (int k = 0; k < 600 && !staging; ++k) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    for (const auto& e : fs::directory_iterator(dir_)) staging |= e.path().filename().string().rfind(".camp.staging", 0) == 0;
+    for (const auto& e : fs::directory_iterator(dir_))
+      staging |= e.path().filename().string().rfind(".camp.staging", 0) == 0;
   }
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   kill(pid, SIGKILL);
@@ -504,7 +511,8 @@ TEST_F(Hardening, MinorSilentAcceptances) {
   json c = op;
   c["pressure"]["file"] = P("p.csv");
   WriteText(dir_ / "c.json", c.dump());
-  Refused("simulate configs/d12_simple.json --op " + Q(P("c.json")), 2, {P("p.csv"), "line 2", "exactly two fields separated by ';'"});
+  Refused("simulate configs/d12_simple.json --op " + Q(P("c.json")), 2,
+          {P("p.csv"), "line 2", "exactly two fields separated by ';'"});
   for (const char* rtol : {"0.5", "1e-20"}) {
     WriteText(dir_ / "s.json", std::string("{\"rtol\": ") + rtol + "}");
     Refused("simulate configs/d12_simple.json --solver " + Q(P("s.json")), 2, {P("s.json"), "rtol"});

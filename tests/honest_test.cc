@@ -7,6 +7,7 @@
 //     the truth computed from the synthesised motion (MotionRecord::TimeAt at the marks);
 //   - the pegged pressure is unbiased and drift-free on the same kind of record, and its
 //     stated systematic bound covers what is left.
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -14,11 +15,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "io/dataset.h"
@@ -32,7 +31,9 @@ namespace {
 constexpr double kDeg = M_PI / 180.0;
 constexpr double kRpm = M_PI / 30.0;
 
-std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
+std::string Src(const std::string& rel) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel;
+}
 
 // A synthesised point as the raw record a DAT export would give: S6 ticks, Rotec pulses
 // and trigger stored as REAL32 (rounded to float here, flagged real32), the pressure.
@@ -49,7 +50,10 @@ RawRecord AsRaw(const SynthPointResult& R, const std::string& engine, double sta
                 {"boost_pressure_bar", R.boost_pressure / 1e5}}},
               {"s6", {{"clock_hz", 5e6}, {"bores", 60}, {"body", "flywheel"}}},
               {"rotec",
-               {{"clock_hz", 1e9}, {"pulses_per_rev", 1800}, {"trigger_angle_deg", 0.0}, {"scaler", "extrapolate"},
+               {{"clock_hz", 1e9},
+                {"pulses_per_rev", 1800},
+                {"trigger_angle_deg", 0.0},
+                {"scaler", "extrapolate"},
                 {"body", "flywheel"}}},
               {"pressure", {{"cylinder", 5}, {"gain_V_per_bar", 0.05}, {"timebase", "rotec"}}}};
   raw.has_s6 = raw.has_rotec = raw.has_pressure = true;
@@ -113,20 +117,23 @@ TEST(SpacingClosure, ErrorFreeRecordGetsNoCorrectionWhateverTheStatedSpeed) {
   const SpacingEstimate e0 = EstimateSpacingFromMotored(AsRaw(R, eng.model.name, 1000, false), eng, SolverOptions{});
   const SpacingEstimate e32 = EstimateSpacingFromMotored(AsRaw(R, eng.model.name, 1000, true), eng, SolverOptions{});
   const double s6_bound = w * 2e-7 / std::sqrt(12.0), r32_bound = w * std::ldexp(1.0, -24) / std::sqrt(12.0);
-  std::printf("[spacing closure] error-free record: rotec (double stamps) %.2e deg rms (limit 1e-4), rotec (REAL32) "
-              "%.2e deg (limit %.2e), s6 %.2e deg (limit %.2e)\n", e0.rms.at("rotec") / kDeg, e32.rms.at("rotec") / kDeg,
-              r32_bound, e0.rms.at("s6") / kDeg, s6_bound);
+  std::printf(
+      "[spacing closure] error-free record: rotec (double stamps) %.2e deg rms (limit 1e-4), rotec (REAL32) "
+      "%.2e deg (limit %.2e), s6 %.2e deg (limit %.2e)\n",
+      e0.rms.at("rotec") / kDeg, e32.rms.at("rotec") / kDeg, r32_bound, e0.rms.at("s6") / kDeg, s6_bound);
   EXPECT_LT(e0.rms.at("rotec"), 1e-4 * kDeg);
   EXPECT_LT(e32.rms.at("rotec"), r32_bound * kDeg);
   EXPECT_LT(e0.rms.at("s6"), s6_bound * kDeg);
   for (double off : {-2.0, 2.0}) {
-    const SpacingEstimate e = EstimateSpacingFromMotored(AsRaw(R, eng.model.name, 1000 + off, false), eng, SolverOptions{});
+    const SpacingEstimate e =
+        EstimateSpacingFromMotored(AsRaw(R, eng.model.name, 1000 + off, false), eng, SolverOptions{});
     for (const char* inst : {"rotec", "s6"}) {
       const auto &a = e.correction.at(inst), &b = e0.correction.at(inst);
       ASSERT_EQ(a.size(), b.size());
       double d = 0;
       for (size_t k = 0; k < a.size(); ++k) d = std::max(d, std::abs(a[k] - b[k]));
-      std::printf("[spacing closure] stated speed %+g rpm: %s estimate moves by at most %.1e deg\n", off, inst, d / kDeg);
+      std::printf("[spacing closure] stated speed %+g rpm: %s estimate moves by at most %.1e deg\n", off, inst,
+                  d / kDeg);
       EXPECT_LT(d, 1e-7 * kDeg) << inst << " " << off;
     }
   }
@@ -149,7 +156,8 @@ TEST(SpacingClosure, StatedSpeedOffLeavesNoSpikeInAFiredRecord) {
     for (size_t k = 0; k < c.size(); ++k) ASSERT_NEAR(off.correction.at(inst)[k], c[k], 1e-12) << inst << k;
   ImportOptions io;
   io.spacing = off.correction;
-  const PointDataset d = ImportRecord(ReadRawRecord(Src("datasets/d12_testbed/raw/1500rpm_100pct.json")), truth.model, io);
+  const PointDataset d =
+      ImportRecord(ReadRawRecord(Src("datasets/d12_testbed/raw/1500rpm_100pct.json")), truth.model, io);
   const nlohmann::json tr = ReadJsonFile(Src("datasets/d12_testbed/truth/1500rpm_100pct.json"));
   for (const SpeedSignal& sg : d.speed) {
     if (sg.instrument != "rotec") continue;
@@ -159,13 +167,17 @@ TEST(SpacingClosure, StatedSpeedOffLeavesNoSpikeInAFiredRecord) {
     for (size_t j = 0; j < sg.speed.size(); ++j) {
       const double e = std::abs(sg.speed[j] / kRpm - t[std::llround(sg.angle[j] / sg.interval - 0.5)]);
       const double a = sg.angle[j] / kDeg;
-      if (std::abs(a - 0.5) < 1e-6 || std::abs(a - 360.5) < 1e-6) start = std::max(start, e);
-      else others.push_back(e);
+      if (std::abs(a - 0.5) < 1e-6 || std::abs(a - 360.5) < 1e-6)
+        start = std::max(start, e);
+      else
+        others.push_back(e);
     }
     std::sort(others.begin(), others.end());
     const double p99 = others[others.size() * 99 / 100];
-    std::printf("[spacing closure] stated speed +1 rpm, fired 1500 rpm: |error| at 0.5/360.5 deg %.3f rpm; 99th "
-                "percentile elsewhere %.3f rpm\n", start, p99);
+    std::printf(
+        "[spacing closure] stated speed +1 rpm, fired 1500 rpm: |error| at 0.5/360.5 deg %.3f rpm; 99th "
+        "percentile elsewhere %.3f rpm\n",
+        start, p99);
     EXPECT_LE(start, p99);
   }
 }
@@ -264,10 +276,12 @@ TEST(Pegging, UnbiasedAndDriftFreeOnASynthesisedRecord) {
     const double method = offset + assumption;  // the method's own error
     const double peg_sigma =
         std::sqrt(std::max(0.0, p.systematic * p.systematic - std::pow(kDefaultPegUncertaintyBar * 1e5, 2)));
-    std::printf("[pegging] %4.0f rpm: offset error %+.4f bar (assumption: truth min - p_exh %+.4f bar, method %+.4f "
-                "bar, peg_sigma %.4f bar); with vs without drift %.4f bar rms; systematic_bar %.3f, sigma_bar median "
-                "%.4f\n", rpm, offset / 1e5, assumption / 1e5, method / 1e5, peg_sigma / 1e5, drift_rms / 1e5,
-                p.systematic / 1e5, p.sigma[p.sigma.size() / 2] / 1e5);
+    std::printf(
+        "[pegging] %4.0f rpm: offset error %+.4f bar (assumption: truth min - p_exh %+.4f bar, method %+.4f "
+        "bar, peg_sigma %.4f bar); with vs without drift %.4f bar rms; systematic_bar %.3f, sigma_bar median "
+        "%.4f\n",
+        rpm, offset / 1e5, assumption / 1e5, method / 1e5, peg_sigma / 1e5, drift_rms / 1e5, p.systematic / 1e5,
+        p.sigma[p.sigma.size() / 2] / 1e5);
     EXPECT_LT(std::abs(method), 3 * peg_sigma + 0.01e5);
     EXPECT_LT(drift_rms, 0.003e5);
     EXPECT_LT(std::abs(offset), 2 * p.systematic);
@@ -293,7 +307,8 @@ TEST(CsvSource, StampTypeReal32CarriesTheFloatResolution) {
   const std::string json_path = (dir / (name + ".json")).string();
   const RawRecord dat = ReadRawRecord(json_path);
   ASSERT_TRUE(dat.rotec_pulses.real32);
-  for (const auto& [file, ch] : {std::pair{"pulses.csv", &dat.rotec_pulses}, std::pair{"trigger.csv", &dat.rotec_trigger}}) {
+  for (const auto& [file, ch] :
+       {std::pair{"pulses.csv", &dat.rotec_pulses}, std::pair{"trigger.csv", &dat.rotec_trigger}}) {
     std::ofstream f(dir / file);
     f << "t\n";
     char b[40];

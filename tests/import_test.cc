@@ -5,6 +5,7 @@
 // dropped, NaN or invalid samples, too short, wrong gain, missing or short channel files)
 // are refused by `flywheel import` with exit code 2, the file and the position, and
 // nothing written.
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -12,12 +13,10 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "io/dataset.h"
@@ -37,7 +36,9 @@ constexpr double kRpm = M_PI / 30.0;
 constexpr double kDeg = M_PI / 180.0;
 
 using flywheel_test::Src;
-std::string Q(const std::string& s) { return "'" + s + "'"; }
+std::string Q(const std::string& s) {
+  return "'" + s + "'";
+}
 std::string Slurp(const std::string& path) {
   std::ifstream f(path);
   std::stringstream ss;
@@ -106,10 +107,11 @@ TEST(BundledCampaign, SpeedWithinStatedUncertaintyEverywhere) {
         emax = std::max(emax, e);
       }
       const double frac = static_cast<double>(within5) / sp.size();
-      std::printf("[campaign] %-20s %-5s %3zu samples over %d cycles: max |err| %.3f rpm, max (|err| - comp)/sigma %.2f, "
-                  "within 5 sigma + comp %.1f %%, beyond bound %.3f + 3 sigma + comp: %d\n",
-                  p["name"].get<std::string>().c_str(), inst.c_str(), sp.size(), s["cycles"].get<int>(), emax, zmax,
-                  100 * frac, bound, over);
+      std::printf(
+          "[campaign] %-20s %-5s %3zu samples over %d cycles: max |err| %.3f rpm, max (|err| - comp)/sigma %.2f, "
+          "within 5 sigma + comp %.1f %%, beyond bound %.3f + 3 sigma + comp: %d\n",
+          p["name"].get<std::string>().c_str(), inst.c_str(), sp.size(), s["cycles"].get<int>(), emax, zmax, 100 * frac,
+          bound, over);
       EXPECT_GE(frac, 0.99) << p["name"] << " " << inst;
       EXPECT_EQ(over, 0) << p["name"] << " " << inst;
       worst_z_all[inst == "rotec"] = std::max(worst_z_all[inst == "rotec"], zmax);
@@ -131,8 +133,9 @@ TEST(BundledCampaign, CommittedPointsAreWhatTheImportGives) {
   fs::create_directories(tmp);
   for (const char* name : {"1000rpm_8pct", "1500rpm_100pct", "1900rpm_50pct"}) {
     const std::string out = (tmp / (std::string(name) + ".json")).string();
-    const std::string cmd = "import " + Q(dir + "/raw/" + name + ".json") + " --engine configs/d12_testbed.json --spacing " +
-                            Q(dir + "/spacing.json") + " --out " + Q(out);
+    const std::string cmd = "import " + Q(dir + "/raw/" + name + ".json") +
+                            " --engine configs/d12_testbed.json --spacing " + Q(dir + "/spacing.json") + " --out " +
+                            Q(out);
     const std::string run = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + cmd + " 2>/dev/null";
     ASSERT_EQ(std::system(run.c_str()), 0) << run;
     const json a = json::parse(Slurp(out)), b = json::parse(Slurp(dir + "/points/" + name + ".json"));
@@ -170,7 +173,10 @@ RawRecord InMemory(const SynthPointResult& R, const char* scaler) {
                 {"exhaust_pressure_bar", R.exhaust_pressure / 1e5},
                 {"boost_pressure_bar", R.boost_pressure / 1e5}}},
               {"rotec",
-               {{"clock_hz", 1e9}, {"pulses_per_rev", 1800}, {"trigger_angle_deg", 0.0}, {"scaler", scaler},
+               {{"clock_hz", 1e9},
+                {"pulses_per_rev", 1800},
+                {"trigger_angle_deg", 0.0},
+                {"scaler", scaler},
                 {"body", "rotec_disc"}}},
               {"pressure", {{"cylinder", 5}, {"gain_V_per_bar", 0.05}, {"timebase", "rotec"}}}};
   raw.has_rotec = raw.has_pressure = true;
@@ -261,12 +267,13 @@ TEST(RotecScaler, ExtrapolatedPulsesErrScalesWithAcceleration) {
   for (size_t j = 0; j < a5.speed.size(); ++j) se5 += (a5.speed[j] - b5.speed[j]) * (a5.speed[j] - b5.speed[j]);
   const double rms1 = std::sqrt(se1 / n) / kRpm, rms5 = std::sqrt(se5 / a5.speed.size()) / kRpm;
   const double corr = sxy / std::sqrt(sxx * syy), slope = sxy / sxx;
-  std::printf("[rotec scaler] 1500 rpm full load, disc acceleration rms %.0f rad/s^2: error of the 0.2 deg signal "
-              "(all 1800 pulses) rms %.4f rpm, closed form rms %.4f rpm, correlation %.3f, slope %.3f; "
-              "1 deg signal (teeth only) rms %.5f rpm; stated sigma of the 0.2 deg signal rms %.4f rpm, "
-              "%.1f %% of its samples err beyond 3 sigma\n",
-              std::sqrt(sacc / n), rms1, std::sqrt(sp / n) / kRpm, corr, slope, rms5,
-              std::sqrt(ssig / n) / kRpm, 100.0 * beyond3 / n);
+  std::printf(
+      "[rotec scaler] 1500 rpm full load, disc acceleration rms %.0f rad/s^2: error of the 0.2 deg signal "
+      "(all 1800 pulses) rms %.4f rpm, closed form rms %.4f rpm, correlation %.3f, slope %.3f; "
+      "1 deg signal (teeth only) rms %.5f rpm; stated sigma of the 0.2 deg signal rms %.4f rpm, "
+      "%.1f %% of its samples err beyond 3 sigma\n",
+      std::sqrt(sacc / n), rms1, std::sqrt(sp / n) / kRpm, corr, slope, rms5, std::sqrt(ssig / n) / kRpm,
+      100.0 * beyond3 / n);
   EXPECT_LT(rms5, 2e-3);
   EXPECT_GT(rms1, 10 * rms5);
   EXPECT_GT(corr, 0.9);
@@ -278,7 +285,9 @@ TEST(RotecScaler, ExtrapolatedPulsesErrScalesWithAcceleration) {
 // =====================================================================================
 
 using Result = flywheel_test::CliResult;
-Result Flywheel(const std::string& args) { return flywheel_test::RunFlywheel(args); }
+Result Flywheel(const std::string& args) {
+  return flywheel_test::RunFlywheel(args);
+}
 
 // A copy of a bundled raw record (metadata, DAT header, binaries) in a temp folder,
 // corrupted channel by channel through ReadDat/WriteDat.
@@ -287,7 +296,8 @@ class BadRecord : public ::testing::Test {
   static constexpr const char* kName = "1500rpm_50pct";  // big-endian DAT
   void SetUp() override {
     static int counter = 0;
-    dir_ = fs::temp_directory_path() / ("flywheel_import_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
+    dir_ =
+        fs::temp_directory_path() / ("flywheel_import_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
     fs::remove_all(dir_);
     fs::create_directories(dir_);
     const fs::path raw = Src("datasets/d12_testbed/raw");
@@ -318,7 +328,8 @@ class BadRecord : public ::testing::Test {
     const Result r = Flywheel("import " + Q(Json()) + " --engine configs/d12_testbed.json --out " + Q(Out()));
     EXPECT_EQ(r.code, 2) << r.err;
     EXPECT_FALSE(fs::exists(Out())) << "a refused import wrote its output";
-    for (const auto& n : needles) EXPECT_NE(r.err.find(n), std::string::npos) << "stderr lacks '" << n << "':\n" << r.err;
+    for (const auto& n : needles)
+      EXPECT_NE(r.err.find(n), std::string::npos) << "stderr lacks '" << n << "':\n" << r.err;
     std::printf("[bad input] %s", r.err.c_str());
     return r;
   }

@@ -15,12 +15,12 @@
 // The pressure spline is only C¹: across a knot the FD error is O(h·jump of p'')
 // rather than O(h²). Every cylinder's spline argument is checked to be further than
 // 4 h_max from a knot at each test angle, where h_max is the largest angular step.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <limits>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -44,8 +44,8 @@ const Fixture& Get() {
   static const Fixture* f = [] {
     auto* x = new Fixture;
     x->cfg = LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
-    x->op = LoadOperatingPoint(
-        std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
+    x->op =
+        LoadOperatingPoint(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
     SolverOptions opt;
     x->pss = SolvePeriodic(x->cfg.model, x->cfg.params, x->op, opt);
     x->in.pressure = &x->op.pressure;
@@ -56,8 +56,8 @@ const Fixture& Get() {
   return *f;
 }
 
-Eigen::VectorXd Rhs(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in,
-                    double th, const Eigen::VectorXd& y) {
+Eigen::VectorXd Rhs(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in, double th,
+                    const Eigen::VectorXd& y) {
   const Resolved<double> P = Resolve(m, p.data(), in);
   Eigen::VectorXd dy(m.num_states());
   EXPECT_TRUE(AngleRhs(m, P, in, th, y.data(), dy.data()));
@@ -66,14 +66,14 @@ Eigen::VectorXd Rhs(const EngineModel& m, const std::vector<double>& p, const Op
 
 // Typical magnitudes of the state components (for the relative step's floor).
 double StateScale(const EngineModel& m, int j) {
-  if (j == m.time_index()) return 0.1;       // s
+  if (j == m.time_index()) return 0.1;      // s
   if (j >= m.omega_index(0)) return 100.0;  // rad/s
-  return 1e-3;                               // rad of twist
+  return 1e-3;                              // rad of twist
 }
 
 // Distance of every cylinder's spline argument to the nearest knot [rad].
-double MinKnotDistance(const EngineModel& m, const std::vector<double>& p,
-                       const OperatingInputs& in, double th_e, const Eigen::VectorXd& y) {
+double MinKnotDistance(const EngineModel& m, const std::vector<double>& p, const OperatingInputs& in, double th_e,
+                       const Eigen::VectorXd& y) {
   std::vector<double> theta(m.num_masses()), omega(m.num_masses());
   Unpack(m, th_e, y.data(), theta.data(), omega.data());
   double dmin = 1e9;
@@ -116,14 +116,12 @@ TEST_P(JacobianAtAngle, MatchesCentralDifferences) {
   std::vector<double> S(n);
   for (int i = 0; i < n; ++i) {
     S[i] = std::abs(f0[i]);
-    for (int k = 0; k < n; ++k)
-      S[i] += std::abs(Jy[i * n + k]) * std::max(std::abs(y[k]), StateScale(m, k));
-    for (int k = 0; k < np; ++k)
-      S[i] += std::abs(Jp[i * np + k]) * std::max(std::abs(p[k]), m.registry.info(k).scale);
+    for (int k = 0; k < n; ++k) S[i] += std::abs(Jy[i * n + k]) * std::max(std::abs(y[k]), StateScale(m, k));
+    for (int k = 0; k < np; ++k) S[i] += std::abs(Jp[i * np + k]) * std::max(std::abs(p[k]), m.registry.info(k).scale);
   }
 
-  auto check_column = [&](const std::string& what, double h, const Eigen::VectorXd& d1,
-                          const Eigen::VectorXd& d2, const double* analytic, int stride) {
+  auto check_column = [&](const std::string& what, double h, const Eigen::VectorXd& d1, const Eigen::VectorXd& d2,
+                          const double* analytic, int stride) {
     double col = 0.0;
     for (int i = 0; i < n; ++i) col = std::max(col, std::abs(analytic[i * stride]));
     for (int i = 0; i < n; ++i) {
@@ -166,9 +164,7 @@ TEST_P(JacobianAtAngle, MatchesCentralDifferences) {
 // 1°, 7°, 15°: cylinder 1 at and after firing TDC (combustion peak ≈ 10° ATDC);
 // 121°, 247°, 363°, 605°: near the TDCs of cylinders 5, 3, 6 and 4, and between.
 INSTANTIATE_TEST_SUITE_P(Angles, JacobianAtAngle, ::testing::Values(1, 7, 15, 121, 247, 363, 605),
-                         [](const ::testing::TestParamInfo<int>& i) {
-                           return "deg" + std::to_string(i.param);
-                         });
+                         [](const ::testing::TestParamInfo<int>& i) { return "deg" + std::to_string(i.param); });
 
 TEST(Jacobian, StructureOfTheAngleDomainRhs) {
   // Closed-form entries: f_t = 1/ω_e, so ∂f_t/∂ω_e = −1/ω_e² and f_t depends on
@@ -179,8 +175,7 @@ TEST(Jacobian, StructureOfTheAngleDomainRhs) {
   const int n = m.num_states();
   const Eigen::VectorXd y = F.pss.trace.y.row(100).transpose();
   std::vector<double> Jy(n * n);
-  ASSERT_TRUE(RhsJacobians(m, F.cfg.params, F.in, F.pss.trace.theta[100], y.data(), Jy.data(),
-                           nullptr));
+  ASSERT_TRUE(RhsJacobians(m, F.cfg.params, F.in, F.pss.trace.theta[100], y.data(), Jy.data(), nullptr));
   const int e = m.encoder_mass;
   const double we = y[m.omega_index(e)];
   const int it = m.time_index();

@@ -16,14 +16,15 @@
 // Rounding of one evaluation: s = r(1 − cos θ) + l(1 − √w) has terms of size r and
 // l, each with a few ulps of error, so δ_s = 8 ε (r + l); s' and s'' are sums of
 // terms of size ≤ r(1 + λ)/(1 − λ²)^{3/2}, δ = 8 ε r (1 + λ) / (1 − λ²)^{3/2}.
+#include "model/kinematics.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <limits>
 #include <vector>
 
-#include <gtest/gtest.h>
-
 #include "ceres/jet.h"
-#include "model/kinematics.h"
 
 namespace flywheel {
 namespace {
@@ -42,7 +43,9 @@ double Bound(const Geometry& g, int k) {
   return g.r * (1.0 + std::pow(2.0, k + 1) * lam);
 }
 
-double RoundingS(const Geometry& g) { return 8.0 * kEps * (g.r + g.l); }
+double RoundingS(const Geometry& g) {
+  return 8.0 * kEps * (g.r + g.l);
+}
 double RoundingDerivs(const Geometry& g) {
   const double lam = g.r / g.l;
   return 8.0 * kEps * g.r * (1.0 + lam) / std::pow(1.0 - lam * lam, 1.5);

@@ -3,6 +3,8 @@
 // REAL32 resolution), pegging of the pressure chain, spacing-error estimation and
 // compensation, and cycle averaging. Everything here is built by hand (no engine model),
 // so each expected value is a formula, and each tolerance is derived next to it.
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -10,8 +12,6 @@
 #include <numeric>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "measure/instruments.h"
 #include "measure/processing.h"
@@ -46,16 +46,21 @@ MotionRecord HandRecord(double a1, T time_of, W speed_of, double a0 = 0.0, doubl
 
 // Constant speed w from t0 at angle 0.
 MotionRecord ConstantSpeed(double w, double a1, double t0) {
-  return HandRecord(a1, [&](double a) { return t0 + a / w; }, [&](double) { return w; });
+  return HandRecord(
+      a1, [&](double a) { return t0 + a / w; }, [&](double) { return w; });
 }
 
 // Constant acceleration: θ(t) = w0 t + α t²/2, so t(θ) = 2θ / (w0 + √(w0² + 2αθ)) (the
 // form without cancellation) and ω(θ) = √(w0² + 2αθ).
-double AccelTime(double w0, double alpha, double a) { return 2 * a / (w0 + std::sqrt(w0 * w0 + 2 * alpha * a)); }
-double AccelSpeed(double w0, double alpha, double a) { return std::sqrt(w0 * w0 + 2 * alpha * a); }
+double AccelTime(double w0, double alpha, double a) {
+  return 2 * a / (w0 + std::sqrt(w0 * w0 + 2 * alpha * a));
+}
+double AccelSpeed(double w0, double alpha, double a) {
+  return std::sqrt(w0 * w0 + 2 * alpha * a);
+}
 MotionRecord ConstantAcceleration(double w0, double alpha, double a1) {
-  return HandRecord(a1, [&](double a) { return AccelTime(w0, alpha, a); },
-                    [&](double a) { return AccelSpeed(w0, alpha, a); });
+  return HandRecord(
+      a1, [&](double a) { return AccelTime(w0, alpha, a); }, [&](double a) { return AccelSpeed(w0, alpha, a); });
 }
 
 // Third-order speed variation ω(θ) = ω̄ (1 + ε cos(3θ + φ)). Exact time:
@@ -71,7 +76,8 @@ struct ThirdOrder {
   double Speed(double a) const { return wbar * (1 + eps * std::cos(3 * a + phi)); }
   // From −1° (so that mark 0 is inside the record whatever its spacing error) to a1.
   MotionRecord Record(double a1) const {
-    return HandRecord(a1, [&](double a) { return Time(a); }, [&](double a) { return Speed(a); }, -1 * kDeg);
+    return HandRecord(
+        a1, [&](double a) { return Time(a); }, [&](double a) { return Speed(a); }, -1 * kDeg);
   }
 };
 
@@ -276,8 +282,10 @@ TEST(Instruments, RotecExtrapolationErrorFirstOrderInAcceleration) {
         max_err = std::max(max_err, err);
       }
     }
-    std::printf("[rotec scaler] clock %.0e Hz: max extrapolation error %.1f ns (alpha = 6000 rad/s^2); worst "
-                "relative deviation from the first-order form %.2g\n", clock, max_err * 1e9, worst_rel);
+    std::printf(
+        "[rotec scaler] clock %.0e Hz: max extrapolation error %.1f ns (alpha = 6000 rad/s^2); worst "
+        "relative deviation from the first-order form %.2g\n",
+        clock, max_err * 1e9, worst_rel);
     EXPECT_GT(max_err, 50e-9);  // the effect is far above the 1 ns clock: a real check
     if (clock > 1e12) {
       EXPECT_LT(worst_rel, 5e-3);  // second order alone: ≈ ατ/ω² ≈ 2e-3
@@ -385,7 +393,8 @@ TEST(Pegging, UnbiasedWithNoise) {
   EXPECT_LT(std::abs(bias_sigma), 4 * P.peg_sigma * gain / sigma);
   const int ncyc = P.cycles;
   const double n_win = 30.0 / (1500 * 6.0) * 50e3;  // samples in ±15° at 1500 rpm, 50 kHz
-  EXPECT_NEAR(P.peg_sigma * gain / sigma, std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc), 0.2 * std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc));
+  EXPECT_NEAR(P.peg_sigma * gain / sigma, std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc),
+              0.2 * std::sqrt(9.0 / (4 * n_win)) / std::sqrt(ncyc));
 }
 
 // =====================================================================================
@@ -453,11 +462,12 @@ TEST(Spacing, EstimateRecoversKnownError) {
     worst = std::max(worst, std::abs(diff[k]));
     worst_exact = std::max(worst_exact, std::abs(est_exact[k] - e[k]));
   }
-  std::printf("[spacing] wheel error rms %.5f deg; estimate error max %.2e deg (%.2f %% of rms; "
-              "bound %.2e deg); with exact-interval truth %.1e deg\n", Rms(e) / kDeg, worst / kDeg,
-              100 * worst / Rms(e), bound / kDeg, worst_exact / kDeg);
+  std::printf(
+      "[spacing] wheel error rms %.5f deg; estimate error max %.2e deg (%.2f %% of rms; "
+      "bound %.2e deg); with exact-interval truth %.1e deg\n",
+      Rms(e) / kDeg, worst / kDeg, 100 * worst / Rms(e), bound / kDeg, worst_exact / kDeg);
   EXPECT_LT(worst, bound);
-  EXPECT_LT(worst, 0.05 * Rms(e));   // in practice the bound is loose; 5 % of rms is stated
+  EXPECT_LT(worst, 0.05 * Rms(e));  // in practice the bound is loose; 5 % of rms is stated
   EXPECT_LT(worst_exact, 1e-12);
 }
 
@@ -508,8 +518,7 @@ TEST(Spacing, CompensationKeepsThirdOrder) {
     const ThirdOrder cal{1000 * kRpm, 0.01, 0.3};
     const AngleMap map = spacing::Map(cal.Record(8 * 2 * M_PI + 1 * kDeg), wheel);
     std::vector<double> wt;
-    for (size_t i = 1; i < map.t.size(); ++i)
-      wt.push_back(p / (cal.Time(map.angle[i]) - cal.Time(map.angle[i - 1])));
+    for (size_t i = 1; i < map.t.size(); ++i) wt.push_back(p / (cal.Time(map.angle[i]) - cal.Time(map.angle[i - 1])));
     est = EstimateSpacing(map, wt, 60);
   }
   const ThirdOrder mo{1900 * kRpm, 0.02, -1.1};
@@ -543,10 +552,11 @@ TEST(Spacing, CompensationKeepsThirdOrder) {
   const double x = 3 * p / 2, analytic = mo.wbar * mo.eps * std::sin(x) / x;
   const double v_raw = std::abs(o_raw.coefficient - o_true.coefficient) / a_true;
   const double v_cor = std::abs(o_cor.coefficient - o_true.coefficient) / a_true;
-  std::printf("[spacing] 3rd order: truth %.6f rad/s (analytic %.6f); uncorrected %.6f (amplitude %.3g rel, "
-              "complex %.3g rel); corrected %.6f (amplitude %.3g rel, complex %.3g rel); interval speeds within "
-              "%.2e rad/s (tol %.2e)\n", a_true, analytic, a_raw, a_raw / a_true - 1, v_raw, a_cor,
-              a_cor / a_true - 1, v_cor, worst, tol);
+  std::printf(
+      "[spacing] 3rd order: truth %.6f rad/s (analytic %.6f); uncorrected %.6f (amplitude %.3g rel, "
+      "complex %.3g rel); corrected %.6f (amplitude %.3g rel, complex %.3g rel); interval speeds within "
+      "%.2e rad/s (tol %.2e)\n",
+      a_true, analytic, a_raw, a_raw / a_true - 1, v_raw, a_cor, a_cor / a_true - 1, v_cor, worst, tol);
   EXPECT_NEAR(a_true / analytic, 1.0, 1e-3);
   EXPECT_NEAR(a_cor / a_true, 1.0, 1e-3);
   EXPECT_LT(v_cor, 1e-3);  // amplitude and phase
@@ -684,9 +694,10 @@ TEST(CycleAverage, FloorCoversQuantisation) {
   const double actual = std::sqrt(se), floor = std::sqrt(sf);
   const double n = dth / w * f, a = n - std::floor(n);
   const double predicted = w * w / (f * dth) * std::sqrt(a * (1 - a) / K);
-  std::printf("[cycle average] quantisation error of the cycle mean: rms %.3e rad/s (predicted %.3e); "
-              "floor %.3e rad/s (floor/actual %.2f, derived %.2f)\n", actual, predicted, floor, floor / actual,
-              1 / std::sqrt(6 * a * (1 - a)));
+  std::printf(
+      "[cycle average] quantisation error of the cycle mean: rms %.3e rad/s (predicted %.3e); "
+      "floor %.3e rad/s (floor/actual %.2f, derived %.2f)\n",
+      actual, predicted, floor, floor / actual, 1 / std::sqrt(6 * a * (1 - a)));
   EXPECT_NEAR(floor / predicted, 1 / std::sqrt(6 * a * (1 - a)), 0.02);
   // All 120 samples of a cycle follow from that cycle's one clock phase, so the rms over
   // samples scatters like an rms over K independent draws: ≈ 1/√(2K) = 3.5 %; 5σ ≈ 0.18.

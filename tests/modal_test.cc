@@ -7,21 +7,24 @@
 //   10e3 N m/rad: 0, 81.21, 141.21, 378.95, 536.36 Hz.
 // "To the printed digits": |f − printed| ≤ half a unit of the last printed digit
 // (the symmetric eigensolver's own error, ~ε‖K‖/J, is ~1e-10 Hz here).
+#include "model/modal.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
-
 #include "io/config.h"
-#include "model/modal.h"
 #include "model/simulator.h"
 
 namespace flywheel {
 namespace {
 
-std::string Data(const std::string& f) { return std::string(FLYWHEEL_SOURCE_DIR) + "/tests/data/" + f; }
+std::string Data(const std::string& f) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/tests/data/" + f;
+}
 
 TEST(Modal, FriswellTwoMass) {
   const EngineConfig cfg = LoadEngineConfig(Data("friswell_two_mass.json"));
@@ -75,11 +78,11 @@ TEST(Modal, UndampedFreeSystemsHaveOnlyTheirElasticDampedModes) {
     const EngineConfig cfg = LoadEngineConfig(Data(file));
     const ModalResult R = ComputeModes(cfg.model, cfg.params);
     const size_t n = R.modes.size();
-    ASSERT_EQ(R.damped_modes.size(), n - 1) << file << ": a spurious damped mode (the rigid "
+    ASSERT_EQ(R.damped_modes.size(), n - 1) << file
+                                            << ": a spurious damped mode (the rigid "
                                                "mode's split Jordan block) is reported";
     for (size_t k = 0; k + 1 < n; ++k) {
-      EXPECT_NEAR(R.damped_modes[k].frequency_hz, R.modes[k + 1].frequency_hz,
-                  1e-8 * R.modes[k + 1].frequency_hz)
+      EXPECT_NEAR(R.damped_modes[k].frequency_hz, R.modes[k + 1].frequency_hz, 1e-8 * R.modes[k + 1].frequency_hz)
           << file;
       EXPECT_NEAR(R.damped_modes[k].damping_ratio, 0.0, 1e-9) << file;
     }
@@ -121,8 +124,7 @@ TEST(Modal, AbsoluteDampingOnOneInertia) {
   const double J = 0.1, Jg = 1e3, k = 4e4, ca = 4.0;
   const nlohmann::json j = {
       {"name", "grounded"},
-      {"masses",
-       {{{"name", "m"}, {"inertia", J}, {"absolute_damping", ca}}, {{"name", "ground"}, {"inertia", Jg}}}},
+      {"masses", {{{"name", "m"}, {"inertia", J}, {"absolute_damping", ca}}, {{"name", "ground"}, {"inertia", Jg}}}},
       {"elements", {{{"name", "s"}, {"from", "m"}, {"to", "ground"}, {"stiffness", k}}}},
       {"load_mass", "ground"},
       {"encoder_mass", "ground"}};

@@ -2,7 +2,6 @@
 // Built without MPI these tests are skipped (the build says so); `make deps` installs Open
 // MPI, so the default build runs them. As root, Open MPI wants OMPI_ALLOW_RUN_AS_ROOT(_CONFIRM).
 #include <gtest/gtest.h>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -12,10 +11,9 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <thread>
-
-#include <nlohmann/json.hpp>
 
 #include "tests/test_utilities.h"
 
@@ -33,7 +31,7 @@ constexpr const char* kMpiexec = FLYWHEEL_MPIEXEC;
 constexpr const char* kMpiexec = "";
 #endif
 
-#define REQUIRE_MPI()                                                                         \
+#define REQUIRE_MPI() \
   if (std::string(kMpiexec).empty()) GTEST_SKIP() << "built without MPI (find_package(MPI) found none)"
 
 struct TempDir {
@@ -78,7 +76,8 @@ ShellResult Shell(const std::string& cmd, const fs::path& dir) {
   return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, ReadText(of), ReadText(ef)};
 }
 
-json Job(const std::string& name, const std::string& command, const std::string& config, json options = json::object()) {
+json Job(const std::string& name, const std::string& command, const std::string& config,
+         json options = json::object()) {
   return {{"name", name}, {"command", command}, {"config", config}, {"options", options}};
 }
 json With(json j, const json& patch) {
@@ -90,11 +89,13 @@ TEST(MpiBatch, SixJobsOneFailingOnThreeRanks) {
   REQUIRE_MPI();
   TempDir t("six");
   json jobs = json::array();
-  jobs.push_back(With(Job("sim_{step}", "simulate", Src("configs/d12_simple.json"), {{"step-deg", "{step}"}}), {{"grid", {{"step", {30, 45, 60}}}}}));
+  jobs.push_back(With(Job("sim_{step}", "simulate", Src("configs/d12_simple.json"), {{"step-deg", "{step}"}}),
+                      {{"grid", {{"step", {30, 45, 60}}}}}));
   jobs.push_back(Job("fit_small", "fit", Src("tests/data/fit_small_truth.json"), {{"quiet", true}, {"threads", 1}}));
   jobs.push_back(Job("impossible", "fit", Src("tests/data/fit_small_impossible.json"), {{"quiet", true}}));
-  jobs.push_back(Job("sens", "sensitivity", Src("configs/d12_simple.json"),
-                     {{"params", "mass.flywheel.inertia,element.shaft_6_fw.stiffness"}, {"max-order", 3}, {"threads", 1}}));
+  jobs.push_back(
+      Job("sens", "sensitivity", Src("configs/d12_simple.json"),
+          {{"params", "mass.flywheel.inertia,element.shaft_6_fw.stiffness"}, {"max-order", 3}, {"threads", 1}}));
   const std::string f = t.Write("six.json", {{"format", "flywheel-batch/1"}, {"name", "six"}, {"jobs", jobs}});
   const std::string out = (t.path / "out").string();
   const ShellResult r = Shell(Mpirun(3) + " batch " + Q(f) + " --out " + Q(out), t.path);
@@ -131,7 +132,8 @@ TEST(MpiBatch, SixJobsOneFailingOnThreeRanks) {
   EXPECT_GE(ranks.size(), 2u) << "the jobs are shared between ranks";
   // The same outputs as the command alone.
   const std::string alone = (t.path / "alone").string();
-  const ShellResult a = Shell(Q(FLYWHEEL_CLI) + " simulate " + Q(Src("configs/d12_simple.json")) + " --step-deg 45 --out " + Q(alone), t.path);
+  const ShellResult a = Shell(
+      Q(FLYWHEEL_CLI) + " simulate " + Q(Src("configs/d12_simple.json")) + " --step-deg 45 --out " + Q(alone), t.path);
   ASSERT_EQ(a.code, 0) << a.err;
   EXPECT_EQ(ReadText(alone + ".csv"), ReadText(out + "/sim_45/simulation.csv"));
   EXPECT_EQ(ReadText(alone + ".json"), ReadText(out + "/sim_45/simulation.json"));
@@ -204,7 +206,8 @@ int BusyWorkerPid(const std::string& record, double seconds) {
 json KillBatch() {
   json jobs = json::array();
   jobs.push_back(With(Job("fit_{k}", "fit", Src("configs/fits/d12_simple_truth.json"),
-                          {{"quiet", true}, {"threads", 1}, {"max-iterations", 3}}), {{"grid", {{"k", {1, 2, 3}}}}}));
+                          {{"quiet", true}, {"threads", 1}, {"max-iterations", 3}}),
+                      {{"grid", {{"k", {1, 2, 3}}}}}));
   return {{"format", "flywheel-batch/1"}, {"name", "kill"}, {"rank_timeout_s", 3}, {"jobs", jobs}};
 }
 
@@ -294,7 +297,8 @@ TEST(MpiBatch, KilledWorkerRankUnderPlainMpirunJobsReportedLost) {
       EXPECT_TRUE(s == "ok" || s == "running" || s == "pending") << j.dump();
     }
     // Whatever the record says is ok finished: its output is there.
-    if (s == "ok") EXPECT_TRUE(fs::is_regular_file(out + "/" + j["name"].get<std::string>() + "/fit.json")) << j["name"];
+    if (s == "ok")
+      EXPECT_TRUE(fs::is_regular_file(out + "/" + j["name"].get<std::string>() + "/fit.json")) << j["name"];
     // The killed rank's job is never reported ok.
     if (j["rank"] == victim_rank) lost += s == (closed ? "lost" : "running");
   }

@@ -6,12 +6,12 @@
 // torsional damper (20 % of the damper's 13000 N m/rad) are fitted from k_p = 0, its
 // null, and the estimate recovers the truth to 1e-4 (as the other noise-free recoveries
 // in fit_test.cc, whose periodic tolerance 1e-5 rad/s sets that level).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
@@ -60,7 +60,7 @@ TEST(NewFamily, ParallelSpringIsCataloguedBuiltFromCodeAndFitted) {
   fp.file = file;
   fp.op = OperatingPointFromDataset(d, 6);
   for (const SpeedSamples& x : SamplesFromPoint(d))
-    if (x.instrument != "rotec") fp.signals.push_back(x);   // the simple model has no disc
+    if (x.instrument != "rotec") fp.signals.push_back(x);  // the simple model has no disc
   ASSERT_FALSE(fp.signals.empty());
   S.points.push_back(fp);
   S.params.push_back(FreeParameterFor(S.engine, kp));

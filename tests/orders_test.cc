@@ -10,15 +10,15 @@
 // coefficient is ≈ 2ε·S·(1 + Θ)/√M (worst case without the √M: 2ε·S·(1 + Θ)).
 // For S = 17.75, K ≤ 3, n_max = 12, M = 2160 that is ≤ 1e-13: the 1e-12 tolerance
 // is that estimate with a factor ≥ 10 to spare.
+#include "model/orders.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <complex>
 #include <limits>
 #include <stdexcept>
 #include <vector>
-
-#include <gtest/gtest.h>
-
-#include "model/orders.h"
 
 namespace flywheel {
 namespace {
@@ -29,8 +29,7 @@ struct Component {
   double order, amplitude, phase;
 };
 
-std::vector<double> Synthesize(double mean, const std::vector<Component>& comps, int cycles,
-                               int per_cycle) {
+std::vector<double> Synthesize(double mean, const std::vector<Component>& comps, int cycles, int per_cycle) {
   const int M = cycles * per_cycle;
   std::vector<double> x(M);
   for (int m = 0; m < M; ++m) {
@@ -48,15 +47,13 @@ TEST_P(OrdersWholeCycles, RecoversAmplitudeAndPhaseExactly) {
   const int cycles = GetParam();
   const int per_cycle = 720;  // 1° samples: Nyquist order 180
   const double mean = 10.0;
-  const std::vector<Component> comps = {
-      {0.5, 2.5, 0.7}, {3.0, 1.25, -2.9}, {6.0, 4.0, M_PI / 3}};
+  const std::vector<Component> comps = {{0.5, 2.5, 0.7}, {3.0, 1.25, -2.9}, {6.0, 4.0, M_PI / 3}};
   const double max_order = 12.0;
   const auto x = Synthesize(mean, comps, cycles, per_cycle);
   const OrderSpectrum S = ComputeOrders(x, cycles, max_order);
   double sum_abs = std::abs(mean);
   for (const auto& c : comps) sum_abs += c.amplitude;
-  const double estimate =
-      2 * kEps * sum_abs * (1 + 4 * M_PI * cycles * max_order) / std::sqrt(double(x.size()));
+  const double estimate = 2 * kEps * sum_abs * (1 + 4 * M_PI * cycles * max_order) / std::sqrt(double(x.size()));
   const double tol = 1e-12;
   ASSERT_LT(10 * estimate, tol);
   EXPECT_NEAR(S.mean, mean, tol);
@@ -70,8 +67,7 @@ TEST_P(OrdersWholeCycles, RecoversAmplitudeAndPhaseExactly) {
     if (match) {
       EXPECT_NEAR(oc.amplitude, match->amplitude, tol) << "order " << oc.order;
       // Phase error ≈ coefficient error / amplitude.
-      EXPECT_NEAR(oc.phase, std::remainder(match->phase, 2 * M_PI), tol / match->amplitude)
-          << "order " << oc.order;
+      EXPECT_NEAR(oc.phase, std::remainder(match->phase, 2 * M_PI), tol / match->amplitude) << "order " << oc.order;
       const std::complex<double> c_exact = std::polar(match->amplitude, match->phase);
       EXPECT_NEAR(std::abs(oc.coefficient - c_exact), 0.0, tol);
     } else {

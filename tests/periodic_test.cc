@@ -13,12 +13,12 @@
 //    pss_tol 1e-6 rad/s at rtol 1e-10 and run the transient at rtol 1e-9, whose
 //    per-cycle bias (≈ 7e-5 rpm), amplified the same way, is ≤ 0.002 rpm; at the
 //    default rtol 1e-8 it is ≈ 0.01 rpm (see convergence_test).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "io/config.h"
 #include "model/kinematics.h"
@@ -33,8 +33,7 @@ constexpr double kRpm = 30.0 / M_PI;
 struct D12 {
   D12() {
     cfg = LoadEngineConfig(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/d12_simple.json");
-    op = LoadOperatingPoint(
-        std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
+    op = LoadOperatingPoint(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
   }
   EngineConfig cfg;
   OperatingPoint op;
@@ -60,8 +59,7 @@ double TotalMeanInertia(const EngineModel& m, const std::vector<double>& p) {
 }
 double TotalAbsoluteDamping(const EngineModel& m, const std::vector<double>& p, double scale) {
   double s = 0.0;
-  for (int i = 0; i < m.num_masses(); ++i)
-    s += m.rho(i) * m.rho(i) * p[m.masses[i].absolute_damping];
+  for (int i = 0; i < m.num_masses(); ++i) s += m.rho(i) * m.rho(i) * p[m.masses[i].absolute_damping];
   return scale * s;
 }
 
@@ -80,8 +78,7 @@ double IndicatedWork(const EngineModel& m, const std::vector<double>& p, const P
       const double phi = kCycle * (k + 0.5) / M;
       const double pg = p[m.pressure.scale] * (1 + p[m.cylinders[c].pressure_gain]) *
                             tr(phi - p[m.pressure.shift] - p[m.cylinders[c].pressure_shift]) +
-                        p[m.pressure.offset] + p[m.cylinders[c].pressure_offset] -
-                        ps.crankcase_pressure;
+                        p[m.pressure.offset] + p[m.cylinders[c].pressure_offset] - ps.crankcase_pressure;
       w += area * SliderKinematics::Eval(phi, r, l).ds * pg * (kCycle / M);
     }
   }
@@ -116,8 +113,7 @@ TEST(Periodic, DefaultPointConvergesAndBalancesEnergy) {
   // The friction scale closes the rigid energy balance: c_tot ω̄² T ≈ W_gas − W_load,
   // to the share of the relative dampers and the speed fluctuation (≤ 2 %).
   const double c_tot = TotalAbsoluteDamping(m, d.cfg.params, R.friction_scale);
-  EXPECT_NEAR(c_tot * R.mean_speed * R.mean_speed * R.cycle_time, wi - R.load_work,
-              0.02 * (wi - R.load_work));
+  EXPECT_NEAR(c_tot * R.mean_speed * R.mean_speed * R.cycle_time, wi - R.load_work, 0.02 * (wi - R.load_work));
   // Trace: one cycle on the output grid, periodic end state.
   ASSERT_EQ(R.trace.theta.size(), 720u);
   const int fw = m.omega_index(m.encoder_mass);
@@ -125,17 +121,16 @@ TEST(Periodic, DefaultPointConvergesAndBalancesEnergy) {
 }
 
 struct TransientCheck {
-  double trace_diff_rpm = 0.0;   // max over the last cycle of |ω_fw,transient − ω_fw,pss|
-  double remaining_rpm = 0.0;    // slow-mode distance still left (geometric bound)
+  double trace_diff_rpm = 0.0;  // max over the last cycle of |ω_fw,transient − ω_fw,pss|
+  double remaining_rpm = 0.0;   // slow-mode distance still left (geometric bound)
 };
 
 // Runs SimulateTransient from a rigid state whose speed is the J̄-weighted mean of the
 // periodic state's speeds (so the slow mode starts nearly at rest; the fast modes, at
 // most ζω ≈ 80 1/s slower, die within a cycle), for `cycles` cycles at the periodic
 // solution's friction scale and load.
-TransientCheck CompareWithTransient(const EngineModel& m, const std::vector<double>& p,
-                                    const OperatingPoint& op, const PeriodicResult& R,
-                                    int cycles) {
+TransientCheck CompareWithTransient(const EngineModel& m, const std::vector<double>& p, const OperatingPoint& op,
+                                    const PeriodicResult& R, int cycles) {
   OperatingInputs in;
   in.pressure = &op.pressure;
   in.load_torque = R.load_torque;
@@ -164,8 +159,7 @@ TransientCheck CompareWithTransient(const EngineModel& m, const std::vector<doub
     c.trace_diff_rpm = std::max(c.trace_diff_rpm, std::abs(T.last_cycle.y(k, fw) - R.trace.y(k, fw)) * kRpm);
   const double tau = TotalMeanInertia(m, p) / TotalAbsoluteDamping(m, p, R.friction_scale);
   const double mu5 = std::exp(-5 * R.cycle_time / tau);
-  c.remaining_rpm = std::abs(T.section_states(cycles, fw) - T.section_states(cycles - 5, fw)) *
-                    kRpm * mu5 / (1 - mu5);
+  c.remaining_rpm = std::abs(T.section_states(cycles, fw) - T.section_states(cycles - 5, fw)) * kRpm * mu5 / (1 - mu5);
   return c;
 }
 
@@ -196,8 +190,7 @@ TEST(Periodic, SlowModeTimeConstantIsJOverC) {
   in.pressure = &d.op.pressure;
   in.load_torque = R.load_torque;
   in.friction_scale = R.friction_scale;
-  const TransientResult T =
-      SimulateTransient(m, d.cfg.params, in, RigidState(m, d.op.mean_speed), 30, SolverOptions());
+  const TransientResult T = SimulateTransient(m, d.cfg.params, in, RigidState(m, d.op.mean_speed), 30, SolverOptions());
   ASSERT_TRUE(T.status.ok) << T.status.message;
   const int fw = m.omega_index(m.encoder_mass);
   auto diff = [&](int c) { return T.section_states(c + 1, fw) - T.section_states(c, fw); };
@@ -205,8 +198,7 @@ TEST(Periodic, SlowModeTimeConstantIsJOverC) {
   const double mu_a = std::pow(diff(20) / diff(10), 1.0 / 10), mu_b = std::pow(diff(29) / diff(20), 1.0 / 9);
   EXPECT_NEAR(mu_a, mu_b, 0.002) << "decay not yet geometric (fast modes still present)";
   const double tau_meas = -R.cycle_time / std::log(std::pow(diff(29) / diff(10), 1.0 / 19));
-  const double tau_pred =
-      TotalMeanInertia(m, d.cfg.params) / TotalAbsoluteDamping(m, d.cfg.params, R.friction_scale);
+  const double tau_pred = TotalMeanInertia(m, d.cfg.params) / TotalAbsoluteDamping(m, d.cfg.params, R.friction_scale);
   EXPECT_NEAR(tau_pred, 2.35, 0.01);  // 3.757 kg m² / 1.599 N m s/rad
   const double shortening = 4.0 * R.dissipated_relative / R.dissipated_absolute;
   EXPECT_LT(tau_meas, tau_pred * 1.005);
@@ -230,8 +222,7 @@ TEST(Periodic, NeutralDamperAngleConvergesAndMatchesTransient) {
     EXPECT_LE(R.iterations, 6);
     EXPECT_LE(R.cycle_equivalents, R.method == "rk4" ? 6.0 + 6.0 : 6.0);
     EXPECT_NEAR(R.mean_speed * kRpm, 1500.0, 1e-3);
-    EXPECT_NEAR(R.gas_work, R.load_work + R.dissipated_absolute + R.dissipated_relative,
-                1e-4 * R.gas_work);
+    EXPECT_NEAR(R.gas_work, R.load_work + R.dissipated_absolute + R.dissipated_relative, 1e-4 * R.gas_work);
   }
   const PeriodicResult R = SolvePeriodic(m, p, d.op, Tight());
   ASSERT_TRUE(R.status.ok) << R.status.message;
@@ -252,8 +243,7 @@ TEST(Periodic, LoadBalanceSolvesTheLoad) {
   EXPECT_NEAR(R.mean_speed * kRpm, 1500.0, 1e-3);
   EXPECT_EQ(R.friction_scale, 1.0);
   EXPECT_NEAR(R.load_work, R.load_torque * kCycle, 1e-6 * R.load_work);
-  EXPECT_NEAR(R.gas_work, R.load_work + R.dissipated_absolute + R.dissipated_relative,
-              1e-4 * R.gas_work);
+  EXPECT_NEAR(R.gas_work, R.load_work + R.dissipated_absolute + R.dissipated_relative, 1e-4 * R.gas_work);
   // Rigid estimate: T_L ≈ W_gas/4π − c ω̄ (relative dissipation shifts it by W_rel/4π).
   const double c_abs = TotalAbsoluteDamping(d.cfg.model, d.cfg.params, 1.0);
   EXPECT_NEAR(R.load_torque, R.gas_work / kCycle - c_abs * R.mean_speed,
@@ -319,8 +309,12 @@ void CheckWarmStart(Balance balance) {
   EXPECT_EQ((ignored.y0 - cold.y0).cwiseAbs().maxCoeff(), 0.0);
 }
 
-TEST(Periodic, WarmStartReachesTheSameOrbitFrictionBalance) { CheckWarmStart(Balance::kFriction); }
-TEST(Periodic, WarmStartReachesTheSameOrbitLoadBalance) { CheckWarmStart(Balance::kLoad); }
+TEST(Periodic, WarmStartReachesTheSameOrbitFrictionBalance) {
+  CheckWarmStart(Balance::kFriction);
+}
+TEST(Periodic, WarmStartReachesTheSameOrbitLoadBalance) {
+  CheckWarmStart(Balance::kLoad);
+}
 
 TEST(Periodic, LoadAboveIndicatedTorqueFailsClearly) {
   const D12 d;
@@ -359,7 +353,6 @@ TEST(Periodic, IntegratorFailureIsReportedWithFlagAndAngle) {
   EXPECT_GT(T.status.theta, 0.0);
   EXPECT_LE(T.status.theta, 10.0 * M_PI / 180.0 * (1 + 1e-9));
 }
-
 
 // The energy balance's friction scale must stay positive. A load that the rigid estimate
 // still covers but that leaves nothing once the relative dampers' work on the vibrating

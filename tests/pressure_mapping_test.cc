@@ -5,14 +5,14 @@
 // pressure in time at the throw's angle, the import puts it on the Rotec's angle, and the
 // dataset's truth/ keeps the cycle-mean pressure over the throw's own angle. What the
 // mapping must undo is that twist (0.3-0.65 deg peak to peak on this shaft).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "estimator/fit.h"
 #include "estimator/fit_config.h"
@@ -124,7 +124,8 @@ TEST(PressureMapping, FitRemapsAtTheEstimateAndRecoversTheTruth) {
   // sample) of the truth, offset and scale aside.
   for (const FitPoint& fp : W.points) {
     const nlohmann::json tr = ReadJsonFile(Src("datasets/d12_simple_truth/truth/" + fp.name + ".json"));
-    const double after = RmsAfterOffsetScale(Bar(fp.op.pressure.traces[0].y()), tr["pressure_bar"].get<std::vector<double>>());
+    const double after =
+        RmsAfterOffsetScale(Bar(fp.op.pressure.traces[0].y()), tr["pressure_bar"].get<std::vector<double>>());
     std::printf("%s: %.4f bar rms mapped at the estimate\n", fp.name.c_str(), after);
     EXPECT_LT(after, 0.02) << fp.name;
   }

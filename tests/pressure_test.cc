@@ -9,17 +9,18 @@
 //   p'''    = [12 (y0 − y1)/h + 6 (d0 + d1)] / h²   (constant on the piece)
 // Rounding of one evaluation: the value is a sum of four terms each ≤ max(|y|, h|d|),
 // the slope a sum of terms ≤ 6 max|y|/h + 3 max|d|; a few ulps each.
+#include "model/pressure.h"
+
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
 #include "ceres/jet.h"
 #include "io/config.h"
-#include "model/pressure.h"
 
 namespace flywheel {
 namespace {
@@ -49,8 +50,7 @@ PeriodicHermite SyntheticTrace(bool first_at_zero) {
 }
 
 PeriodicHermite MendesTrace() {
-  const std::string path =
-      std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json";
+  const std::string path = std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json";
   OperatingPoint op = LoadOperatingPoint(path, 6);
   return op.pressure.traces.at(0);
 }
@@ -94,9 +94,12 @@ class HermiteTraces : public ::testing::TestWithParam<int> {
  protected:
   PeriodicHermite Trace() const {
     switch (GetParam()) {
-      case 0: return SyntheticTrace(true);
-      case 1: return SyntheticTrace(false);
-      default: return MendesTrace();
+      case 0:
+        return SyntheticTrace(true);
+      case 1:
+        return SyntheticTrace(false);
+      default:
+        return MendesTrace();
     }
   }
 };
@@ -124,8 +127,8 @@ TEST_P(HermiteTraces, ContinuousValueAndSlopeAtKnotsAndSeam) {
   const size_t n = f.x().size();
   const double ymax = MaxAbs(f.y()), dmax = MaxAbs(f.slopes());
   const double delta = 1e-8;  // [rad] on each side
-  auto check = [&](double xk, double left_x, double right_x, const Piece& left,
-                   const Piece& right, const std::string& where) {
+  auto check = [&](double xk, double left_x, double right_x, const Piece& left, const Piece& right,
+                   const std::string& where) {
     double vl, dl, vr, dr;
     f.Eval(left_x, &vl, &dl);
     f.Eval(right_x, &vr, &dr);
@@ -135,8 +138,7 @@ TEST_P(HermiteTraces, ContinuousValueAndSlopeAtKnotsAndSeam) {
     // |p'| ≤ 1.5|Δ| + |d0| + |d1| on a piece (|6t(1−t)| ≤ 1.5, the other basis slopes ≤ 1).
     const double pmax = MaxSlopeBound(f);
     const double tol_v = dx * pmax + 16 * kEps * (ymax + hmin * dmax);
-    const double tol_d = dx * std::max(MaxSecond(left), MaxSecond(right)) +
-                         16 * kEps * (6 * ymax / hmin + 3 * dmax);
+    const double tol_d = dx * std::max(MaxSecond(left), MaxSecond(right)) + 16 * kEps * (6 * ymax / hmin + 3 * dmax);
     EXPECT_NEAR(vl, vr, tol_v) << where;
     EXPECT_NEAR(dl, dr, tol_d) << where;
   };
@@ -205,8 +207,7 @@ TEST_P(HermiteTraces, NeverOvershootsTheSamples) {
       // Same sign as the secants and at most 3× the smaller one (the sufficient
       // monotonicity region of Fritsch & Carlson 1980).
       EXPECT_GT(dk * dr, 0.0) << "knot " << k;
-      EXPECT_LE(std::abs(dk), 3.0 * std::min(std::abs(dl), std::abs(dr)) * (1 + 1e-12))
-          << "knot " << k;
+      EXPECT_LE(std::abs(dk), 3.0 * std::min(std::abs(dl), std::abs(dr)) * (1 + 1e-12)) << "knot " << k;
     }
   }
   // Max() is the largest sample and nothing between samples exceeds it.
@@ -255,12 +256,9 @@ TEST_P(HermiteTraces, JetCarriesTheSlope) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Traces, HermiteTraces, ::testing::Values(0, 1, 2),
-                         [](const ::testing::TestParamInfo<int>& i) {
-                           return std::string(i.param == 0   ? "SyntheticSeamAtKnot"
-                                              : i.param == 1 ? "SyntheticSeamInsidePiece"
-                                                             : "Mendes2008");
-                         });
+INSTANTIATE_TEST_SUITE_P(Traces, HermiteTraces, ::testing::Values(0, 1, 2), [](const ::testing::TestParamInfo<int>& i) {
+  return std::string(i.param == 0 ? "SyntheticSeamAtKnot" : i.param == 1 ? "SyntheticSeamInsidePiece" : "Mendes2008");
+});
 
 TEST(PeriodicHermite, ReproducesLinearStretchAndConstants) {
   // Fritsch–Butland slopes are weighted harmonic means of the neighbouring secants:

@@ -1,11 +1,11 @@
 // HTML reports (issue 12): the JSON result -> Vega-Lite spec conversion (report/plot_specs.h)
 // and the page around it (report/html_report.h). The rendering itself is checked in a real
 // browser by tests/report_browser_test.py.
+#include <gtest/gtest.h>
+
 #include <chrono>
 #include <cmath>
 #include <filesystem>
-
-#include <gtest/gtest.h>
 
 #include "io/errors.h"
 #include "report/html_report.h"
@@ -27,22 +27,44 @@ const Plot& Find(const Section& s, const std::string& id) {
 
 // Two blocks, each with a 12-sample trace; orders 0.5..3.
 json SmallFit() {
-  json j = {{"format", "flywheel-fit-result/1"}, {"fit", "tiny"}, {"config", "configs/fits/tiny.json"},
-            {"campaign", "datasets/tiny/campaign.json"}, {"engine", "toy"}, {"termination", "CONVERGENCE"},
-            {"message", "ok"}, {"iterations", 3}, {"initial_cost", 100.0}, {"final_cost", 5.0}, {"sigma2_hat", 0.4},
-            {"dof", 20}, {"misfit", false}, {"covariance_ok", true}, {"warnings", json::array()},
-            {"singular_values", {30.0, 2.0, 1e-9}}, {"undetermined", {"x0 - x1"}},
-            {"cost_history", {100.0, 20.0, 20.0, 5.0}}, {"step_accepted", {true, true, false, true}}};
+  json j = {{"format", "flywheel-fit-result/1"},
+            {"fit", "tiny"},
+            {"config", "configs/fits/tiny.json"},
+            {"campaign", "datasets/tiny/campaign.json"},
+            {"engine", "toy"},
+            {"termination", "CONVERGENCE"},
+            {"message", "ok"},
+            {"iterations", 3},
+            {"initial_cost", 100.0},
+            {"final_cost", 5.0},
+            {"sigma2_hat", 0.4},
+            {"dof", 20},
+            {"misfit", false},
+            {"covariance_ok", true},
+            {"warnings", json::array()},
+            {"singular_values", {30.0, 2.0, 1e-9}},
+            {"undetermined", {"x0 - x1"}},
+            {"cost_history", {100.0, 20.0, 20.0, 5.0}},
+            {"step_accepted", {true, true, false, true}}};
   j["estimates"] = json::array();
   for (int k = 0; k < 3; ++k)
-    j["estimates"].push_back({{"name", "p" + std::to_string(k)}, {"point", ""}, {"unit", "-"}, {"initial", 1.0},
-                              {"value", 1.0 + k}, {"sd_value", 0.1}, {"ci95", {0.8 + k, 1.2 + k}},
-                              {"at_bound", k == 2 ? "upper" : ""}, {"prior", false}});
+    j["estimates"].push_back({{"name", "p" + std::to_string(k)},
+                              {"point", ""},
+                              {"unit", "-"},
+                              {"initial", 1.0},
+                              {"value", 1.0 + k},
+                              {"sd_value", 0.1},
+                              {"ci95", {0.8 + k, 1.2 + k}},
+                              {"at_bound", k == 2 ? "upper" : ""},
+                              {"prior", false}});
   j["correlation"] = {{1.0, 0.5, 0.0}, {0.5, 1.0, -0.9}, {0.0, -0.9, 1.0}};
   j["blocks"] = json::array();
   for (int b = 0; b < 2; ++b) {
-    json t = {{"theta_deg", json::array()}, {"measured_rpm", json::array()}, {"simulated_rpm", json::array()},
-              {"sigma_rpm", json::array()}, {"residual_rpm", json::array()}};
+    json t = {{"theta_deg", json::array()},
+              {"measured_rpm", json::array()},
+              {"simulated_rpm", json::array()},
+              {"sigma_rpm", json::array()},
+              {"residual_rpm", json::array()}};
     for (int k = 0; k < 12; ++k) {
       t["theta_deg"].push_back(30.0 + 60.0 * k);
       t["measured_rpm"].push_back(1500.0 + b + 0.1 * k);
@@ -50,9 +72,14 @@ json SmallFit() {
       t["sigma_rpm"].push_back(0.5);
       t["residual_rpm"].push_back(-0.01);
     }
-    j["blocks"].push_back({{"point", "p" + std::to_string(b)}, {"instrument", "s6"}, {"holdout", b == 1}, {"ok", true},
-                           {"samples", 12}, {"residual_orders", {0.5, 1.0, 1.5, 2.0, 2.5, 3.0}},
-                           {"residual_order_amplitude_rpm", {0.1, 0.2, 0.3, 0.4, 0.5, 0.6}}, {"trace", t}});
+    j["blocks"].push_back({{"point", "p" + std::to_string(b)},
+                           {"instrument", "s6"},
+                           {"holdout", b == 1},
+                           {"ok", true},
+                           {"samples", 12},
+                           {"residual_orders", {0.5, 1.0, 1.5, 2.0, 2.5, 3.0}},
+                           {"residual_order_amplitude_rpm", {0.1, 0.2, 0.3, 0.4, 0.5, 0.6}},
+                           {"trace", t}});
   }
   return j;
 }
@@ -120,7 +147,9 @@ TEST(Report, FitSpecsCarryTheResultsNumbers) {
 
 TEST(Report, SimulateOrdersAreTheTracesOrders) {
   // A trace of mean 1500 rpm with a 2 rpm order-3 and a 0.5 rpm order-1.5 component, 5° grid.
-  json t = {{"encoder_mass", "flywheel"}, {"theta_deg", json::array()}, {"speed_rpm", json::array()},
+  json t = {{"encoder_mass", "flywheel"},
+            {"theta_deg", json::array()},
+            {"speed_rpm", json::array()},
             {"elements", {{"shaft", {{"torque_Nm", json::array()}}}}}};
   for (int k = 0; k < 144; ++k) {
     const double th = 5.0 * k * M_PI / 180.0;
@@ -128,13 +157,16 @@ TEST(Report, SimulateOrdersAreTheTracesOrders) {
     t["speed_rpm"].push_back(1500.0 + 2.0 * std::cos(3.0 * th) + 0.5 * std::sin(1.5 * th));
     t["elements"]["shaft"]["torque_Nm"].push_back(100.0 * std::cos(3.0 * th));
   }
-  const json j = {{"format", "flywheel-simulation/1"}, {"engine", "toy"}, {"mean_speed_rpm", 1500.0},
-                  {"speed_peak_to_peak_rpm", 4.2},
-                  {"operating_point", {{"name", "op"}, {"speed_rpm", 1500.0}, {"load_torque_Nm", 10.0}, {"balance", "friction"}}},
-                  {"trace", t}};
+  const json j = {
+      {"format", "flywheel-simulation/1"},
+      {"engine", "toy"},
+      {"mean_speed_rpm", 1500.0},
+      {"speed_peak_to_peak_rpm", 4.2},
+      {"operating_point", {{"name", "op"}, {"speed_rpm", 1500.0}, {"load_torque_Nm", 10.0}, {"balance", "friction"}}},
+      {"trace", t}};
   const Section s = flywheel::report::SimulateSection(j, "sim.json");
   const json& o = Find(s, "sim-orders").spec["data"]["values"];
-  ASSERT_EQ(o.size(), 24u);   // 0.5 .. 12
+  ASSERT_EQ(o.size(), 24u);  // 0.5 .. 12
   EXPECT_EQ(o[5]["order"], 3.0);
   EXPECT_NEAR(o[5]["amplitude_rpm"].get<double>(), 2.0, 1e-9);
   EXPECT_NEAR(o[2]["amplitude_rpm"].get<double>(), 0.5, 1e-9);
@@ -147,10 +179,14 @@ TEST(Report, SimulateOrdersAreTheTracesOrders) {
 }
 
 TEST(Report, ModalSpecsSkipTheRigidMode) {
-  const json j = {{"format", "flywheel-modal/1"}, {"engine", "toy"}, {"masses", {"a", "b"}},
-                  {"undamped_modes", {{{"frequency_hz", 0.0}, {"shape", {1.0, 1.0}}}, {{"frequency_hz", 40.0}, {"shape", {1.0, -0.5}}}}},
-                  {"damped_modes", {{{"frequency_hz", 0.0}, {"natural_hz", 0.0}, {"damping_ratio", nullptr}},
-                                    {{"frequency_hz", 39.9}, {"natural_hz", 40.0}, {"damping_ratio", 0.05}}}}};
+  const json j = {{"format", "flywheel-modal/1"},
+                  {"engine", "toy"},
+                  {"masses", {"a", "b"}},
+                  {"undamped_modes",
+                   {{{"frequency_hz", 0.0}, {"shape", {1.0, 1.0}}}, {{"frequency_hz", 40.0}, {"shape", {1.0, -0.5}}}}},
+                  {"damped_modes",
+                   {{{"frequency_hz", 0.0}, {"natural_hz", 0.0}, {"damping_ratio", nullptr}},
+                    {{"frequency_hz", 39.9}, {"natural_hz", 40.0}, {"damping_ratio", 0.05}}}}};
   const Section s = flywheel::report::ModalSection(j, "modal.json");
   const json& f = Find(s, "modal-frequencies").spec["data"]["values"];
   ASSERT_EQ(f.size(), 1u);
@@ -206,8 +242,11 @@ TEST(Report, PageInlinesLibraryAndEscapesData) {
 TEST(Report, LargeCampaignStaysSmallAndFast) {
   json j = SmallFit();
   json block = j["blocks"][0];
-  json t = {{"theta_deg", json::array()}, {"measured_rpm", json::array()}, {"simulated_rpm", json::array()},
-            {"sigma_rpm", json::array()}, {"residual_rpm", json::array()}};
+  json t = {{"theta_deg", json::array()},
+            {"measured_rpm", json::array()},
+            {"simulated_rpm", json::array()},
+            {"sigma_rpm", json::array()},
+            {"residual_rpm", json::array()}};
   for (int k = 0; k < 720; ++k) {
     const double th = k + 0.5, w = 1500.0 + 3.0 * std::sin(3.0 * th * M_PI / 180.0) + 1e-3 * std::sin(1.7 * k);
     t["theta_deg"].push_back(th);
@@ -233,14 +272,23 @@ TEST(Report, LargeCampaignStaysSmallAndFast) {
   j["estimates"] = json::array();
   j["correlation"] = json::array();
   for (int k = 0; k < 40; ++k) {
-    j["estimates"].push_back({{"name", "param_" + std::to_string(k)}, {"point", ""}, {"unit", "-"}, {"initial", 1.0},
-                              {"value", 1.0}, {"sd_value", 0.1}, {"ci95", {0.9, 1.1}}, {"at_bound", ""}, {"prior", false}});
+    j["estimates"].push_back({{"name", "param_" + std::to_string(k)},
+                              {"point", ""},
+                              {"unit", "-"},
+                              {"initial", 1.0},
+                              {"value", 1.0},
+                              {"sd_value", 0.1},
+                              {"ci95", {0.9, 1.1}},
+                              {"at_bound", ""},
+                              {"prior", false}});
     json row = json::array();
     for (int i = 0; i < 40; ++i) row.push_back(i == k ? 1.0 : 0.1234567 * std::sin(i + k));
     j["correlation"].push_back(row);
   }
   j["singular_values"] = std::vector<double>(40, 1.2345);
-  const std::string path = (std::filesystem::temp_directory_path() / ("flywheel_large_fit_" + std::to_string(::getpid()) + ".json")).string();
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("flywheel_large_fit_" + std::to_string(::getpid()) + ".json"))
+          .string();
   const std::string out = path + ".html";
   {
     std::ofstream f(path);
@@ -266,7 +314,8 @@ TEST(Report, LargeCampaignStaysSmallAndFast) {
 }
 
 TEST(Report, CliRefusesBadInputAndWritesNothing) {
-  const std::string dir = (std::filesystem::temp_directory_path() / ("flywheel_report_cli_" + std::to_string(::getpid()))).string();
+  const std::string dir =
+      (std::filesystem::temp_directory_path() / ("flywheel_report_cli_" + std::to_string(::getpid()))).string();
   std::filesystem::create_directories(dir);
   const std::string bad = dir + "/bad.json", out = dir + "/r.html";
   {

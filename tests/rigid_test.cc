@@ -13,12 +13,12 @@
 //     the quasi-static twisted start the speed error is the quasi-static one, ∝ 1/k;
 //     from an untwisted (rigid) start an undamped free vibration of angle amplitude
 //     ∝ T/k at ω_n ∝ √k adds a speed error ∝ 1/√k. Both rates are asserted.
+#include <gtest/gtest.h>
+
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/kinematics.h"
@@ -55,9 +55,7 @@ TwoMassError RunTwoMass(double k) {
   const double ce = 0.4 * std::sqrt(k * kJa * kJb / (kJa + kJb));
   const json j = {
       {"name", "two_mass_rigid"},
-      {"masses",
-       {{{"name", "a"}, {"inertia", kJa}, {"absolute_damping", kC}},
-        {{"name", "b"}, {"inertia", kJb}}}},
+      {"masses", {{{"name", "a"}, {"inertia", kJa}, {"absolute_damping", kC}}, {{"name", "b"}, {"inertia", kJb}}}},
       {"elements", {{{"name", "s"}, {"from", "a"}, {"to", "b"}, {"stiffness", k}, {"damping", ce}}}},
       {"load_mass", "b"},
       {"encoder_mass", "b"}};
@@ -125,27 +123,28 @@ constexpr double kR = 0.077, kL = 0.255, kMa = 4.5, kMb = 2.7;
 constexpr double kJt = 0.1, kJfw = 1.0;
 
 json ThrowsConfig(double k) {
-  return {
-      {"name", "three_throws_rigid"},
-      {"geometry",
-       {{"bore", 0.127}, {"stroke", 2 * kR}, {"conrod_length", kL},
-        {"reciprocating_mass", kMa}, {"rotating_mass", kMb}}},
-      {"masses",
-       {{{"name", "t1"}, {"inertia", kJt}},
-        {{"name", "t2"}, {"inertia", kJt}},
-        {{"name", "t3"}, {"inertia", kJt}},
-        {{"name", "fw"}, {"inertia", kJfw}}}},
-      {"elements",
-       {{{"name", "s1"}, {"from", "t1"}, {"to", "t2"}, {"stiffness", k}},
-        {{"name", "s2"}, {"from", "t2"}, {"to", "t3"}, {"stiffness", k}},
-        {{"name", "s3"}, {"from", "t3"}, {"to", "fw"}, {"stiffness", k}}}},
-      {"cylinders",
-       {{{"name", "c1"}, {"mass", "t1"}}, {{"name", "c2"}, {"mass", "t2"}},
-        {{"name", "c3"}, {"mass", "t3"}}}},
-      {"firing_order", {1, 3, 2}},
-      {"firing_interval_deg", 240},
-      {"load_mass", "fw"},
-      {"encoder_mass", "fw"}};
+  return {{"name", "three_throws_rigid"},
+          {"geometry",
+           {{"bore", 0.127},
+            {"stroke", 2 * kR},
+            {"conrod_length", kL},
+            {"reciprocating_mass", kMa},
+            {"rotating_mass", kMb}}},
+          {"masses",
+           {{{"name", "t1"}, {"inertia", kJt}},
+            {{"name", "t2"}, {"inertia", kJt}},
+            {{"name", "t3"}, {"inertia", kJt}},
+            {{"name", "fw"}, {"inertia", kJfw}}}},
+          {"elements",
+           {{{"name", "s1"}, {"from", "t1"}, {"to", "t2"}, {"stiffness", k}},
+            {{"name", "s2"}, {"from", "t2"}, {"to", "t3"}, {"stiffness", k}},
+            {{"name", "s3"}, {"from", "t3"}, {"to", "fw"}, {"stiffness", k}}}},
+          {"cylinders",
+           {{{"name", "c1"}, {"mass", "t1"}}, {{"name", "c2"}, {"mass", "t2"}}, {{"name", "c3"}, {"mass", "t3"}}}},
+          {"firing_order", {1, 3, 2}},
+          {"firing_interval_deg", 240},
+          {"load_mass", "fw"},
+          {"encoder_mass", "fw"}};
 }
 
 struct ThrowsResult {
@@ -219,8 +218,7 @@ ThrowsResult RunThrows(double k, bool quasi_static_start) {
 }
 
 TEST(Rigid, StiffThrowsFollowTheEnergySolution) {
-  const ThrowsResult r7 = RunThrows(1e7, true), r8 = RunThrows(1e8, true),
-                     r9 = RunThrows(1e9, true);
+  const ThrowsResult r7 = RunThrows(1e7, true), r8 = RunThrows(1e8, true), r9 = RunThrows(1e9, true);
   // The varying inertia makes the speed fluctuate by ≈ 1 % (≈ 1.3 rad/s): the
   // comparison is against a non-trivial closed form.
   EXPECT_GT(r9.fluctuation, 1.0);
@@ -246,8 +244,7 @@ TEST(Rigid, StiffThrowsFollowTheEnergySolution) {
 }
 
 TEST(Rigid, UntwistedStartAddsAFreeVibrationFallingAsOneOverRootK) {
-  const ThrowsResult r7 = RunThrows(1e7, false), r8 = RunThrows(1e8, false),
-                     r9 = RunThrows(1e9, false);
+  const ThrowsResult r7 = RunThrows(1e7, false), r8 = RunThrows(1e8, false), r9 = RunThrows(1e9, false);
   const double s10 = std::sqrt(10.0);
   EXPECT_GT(r7.error / r8.error, 0.75 * s10);
   EXPECT_LT(r7.error / r8.error, 1.4 * s10);

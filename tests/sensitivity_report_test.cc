@@ -5,6 +5,9 @@
 // offset is the sum of the cylinders'; the bore only scales the gas torque; m_B r²
 // only adds to the throws' inertias), the identifiability analysis on a known matrix,
 // the perturbation study's linearisation, and the command line.
+#include "estimator/sensitivity_report.h"
+
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -12,14 +15,11 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
-
-#include "estimator/sensitivity_report.h"
 #include "io/config.h"
 #include "model/orders.h"
 
@@ -34,8 +34,8 @@ const EngineConfig& Simple() {
   return cfg;
 }
 const OperatingPoint& DefaultOp() {
-  static const OperatingPoint op = LoadOperatingPoint(
-      std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
+  static const OperatingPoint op =
+      LoadOperatingPoint(std::string(FLYWHEEL_SOURCE_DIR) + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
   return op;
 }
 
@@ -72,7 +72,8 @@ TEST(SensitivityReport, OrderDerivativesMatchCentralDifferences) {
   const OperatingPoint& op = DefaultOp();
   const SolverOptions opt = Tight();
   const auto coords = SensitivityCoordinates(
-      cfg, MatchParameters(m.registry, {"element.shaft_5_6.stiffness", "pressure.shift", "mass.throw3.absolute_damping"}));
+      cfg,
+      MatchParameters(m.registry, {"element.shaft_5_6.stiffness", "pressure.shift", "mass.throw3.absolute_damping"}));
   ASSERT_EQ(coords.size(), 3u);
   EXPECT_TRUE(coords[0].log);
   EXPECT_DOUBLE_EQ(coords[0].step, cfg.params[coords[0].index]);
@@ -133,9 +134,9 @@ TEST(SensitivityReport, FrictionBalanceAndExactDependencies) {
   const EngineModel& m = cfg.model;
   const OperatingPoint& op = DefaultOp();
   const auto coords = SensitivityCoordinates(
-      cfg, MatchParameters(m.registry, {"mass.throw*.absolute_damping", "pressure.offset", "cylinder.*.pressure_offset",
-                                        "geometry.bore", "pressure.scale", "geometry.rotating_mass",
-                                        "mass.throw*.inertia"}));
+      cfg, MatchParameters(m.registry,
+                           {"mass.throw*.absolute_damping", "pressure.offset", "cylinder.*.pressure_offset",
+                            "geometry.bore", "pressure.scale", "geometry.rotating_mass", "mass.throw*.inertia"}));
   ASSERT_EQ(coords.size(), 22u);
   const PointSensitivity P = ComputePointSensitivity(cfg, op, SolverOptions(), coords, SensitivityOptions());
   ASSERT_TRUE(P.status.ok) << P.status.message;
@@ -171,8 +172,7 @@ TEST(SensitivityReport, FrictionBalanceAndExactDependencies) {
   const double o = cfg.params[coords[jo].index], pcc = op.pressure.crankcase_pressure;
   ASSERT_GT(pcc, 0.0);
   const Eigen::VectorXd bore = Column(P, Col(coords, "geometry.bore"));
-  const Eigen::VectorXd pred =
-      2.0 * Column(P, Col(coords, "pressure.scale")) + 2.0 * (o - pcc) / coords[jo].step * off;
+  const Eigen::VectorXd pred = 2.0 * Column(P, Col(coords, "pressure.scale")) + 2.0 * (o - pcc) / coords[jo].step * off;
   EXPECT_LT((bore - pred).norm(), 1e-8 * bore.norm());
 
   // 4. The rotating mass m_B at crank-pin radius only adds m_B r² to each throw's inertia.
@@ -204,17 +204,13 @@ TEST(SensitivityReport, RankingAndIdentifiabilityOfAKnownMatrix) {
   p.orders = {0.5, 1.0, 1.5};
   p.d_cos_rpm.resize(3, 4);
   p.d_sin_rpm.resize(3, 4);
-  p.d_cos_rpm << 1.0, 2.0, 0.0, 0.0,
-                 0.5, 1.0, 0.0, 3.0,
-                 0.0, 0.0, 0.0, 0.1;
-  p.d_sin_rpm << 0.2, 0.4, 0.0, 1.0,
-                 0.0, 0.0, 0.0, 0.0,
-                 1.0, 2.0, 0.0, 0.0;
+  p.d_cos_rpm << 1.0, 2.0, 0.0, 0.0, 0.5, 1.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.1;
+  p.d_sin_rpm << 0.2, 0.4, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0;
   RankSensitivities(&p);
   EXPECT_EQ(p.ranking, (std::vector<int>{3, 1, 0, 2}));  // the zero column last
   EXPECT_EQ(p.norm_rpm[2], 0.0);
   EXPECT_EQ(p.dominant[2], -1);
-  EXPECT_EQ(p.dominant[3], 1);                            // order 1: 3² of 3² + 1 + 0.1²
+  EXPECT_EQ(p.dominant[3], 1);  // order 1: 3² of 3² + 1 + 0.1²
   EXPECT_NEAR(p.dominant_share[3], 9.0 / 10.01, 1e-12);
   const IdentifiabilitySummary I = AnalyseIdentifiability({p});
   EXPECT_EQ(I.rows, 6);
@@ -291,16 +287,18 @@ TEST(SensitivityReport, PerturbationStudyLinearisation) {
 }
 
 // ---- the command line ------------------------------------------------------------------
-std::string Q(const std::string& s) { return "'" + s + "'"; }
+std::string Q(const std::string& s) {
+  return "'" + s + "'";
+}
 struct CliRun {
   int code = -1;
   std::string out, err;
 };
 CliRun Flywheel(const std::string& args) {
   static int counter = 0;
-  const std::string errfile =
-      (fs::temp_directory_path() / ("flywheel_sens_stderr_" + std::to_string(::getpid()) + "_" +
-                                    std::to_string(counter++))).string();
+  const std::string errfile = (fs::temp_directory_path() /
+                               ("flywheel_sens_stderr_" + std::to_string(::getpid()) + "_" + std::to_string(counter++)))
+                                  .string();
   const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " 2>" + Q(errfile);
   CliRun r;
   FILE* p = popen(cmd.c_str(), "r");
@@ -397,7 +395,8 @@ TEST(SensitivityCli, CampaignPointStudyAndBadInput) {
   fs::create_directories(out);
   const fs::path solver = out / "solver.json";
   std::ofstream(solver) << "{\"max_steps\": 10}\n";
-  b = Flywheel("sensitivity configs/d12_simple.json --solver " + Q(solver.string()) + " --out " + Q((out / "o").string()));
+  b = Flywheel("sensitivity configs/d12_simple.json --solver " + Q(solver.string()) + " --out " +
+               Q((out / "o").string()));
   EXPECT_EQ(b.code, 3) << b.err;
   EXPECT_NE(b.err.find("CVODES"), std::string::npos) << b.err;
   EXPECT_FALSE(fs::exists(out / "o"));

@@ -2,14 +2,15 @@
 // defaults resolved as the README states them, bad requests refused naming what was
 // expected, progress through the callback, and the run's numbers equal to the per-point
 // computation it wraps.
+#include "estimator/sensitivity_spec.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
-#include "estimator/sensitivity_spec.h"
 #include "io/errors.h"
 
 namespace flywheel {
@@ -37,7 +38,7 @@ TEST(SensitivitySpec, DefaultsAreTheFullLoadPointOfEachSpeedAndThe1900rpmStudyPo
   EXPECT_TRUE(S.study);
   EXPECT_EQ(S.study_point.name, "1900rpm_100pct");
   EXPECT_NEAR(S.study_point.mean_speed * 30.0 / M_PI, 1900.0, 1.0);
-  EXPECT_EQ(S.threads, 5);   // never more threads than points
+  EXPECT_EQ(S.threads, 5);  // never more threads than points
   EXPECT_EQ(S.coords.size(), static_cast<size_t>(S.engine.model.registry.size()));
 }
 
@@ -49,7 +50,7 @@ TEST(SensitivitySpec, BadRequestsNameWhatWasExpected) {
     ADD_FAILURE() << "an unknown point was accepted";
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("3000rpm_100pct"), std::string::npos) << e.what();
-    EXPECT_NE(std::string(e.what()).find("1900rpm_50pct"), std::string::npos) << e.what();   // lists what it has
+    EXPECT_NE(std::string(e.what()).find("1900rpm_50pct"), std::string::npos) << e.what();  // lists what it has
   }
   r = TestBed();
   r.params = {"element.*.nonsense"};
@@ -62,7 +63,7 @@ TEST(SensitivitySpec, BadRequestsNameWhatWasExpected) {
   r.points = {"1500rpm_100pct"};
   EXPECT_THROW(LoadSensitivitySpec(r), std::invalid_argument);
   r = TestBed();
-  r.campaign_file = kRoot + "/configs/d12_simple.json";   // not a campaign
+  r.campaign_file = kRoot + "/configs/d12_simple.json";  // not a campaign
   EXPECT_THROW(LoadSensitivitySpec(r), InputError);
 }
 
@@ -74,7 +75,7 @@ TEST(SensitivitySpec, RunReportsProgressAndEqualsThePerPointComputation) {
   r.threads = 2;
   SensitivitySpec S = LoadSensitivitySpec(r);
   ASSERT_EQ(S.points.size(), 2u);
-  ASSERT_EQ(S.coords.size(), 3u);   // the damper's stiffness and damping, the flywheel's inertia
+  ASSERT_EQ(S.coords.size(), 3u);  // the damper's stiffness and damping, the flywheel's inertia
   std::vector<std::string> lines;
   S.on_progress = [&](const std::string& l) { lines.push_back(l); };
   testing::internal::CaptureStderr();
@@ -82,7 +83,7 @@ TEST(SensitivitySpec, RunReportsProgressAndEqualsThePerPointComputation) {
   const std::string err = testing::internal::GetCapturedStderr();
   ASSERT_TRUE(R.ok) << R.failed_at << ": " << R.failure.message;
   EXPECT_TRUE(err.empty()) << err;
-  ASSERT_EQ(lines.size(), 3u);   // the header and one line per point
+  ASSERT_EQ(lines.size(), 3u);  // the header and one line per point
   EXPECT_NE(lines[0].find("2 point(s) x 3 parameter(s)"), std::string::npos) << lines[0];
   for (size_t k = 1; k < lines.size(); ++k) EXPECT_NE(lines[k].find(": ok,"), std::string::npos) << lines[k];
   // The same numbers as the per-point computation, point by point.
@@ -90,11 +91,13 @@ TEST(SensitivitySpec, RunReportsProgressAndEqualsThePerPointComputation) {
     const PointSensitivity p = ComputePointSensitivity(S.engine, S.points[k], S.solver, S.coords, S.options);
     ASSERT_TRUE(p.status.ok);
     EXPECT_EQ(R.points[k].point, S.points[k].name);
-    EXPECT_LE((R.points[k].d_cos_rpm - p.d_cos_rpm).cwiseAbs().maxCoeff(), 1e-12 * (1 + p.d_cos_rpm.cwiseAbs().maxCoeff()));
-    EXPECT_LE((R.points[k].d_sin_rpm - p.d_sin_rpm).cwiseAbs().maxCoeff(), 1e-12 * (1 + p.d_sin_rpm.cwiseAbs().maxCoeff()));
+    EXPECT_LE((R.points[k].d_cos_rpm - p.d_cos_rpm).cwiseAbs().maxCoeff(),
+              1e-12 * (1 + p.d_cos_rpm.cwiseAbs().maxCoeff()));
+    EXPECT_LE((R.points[k].d_sin_rpm - p.d_sin_rpm).cwiseAbs().maxCoeff(),
+              1e-12 * (1 + p.d_sin_rpm.cwiseAbs().maxCoeff()));
   }
   EXPECT_EQ(R.identifiability.columns, 3);
-  EXPECT_EQ(R.identifiability.rows, 2 * 12 * 2);   // points × orders 0.5..6 × (cos, sin)
+  EXPECT_EQ(R.identifiability.rows, 2 * 12 * 2);  // points × orders 0.5..6 × (cos, sin)
   // The summary text names every point and the identifiability table.
   const std::string text = SensitivitySummaryText(S, R, 5);
   for (const auto& op : S.points) EXPECT_NE(text.find("point " + op.name + ":"), std::string::npos);

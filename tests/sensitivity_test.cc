@@ -2,15 +2,16 @@
 // differences of the periodic solve itself, on d12_simple at 1500 rpm / 1700 N m
 // (friction balance) and on the test-bed driveline (load balance through a gear-free
 // tree with the encoder on the disc).
+#include "model/sensitivity.h"
+
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
 
-#include <gtest/gtest.h>
-
 #include "io/config.h"
-#include "model/sensitivity.h"
 
 namespace flywheel {
 namespace {
@@ -37,9 +38,8 @@ std::vector<double> MarkAngles(double step_deg) {
 
 // Checks d(time at marks)/dx and d(encoder speed)/dx against central differences in
 // the direction coordinates (log for positive parameters, registry scale for linear).
-void CheckAgainstFd(const EngineConfig& cfg, const OperatingPoint& op,
-                    const std::vector<std::string>& names, double h, double rel_tol,
-                    double abs_w, double abs_t, double abs_u) {
+void CheckAgainstFd(const EngineConfig& cfg, const OperatingPoint& op, const std::vector<std::string>& names, double h,
+                    double rel_tol, double abs_w, double abs_t, double abs_u) {
   const EngineModel& m = cfg.model;
   const SolverOptions opt = Tight();
   const std::vector<double> angles = MarkAngles(6.0);
@@ -84,8 +84,8 @@ void CheckAgainstFd(const EngineConfig& cfg, const OperatingPoint& op,
       max_err_w = std::max(max_err_w, std::abs(fdw - base.dstates[k](iw, j)));
     }
     EXPECT_GT(max_fd_w, 0.0) << names[j];
-    std::printf("%-32s dt/dx fd %.3e err %.2e | dw/dx fd %.3e err %.2e\n", names[j].c_str(), max_fd_t,
-                max_err_t, max_fd_w, max_err_w);
+    std::printf("%-32s dt/dx fd %.3e err %.2e | dw/dx fd %.3e err %.2e\n", names[j].c_str(), max_fd_t, max_err_t,
+                max_fd_w, max_err_w);
     EXPECT_LT(max_err_t, rel_tol * max_fd_t + abs_t) << names[j] << " time";
     EXPECT_LT(max_err_w, rel_tol * max_fd_w + abs_w) << names[j] << " encoder speed";
     // Balance unknown and cycle time.
@@ -103,9 +103,8 @@ TEST(PeriodicSensitivity, D12SimpleMatchesCentralDifferences) {
   const OperatingPoint op = LoadOperatingPoint(root + "/configs/operating_points/d12_1500rpm_1700Nm.json", 6);
   CheckAgainstFd(cfg, op,
                  {"element.damper.stiffness", "element.damper.damping", "mass.damper_ring.inertia",
-                  "element.shaft_6_fw.stiffness", "mass.flywheel.inertia", "pressure.scale",
-                  "pressure.shift", "pressure.offset", "mass.throw3.absolute_damping",
-                  "element.shaft_3_4.damping"},
+                  "element.shaft_6_fw.stiffness", "mass.flywheel.inertia", "pressure.scale", "pressure.shift",
+                  "pressure.offset", "mass.throw3.absolute_damping", "element.shaft_3_4.damping"},
                  1e-2, 1e-3, 2e-4, 1e-8, 3e-6);
 }
 
@@ -129,7 +128,7 @@ TEST(PeriodicSensitivity, AugmentedAndStaggeredAgree) {
     dirs.push_back({{{i, lg ? cfg.params[i] : m.registry.info(i).scale}}});
   }
   const std::vector<double> angles = MarkAngles(3.0);
-  SolverOptions fit;                 // the fit's defaults
+  SolverOptions fit;  // the fit's defaults
   fit.pss_tol_speed = 1e-5;
   fit.pss_tol_angle = 1e-8;
   fit.method = SolverOptions::Method::kCvodes;  // the two CVODES sensitivity modes compared
@@ -225,10 +224,10 @@ TEST(SensitivityIntegrator, OneCycleMatchesCentralDifferences) {
     return d;
   };
   SensitivityIntegrator::Direction d = blank();
-  d.dy0[m.omega_index(0)] = 1.0;   // damper-ring speed
+  d.dy0[m.omega_index(0)] = 1.0;  // damper-ring speed
   dirs.push_back(d);
   d = blank();
-  d.dy0[m.q_index(4)] = 1e-3;      // a throw's relative angle
+  d.dy0[m.q_index(4)] = 1e-3;  // a throw's relative angle
   dirs.push_back(d);
   d = blank();
   d.d_friction_scale = 0.01;

@@ -60,7 +60,9 @@ TEST(StageCurve, InterpolatesKnotsMonotoneAndC1) {
   }
 }
 
-nlohmann::json Simple() { return ReadJsonFile(kSrc + "/configs/d12_simple.json"); }
+nlohmann::json Simple() {
+  return ReadJsonFile(kSrc + "/configs/d12_simple.json");
+}
 
 // A straight curve through the origin with slope k equals a linear element of stiffness k.
 TEST(StagedLaw, StraightCurveEqualsLinearElement) {

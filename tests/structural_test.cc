@@ -17,14 +17,14 @@
 // step by step; with c ∝ k the stiff mode is an overdamped relaxation that BDF steps
 // over.) The relative size of the 1/f² term is ~J ν²/k at the forcing's frequencies
 // ν: small once the element's (scaled) mode lies far above the engine's response.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
 #include <iostream>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -116,8 +116,8 @@ void CheckOneOverK(const std::string& what, const std::vector<double>& e, double
   for (size_t i = 0; i + 1 < e.size(); ++i) {
     const double eps = J * nu * nu / (k0 * kFactors[i]);
     const double ratio = e[i] / e[i + 1];
-    EXPECT_NEAR(ratio, 10.0, 10.0 * eps) << what << ": errors at f = " << kFactors[i] << " and "
-                                         << kFactors[i + 1] << " (" << e[i] << ", " << e[i + 1] << " rpm)";
+    EXPECT_NEAR(ratio, 10.0, 10.0 * eps) << what << ": errors at f = " << kFactors[i] << " and " << kFactors[i + 1]
+                                         << " (" << e[i] << ", " << e[i + 1] << " rpm)";
     EXPECT_GT(e[i + 1], 100.0 * 5e-6) << what << ": error at the largest factor is at the noise floor";
   }
   // The next ratio is closer to 10: the 1/f² term fades (the approach is asymptotic).
@@ -135,8 +135,8 @@ TEST(Structural, TestBedConvergesToLumpedAsOneOverK) {
     EXPECT_FALSE(k.null_limit.empty()) << el;
     EXPECT_FALSE(k.has_null) << el << ": a rigid null is a limit, not a value";
   }
-  const double extra = tb.params[reg.Index("mass.dynamometer.inertia")] +
-                       tb.params[reg.Index("mass.rotec_disc.inertia")];
+  const double extra =
+      tb.params[reg.Index("mass.dynamometer.inertia")] + tb.params[reg.Index("mass.rotec_disc.inertia")];
   EXPECT_DOUBLE_EQ(extra, 3.02);
   const EngineConfig lumped = LumpedReference(extra);
   const OperatingPoint op = LoadOperatingPoint(Src("configs/operating_points/d12_1500rpm_1700Nm.json"), 6);
@@ -157,9 +157,14 @@ TEST(Structural, GearedMassConvergesToReflectedAsOneOverK) {
   j["masses"].push_back({{"name", "hung"}, {"inertia", Jh}});
   // Stiffness in the hung mass's angle: 1.035e4·g² N m/rad, i.e. the test bed's coupling
   // once reflected to the flywheel (k/g²); damping likewise 8·g².
-  j["elements"].push_back({{"name", "gear_shaft"}, {"from", "flywheel"}, {"to", "hung"},
-                           {"stiffness", 1.035e4 * g * g}, {"damping", 8.0 * g * g},
-                           {"ratio", g}, {"frame", "to"}, {"null", "rigid"}});
+  j["elements"].push_back({{"name", "gear_shaft"},
+                           {"from", "flywheel"},
+                           {"to", "hung"},
+                           {"stiffness", 1.035e4 * g * g},
+                           {"damping", 8.0 * g * g},
+                           {"ratio", g},
+                           {"frame", "to"},
+                           {"null", "rigid"}});
   j["load_mass"] = "hung";
   const EngineConfig geared = ParseEngineConfig(j, Src("configs/d12_simple.json"));
   int hung = -1;
@@ -176,7 +181,8 @@ TEST(Structural, GearedMassConvergesToReflectedAsOneOverK) {
   const std::vector<double> ref = EncoderSpeed(lumped.model, rr);
   const std::vector<double> e = Errors("geared", geared, {"gear_shaft"}, op, ref, kFactors);
   // In the hung mass's own angle: J ν²/k with ν/g its speed, = (J/g²) ν²/(k/g²).
-  CheckOneOverK("geared", e, Jh / (g * g), geared.params[geared.model.registry.Index("element.gear_shaft.stiffness")] / (g * g));
+  CheckOneOverK("geared", e, Jh / (g * g),
+                geared.params[geared.model.registry.Index("element.gear_shaft.stiffness")] / (g * g));
 }
 
 }  // namespace

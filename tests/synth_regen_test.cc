@@ -9,6 +9,7 @@
 // Tolerance 1e-9 relative: the same code on the same random stream is deterministic; any
 // change to synthesis, the instrument models or import that moves a number shows up here
 // (and is the cue to regenerate the bundled data with `make datasets`).
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -16,11 +17,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/diadem.h"
 #include "tests/test_utilities.h"
@@ -31,7 +30,9 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 using flywheel_test::Src;
-std::string Q(const std::string& s) { return "'" + s + "'"; }
+std::string Q(const std::string& s) {
+  return "'" + s + "'";
+}
 std::string Slurp(const std::string& path) {
   std::ifstream f(path);
   std::stringstream ss;
@@ -40,8 +41,10 @@ std::string Slurp(const std::string& path) {
 }
 
 int RunCli(const std::string& args, std::string* err) {
-  const std::string errfile = (fs::temp_directory_path() / ("flywheel_regen_err_" + std::to_string(::getpid()))).string();
-  const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " >/dev/null 2>" + Q(errfile);
+  const std::string errfile =
+      (fs::temp_directory_path() / ("flywheel_regen_err_" + std::to_string(::getpid()))).string();
+  const std::string cmd =
+      "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " >/dev/null 2>" + Q(errfile);
   const int st = std::system(cmd.c_str());
   *err = Slurp(errfile);
   fs::remove(errfile);
@@ -101,7 +104,8 @@ TEST(SynthRegeneration, ReproducesBundledPointsAndTruth) {
     f << cfg.dump(1);
   }
   std::string err;
-  ASSERT_EQ(RunCli("synth " + Q((dir / "cfg.json").string()) + " --out " + Q((dir / "out").string()) + " --quiet", &err), 0)
+  ASSERT_EQ(
+      RunCli("synth " + Q((dir / "cfg.json").string()) + " --out " + Q((dir / "out").string()) + " --quiet", &err), 0)
       << err;
   Compare truth_cmp, raw_cmp, point_cmp;
   point_cmp.skip = {"imported_from"};
@@ -123,10 +127,11 @@ TEST(SynthRegeneration, ReproducesBundledPointsAndTruth) {
     }
     // Points: the regenerated raw record imported with the bundled spacing compensation.
     const std::string out = (dir / (name + ".point.json")).string();
-    ASSERT_EQ(RunCli("import " + Q((dir / "out/raw" / (name + ".json")).string()) +
-                      " --engine configs/d12_testbed.json --spacing " + Q(bundled + "/spacing.json") + " --out " + Q(out),
-                  &err),
-              0)
+    ASSERT_EQ(
+        RunCli("import " + Q((dir / "out/raw" / (name + ".json")).string()) +
+                   " --engine configs/d12_testbed.json --spacing " + Q(bundled + "/spacing.json") + " --out " + Q(out),
+               &err),
+        0)
         << err;
     json mine = json::parse(Slurp(out)), theirs = json::parse(Slurp(bundled + "/points/" + name + ".json"));
     // The CLI import records the spacing file it was given; the campaign names its own.
@@ -135,9 +140,10 @@ TEST(SynthRegeneration, ReproducesBundledPointsAndTruth) {
     theirs["provenance"].erase("spacing_compensation");
     point_cmp(mine, theirs, "points/" + name);
   }
-  std::printf("[regen] truth: %lld numbers, worst relative difference %.3g; raw: %lld numbers, worst %.3g; "
-              "points: %lld numbers, worst %.3g\n",
-              truth_cmp.numbers, truth_cmp.worst, raw_cmp.numbers, raw_cmp.worst, point_cmp.numbers, point_cmp.worst);
+  std::printf(
+      "[regen] truth: %lld numbers, worst relative difference %.3g; raw: %lld numbers, worst %.3g; "
+      "points: %lld numbers, worst %.3g\n",
+      truth_cmp.numbers, truth_cmp.worst, raw_cmp.numbers, raw_cmp.worst, point_cmp.numbers, point_cmp.worst);
   EXPECT_GT(truth_cmp.numbers, 4000);
   EXPECT_GT(raw_cmp.numbers, 100000);
   EXPECT_GT(point_cmp.numbers, 4000);
@@ -153,7 +159,8 @@ TEST(SynthRegeneration, FullCampaignReproducesSpacingAndAllPoints) {
   fs::create_directories(dir);
   const std::string bundled = Src("datasets/d12_testbed");
   std::string err;
-  ASSERT_EQ(RunCli("synth configs/synth/d12_testbed_table32.json --out " + Q((dir / "out").string()) + " --quiet", &err), 0)
+  ASSERT_EQ(
+      RunCli("synth configs/synth/d12_testbed_table32.json --out " + Q((dir / "out").string()) + " --quiet", &err), 0)
       << err;
   Compare cmp;
   cmp(json::parse(Slurp((dir / "out/spacing.json").string())), json::parse(Slurp(bundled + "/spacing.json")),

@@ -17,8 +17,12 @@
 namespace flywheel_test {
 
 // A path in the source tree.
-inline std::string Src(const std::string& rel) { return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel; }
-inline std::string Q(const std::string& s) { return "'" + s + "'"; }  // paths here hold no quotes
+inline std::string Src(const std::string& rel) {
+  return std::string(FLYWHEEL_SOURCE_DIR) + "/" + rel;
+}
+inline std::string Q(const std::string& s) {
+  return "'" + s + "'";
+}  // paths here hold no quotes
 
 struct CliResult {
   int code = -1;
@@ -31,11 +35,10 @@ struct CliResult {
 inline CliResult RunFlywheel(const std::string& args) {
   static int counter = 0;
   namespace fs = std::filesystem;
-  const std::string errfile = (fs::temp_directory_path() / ("flywheel_cli_err_" + std::to_string(::getpid()) + "_" +
-                                                            std::to_string(counter++)))
-                                  .string();
-  const std::string cmd =
-      "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " 2>" + Q(errfile);
+  const std::string errfile =
+      (fs::temp_directory_path() / ("flywheel_cli_err_" + std::to_string(::getpid()) + "_" + std::to_string(counter++)))
+          .string();
+  const std::string cmd = "cd " + Q(FLYWHEEL_SOURCE_DIR) + " && " + Q(FLYWHEEL_CLI) + " " + args + " 2>" + Q(errfile);
   CliResult r;
   FILE* p = popen(cmd.c_str(), "r");
   if (!p) return r;

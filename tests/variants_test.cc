@@ -12,16 +12,16 @@
 //
 // Engine d12_simple at configs/operating_points/d12_1500rpm_1700Nm.json (1500 rpm,
 // 1700 N m, friction from the energy balance).
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
 #include <functional>
 #include <iostream>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "io/config.h"
 #include "model/engine.h"
@@ -359,9 +359,9 @@ TEST_P(FamilyEnergy, BalanceClosesAtOperatingSpeed) {
     EXPECT_NEAR(r.extension_work, turbo * 4.0 * M_PI, 1e-6 * r.gas_work) << name;
   }
   std::cout << "[energy] " << name << ": gas " << r.gas_work << " + ext " << r.extension_work << " = load "
-            << r.load_work << " + abs " << r.dissipated_absolute << " + rel " << r.dissipated_relative
-            << "; residual " << (in - out) / r.gas_work << " rel; mean " << r.mean_speed * kRpm
-            << " rpm; friction scale " << r.friction_scale << "\n";
+            << r.load_work << " + abs " << r.dissipated_absolute << " + rel " << r.dissipated_relative << "; residual "
+            << (in - out) / r.gas_work << " rel; mean " << r.mean_speed * kRpm << " rpm; friction scale "
+            << r.friction_scale << "\n";
 }
 
 INSTANTIATE_TEST_SUITE_P(Catalogue, FamilyEnergy, ::testing::ValuesIn(EnergyCases()),

@@ -16,8 +16,8 @@ int AddAuxTorque(EngineModel* m, const AuxTorqueSpec& s) {
   const std::string base = "aux." + ax.name;
   ax.cos_amp = m->registry.Add(LinearEntry(base + ".cos", "N m", s.cos_amplitude, -1e4, 1e4, 10.0,
                                            "cosine part of auxiliary torque " + ax.name));
-  ax.sin_amp = m->registry.Add(LinearEntry(base + ".sin", "N m", s.sin_amplitude, -1e4, 1e4, 10.0,
-                                           "sine part of auxiliary torque " + ax.name));
+  ax.sin_amp = m->registry.Add(
+      LinearEntry(base + ".sin", "N m", s.sin_amplitude, -1e4, 1e4, 10.0, "sine part of auxiliary torque " + ax.name));
   auto& d = MutableFamilyData<AuxTorqueFamily>(m).torques;
   d.push_back(ax);
   return static_cast<int>(d.size()) - 1;
@@ -43,8 +43,8 @@ FamilyInfo AuxTorqueFamily::Info() {
     s.mass = mass.empty() ? 0 : m->mass_index(mass);
     if (s.mass < 0) throw std::invalid_argument("aux_torque: no mass '" + mass + "'");
     s.order = order;
-    s.name = "order" + std::to_string(order).substr(0, std::to_string(order).find('.') + 2) + "_" +
-             m->masses[s.mass].name;
+    s.name =
+        "order" + std::to_string(order).substr(0, std::to_string(order).find('.') + 2) + "_" + m->masses[s.mass].name;
     const int k = AddAuxTorque(m, s);
     const AuxTorque& ax = FamilyData<AuxTorqueFamily>(*m).torques[k];
     return std::vector<int>{ax.cos_amp, ax.sin_amp};

@@ -16,9 +16,9 @@ namespace flywheel {
 struct AuxTorqueSpec {
   std::string name;
   int mass = -1;
-  double order = 1.0;           // n > 0, a multiple of 0.5 (the cycle is 720°)
-  double cos_amplitude = 0.0;   // a [N m]
-  double sin_amplitude = 0.0;   // b [N m]
+  double order = 1.0;          // n > 0, a multiple of 0.5 (the cycle is 720°)
+  double cos_amplitude = 0.0;  // a [N m]
+  double sin_amplitude = 0.0;  // b [N m]
 };
 // Adds entries aux.<name>.cos and aux.<name>.sin; returns the torque's index.
 int AddAuxTorque(EngineModel* m, const AuxTorqueSpec& spec);
@@ -60,8 +60,7 @@ struct AuxTorqueFamily : FamilyBase {
     for (size_t k = 0; k < d.size(); ++k) tau[d[k].mass] += Torque(m, P, v, k, theta);
   }
   template <typename M, typename R, typename V, typename I>
-  static double Power(const M& m, const R& P, const V& v, const I&, const double* theta,
-                      const double* omega) {
+  static double Power(const M& m, const R& P, const V& v, const I&, const double* theta, const double* omega) {
     const auto& d = FamilyData<AuxTorqueFamily>(m).torques;
     double pw = 0.0;
     for (size_t k = 0; k < d.size(); ++k) pw += Torque(m, P, v, k, theta) * omega[d[k].mass];

@@ -21,16 +21,9 @@
 
 namespace flywheel {
 
-using Families = FamilyList<StructuralFamily,
-                            NonlinearDamperFamily,
-                            StagedLawFamily,
-                            ParallelSpringFamily,
-                            ConrodFamily,
-                            SensorOffsetFamily,
-                            AuxTorqueFamily,
-                            TurboCompoundFamily,
-                            CylinderDeviationFamily,
-                            FrictionFamily>;
+using Families =
+    FamilyList<StructuralFamily, NonlinearDamperFamily, StagedLawFamily, ParallelSpringFamily, ConrodFamily,
+               SensorOffsetFamily, AuxTorqueFamily, TurboCompoundFamily, CylinderDeviationFamily, FrictionFamily>;
 
 // Every family, in the order of `Families`.
 const std::vector<FamilyInfo>& Catalogue();

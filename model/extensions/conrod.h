@@ -16,7 +16,7 @@
 namespace flywheel {
 
 struct ConrodSpec {
-  double inertia_excess = 0.0;   // ΔJ [kg m²]
+  double inertia_excess = 0.0;  // ΔJ [kg m²]
 };
 // ΔJ of a rod of mass m [kg], CG fraction a from the big end, inertia J_rod about its CG
 // [kg m²] and length l [m].
@@ -34,7 +34,7 @@ struct ConrodFamily : FamilyBase {
     return FamilyData<ConrodFamily>(m).inertia_excess >= 0;
   }
   struct Data {
-    int inertia_excess = -1;   // registry index of ΔJ, −1 without the family
+    int inertia_excess = -1;  // registry index of ΔJ, −1 without the family
   };
   template <typename T>
   struct Values {
@@ -55,8 +55,8 @@ struct ConrodFamily : FamilyBase {
     const T sn = sin(cs.phi), cn = cos(cs.phi);
     const T w = T(1.0) - lam * lam * sn * sn;
     const T rw = sqrt(w);
-    const T b1 = lam * cn / rw;                                  // β'
-    const T b2 = lam * sn * (lam * lam - T(1.0)) / (w * rw);     // β''
+    const T b1 = lam * cn / rw;                               // β'
+    const T b2 = lam * sn * (lam * lam - T(1.0)) / (w * rw);  // β''
     jd[cs.mass] += v.dj * b1 * b1;
     tau[cs.mass] -= v.dj * b1 * b2 * cs.w2;
   }

@@ -12,10 +12,10 @@ void AddCylinderDeviationEntries(EngineModel* m, int c) {
   Cylinder& cy = m->cylinders.at(c);
   const std::string n = std::to_string(c + 1), base = "cylinder." + n;
   ParameterRegistry& reg = m->registry;
-  cy.pressure_gain = reg.Add(LinearEntry(base + ".pressure_gain", "-", 0.0, -0.5, 0.5, 0.01,
-                                         "relative pressure deviation of cylinder " + n));
-  cy.pressure_offset = reg.Add(LinearEntry(base + ".pressure_offset", "Pa", 0.0, -50e5, 50e5, 1e5,
-                                           "pressure offset of cylinder " + n));
+  cy.pressure_gain = reg.Add(
+      LinearEntry(base + ".pressure_gain", "-", 0.0, -0.5, 0.5, 0.01, "relative pressure deviation of cylinder " + n));
+  cy.pressure_offset =
+      reg.Add(LinearEntry(base + ".pressure_offset", "Pa", 0.0, -50e5, 50e5, 1e5, "pressure offset of cylinder " + n));
   cy.pressure_shift = reg.Add(LinearEntry(base + ".pressure_shift", "rad", 0.0, -10 * kDeg, 10 * kDeg, kDeg,
                                           "crank-angle delay of cylinder " + n));
 }
@@ -24,12 +24,12 @@ void SetCylinderDeviation(EngineModel* m, const CylinderDeviationSpec& s) {
   if (s.cylinder < 0 || s.cylinder >= static_cast<int>(m->cylinders.size()))
     throw std::invalid_argument("cylinder_deviation: no cylinder " + std::to_string(s.cylinder + 1));
   const Cylinder& cy = m->cylinders[s.cylinder];
-  for (auto [idx, v] : {std::pair{cy.pressure_gain, s.gain}, {cy.pressure_offset, s.offset},
-                        {cy.pressure_shift, s.shift}}) {
+  for (auto [idx, v] :
+       {std::pair{cy.pressure_gain, s.gain}, {cy.pressure_offset, s.offset}, {cy.pressure_shift, s.shift}}) {
     ParameterInfo& info = m->registry.mutable_info(idx);
     if (!(v >= info.lower && v <= info.upper))
-      throw std::invalid_argument("a value within [" + std::to_string(info.lower) + ", " +
-                                  std::to_string(info.upper) + "] (bounds of " + info.name + ")");
+      throw std::invalid_argument("a value within [" + std::to_string(info.lower) + ", " + std::to_string(info.upper) +
+                                  "] (bounds of " + info.name + ")");
     info.default_value = v;
   }
 }

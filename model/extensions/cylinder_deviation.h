@@ -12,10 +12,10 @@
 namespace flywheel {
 
 struct CylinderDeviationSpec {
-  int cylinder = 0;      // 0-based
-  double gain = 0.0;     // g_c [-]
-  double offset = 0.0;   // o_c [Pa]
-  double shift = 0.0;    // δ_c [rad]
+  int cylinder = 0;     // 0-based
+  double gain = 0.0;    // g_c [-]
+  double offset = 0.0;  // o_c [Pa]
+  double shift = 0.0;   // δ_c [rad]
 };
 // Entries cylinder.<n>.pressure_gain, _offset, _shift of cylinder c (0-based, n = c + 1).
 void AddCylinderDeviationEntries(EngineModel* m, int cylinder);

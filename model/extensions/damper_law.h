@@ -29,20 +29,20 @@ enum class ElementLaw { kLinear, kNonlinearDamper, kStaged };
 
 // A monotone torque–deflection curve (Fritsch–Carlson slopes; linear beyond the ends).
 struct StageCurve {
-  std::vector<double> x, y, d;   // knots [rad], [N m], slopes [N m/rad]
-  double linearise_at = 0.0;     // deflection Δ_lin [rad] of the stated linearisation torque
+  std::vector<double> x, y, d;  // knots [rad], [N m], slopes [N m/rad]
+  double linearise_at = 0.0;    // deflection Δ_lin [rad] of the stated linearisation torque
   void Build(std::vector<double> x, std::vector<double> y, double linearise_torque);
   void Eval(double delta, double* value, double* slope) const;
-  double Integral(double delta) const;   // ∫_0^Δ F [J]
+  double Integral(double delta) const;  // ∫_0^Δ F [J]
   double SlopeAtLinearisation() const;
 };
 
 struct NonlinearDamperSpec {
-  std::optional<double> k1, c1;   // replace the element's stiffness and damping defaults
-  double k2 = 0.0;                // [N m rad^-1/2]
-  double c2 = 0.0;                // [N m s² rad^-2]
-  double eps_angle = 1e-2;        // ε [rad]
-  double eps_speed = 1e-1;        // ε_v [rad/s]
+  std::optional<double> k1, c1;  // replace the element's stiffness and damping defaults
+  double k2 = 0.0;               // [N m rad^-1/2]
+  double c2 = 0.0;               // [N m s² rad^-2]
+  double eps_angle = 1e-2;       // ε [rad]
+  double eps_speed = 1e-1;       // ε_v [rad/s]
 };
 // Sets element e's law (entries element.<e>.k2, .c2). k1 = 0 makes the element's
 // stiffness entry linear with a null at 0 (a log parameter cannot reach 0). Throws
@@ -52,9 +52,9 @@ void SetNonlinearDamperLaw(EngineModel* m, int element, const NonlinearDamperSpe
 void MakeStiffnessNullable(EngineModel* m, int element);
 
 struct StagedLawSpec {
-  std::vector<double> deflection;   // Δ_j [rad], increasing
-  std::vector<double> torque;       // T_j [N m], non-decreasing
-  double linearise_at_torque = 0.0; // T_lin [N m]
+  std::vector<double> deflection;    // Δ_j [rad], increasing
+  std::vector<double> torque;        // T_j [N m], non-decreasing
+  double linearise_at_torque = 0.0;  // T_lin [N m]
 };
 // Sets element e's law (entry element.<e>.curve_gain). Throws std::invalid_argument on
 // a curve that is not monotone.
@@ -82,7 +82,7 @@ struct NonlinearDamperFamily : FamilyBase {
   }
   template <typename T>
   struct Values {
-    std::vector<T> k2, c2;   // per element (0 where the law is another)
+    std::vector<T> k2, c2;  // per element (0 where the law is another)
   };
   template <typename M, typename T, typename R, typename V>
   static void Resolve(const M& m, const T* p, R*, V* v) {
@@ -143,7 +143,7 @@ struct StagedLawFamily : FamilyBase {
   }
   template <typename T>
   struct Values {
-    std::vector<T> gain;   // per element (0 where the law is another)
+    std::vector<T> gain;  // per element (0 where the law is another)
   };
   template <typename M, typename T, typename R, typename V>
   static void Resolve(const M& m, const T* p, R*, V* v) {

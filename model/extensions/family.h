@@ -31,11 +31,11 @@ class EngineModel;
 
 // One catalogue entry.
 struct FamilyInfo {
-  std::string name;        // catalogue key (the config's extension type where it has one)
-  std::string config;      // how a config switches it on
-  std::string applies_to;  // what it attaches to: "any element", "the load mass", ...
-  std::string parameters;  // the registry entries it adds
-  std::string null;        // the null value, or the null limit
+  std::string name;                    // catalogue key (the config's extension type where it has one)
+  std::string config;                  // how a config switches it on
+  std::string applies_to;              // what it attaches to: "any element", "the load mass", ...
+  std::string parameters;              // the registry entries it adds
+  std::string null;                    // the null value, or the null limit
   bool differentiable_at_null = true;  // false where the null is a limit (k → ∞)
   std::string doc;                     // one line
   // Adds one instance at its null to a built model, on `target` (a mass, element or
@@ -58,19 +58,19 @@ ParameterInfo LinearEntry(const std::string& name, const std::string& unit, doub
 // A cylinder's state at one evaluation, shared by every family's cylinder hook.
 template <typename T>
 struct CylinderState {
-  int mass;                             // the throw's mass
-  T phi;                                // its own angle (0 at its firing TDC)
-  SliderKinematics::Value<T> kin;       // s, s', s''
-  T pg;                                 // gas pressure p_g [Pa]
-  T omega;                              // the throw's speed ω
-  T w2;                                 // ω²
+  int mass;                        // the throw's mass
+  T phi;                           // its own angle (0 at its firing TDC)
+  SliderKinematics::Value<T> kin;  // s, s', s''
+  T pg;                            // gas pressure p_g [Pa]
+  T omega;                         // the throw's speed ω
+  T w2;                            // ω²
 };
 
 // No-op hooks (a family overrides the ones it needs by defining a static of the same name).
 struct FamilyBase {
-  struct Data {};                        // the family's structure, held in EngineModel
+  struct Data {};  // the family's structure, held in EngineModel
   template <typename T>
-  struct Values {};                      // its resolved parameters, held in Resolved<T>
+  struct Values {};  // its resolved parameters, held in Resolved<T>
   // Reads the family's parameters from p (may set the common inputs in *P).
   template <typename M, typename T, typename R, typename V>
   static void Resolve(const M&, const T*, R*, V*) {}
@@ -82,10 +82,14 @@ struct FamilyBase {
   static void ElementTorque(const M&, int, const R&, const V&, const T&, const T&, T*) {}
   // Added to element e's stiffness in the mean-inertia linear model (modal, chord).
   template <typename M>
-  static double ElementTangent(const M&, int, const double*) { return 0.0; }
+  static double ElementTangent(const M&, int, const double*) {
+    return 0.0;
+  }
   // Added to element e's potential energy at deflection d [J].
   template <typename M>
-  static double ElementPotential(const M&, int, const double*, double) { return 0.0; }
+  static double ElementPotential(const M&, int, const double*, double) {
+    return 0.0;
+  }
   // Torques from angles and speeds (after the elements).
   template <typename M, typename R, typename V, typename T>
   static void Torques(const M&, const R&, const V&, const T*, const T*, T*) {}
@@ -94,7 +98,9 @@ struct FamilyBase {
   static void CylinderTorque(const M&, int, const R&, const V&, const CylinderState<T>&, T*, T*) {}
   // Added to each throw's cycle-mean inertia in the linear model [kg m²].
   template <typename M>
-  static double MeanCylinderInertia(const M&, const double*, double, double) { return 0.0; }
+  static double MeanCylinderInertia(const M&, const double*, double, double) {
+    return 0.0;
+  }
   // The power [W] the family's torques put into the masses at (θ, ω) (energy balance);
   // 0 for conservative families (their work over a periodic orbit vanishes).
   template <typename M, typename R, typename V, typename I>
@@ -104,13 +110,17 @@ struct FamilyBase {
   // Whether the family makes the model nonlinear in (θ, ω) (the periodic solver then
   // rebuilds its chord matrix from orbit-averaged tangents).
   template <typename M>
-  static bool Nonlinear(const M&) { return false; }
+  static bool Nonlinear(const M&) {
+    return false;
+  }
   // Whether the model has terms of the family in the stages of Torques (MassTorques,
   // ElementTorque, Torques, CylinderTorque). A family with any of those hooks must say
   // when it is there: Torques skips every family's stage hooks where none is active
   // (the simple model's right-hand side then costs what it did before families).
   template <typename M>
-  static bool Active(const M&) { return false; }
+  static bool Active(const M&) {
+    return false;
+  }
 };
 
 // The family list and its index arithmetic.

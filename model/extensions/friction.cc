@@ -26,8 +26,9 @@ FamilyInfo FrictionFamily::Info() {
   f.name = "friction";
   f.config = "extension friction (coulomb, quadratic, piston_force, piston_pressure_coefficient)";
   f.applies_to = "every mass (distributed like absolute damping) and every cylinder";
-  f.parameters = "friction.coulomb [N m], friction.quadratic [N m s^2/rad^2], friction.piston_force [N], "
-                 "friction.piston_pressure [-]";
+  f.parameters =
+      "friction.coulomb [N m], friction.quadratic [N m s^2/rad^2], friction.piston_force [N], "
+      "friction.piston_pressure [-]";
   f.null = "0";
   f.doc = "friction beyond viscous: Coulomb-like, quadratic, piston-ring";
   f.add_at_null = [](EngineModel* m, const std::string&) {

@@ -14,10 +14,10 @@
 namespace flywheel {
 
 struct FrictionSpec {
-  double coulomb = 0.0;           // T_c [N m]
-  double quadratic = 0.0;         // c_q [N m s²/rad²]
-  double piston_force = 0.0;      // F_0 [N] (engines with cylinders)
-  double piston_pressure = 0.0;   // μ_p [-] (engines with cylinders)
+  double coulomb = 0.0;          // T_c [N m]
+  double quadratic = 0.0;        // c_q [N m s²/rad²]
+  double piston_force = 0.0;     // F_0 [N] (engines with cylinders)
+  double piston_pressure = 0.0;  // μ_p [-] (engines with cylinders)
 };
 // Adds entries friction.coulomb, .quadratic and, with cylinders, .piston_force,
 // .piston_pressure. Throws std::invalid_argument where the model has them.
@@ -31,13 +31,13 @@ struct FrictionFamily : FamilyBase {
     return d.nonviscous() || d.ring();
   }
   struct Data {
-    int coulomb = -1, quadratic = -1, piston_force = -1, piston_pressure = -1;   // registry indices
+    int coulomb = -1, quadratic = -1, piston_force = -1, piston_pressure = -1;  // registry indices
     bool nonviscous() const { return coulomb >= 0 || quadratic >= 0; }
     bool ring() const { return piston_force >= 0 || piston_pressure >= 0; }
   };
   template <typename T>
   struct Values {
-    std::vector<T> w;   // distribution weights (Σ = 1)
+    std::vector<T> w;  // distribution weights (Σ = 1)
     T coulomb, quadratic, piston_force, piston_pressure;
   };
   template <typename M, typename T, typename R, typename V>

@@ -10,8 +10,8 @@ int AddParallelSpring(EngineModel* m, const ParallelSpringSpec& s) {
   if (s.element < 0 || s.element >= static_cast<int>(m->elements.size()))
     throw std::invalid_argument("parallel_spring: no element " + std::to_string(s.element));
   const std::string& e = m->elements[s.element].name;
-  const int i = m->registry.Add(LinearEntry("element." + e + ".parallel_stiffness", "N m/rad", s.stiffness, -1e9,
-                                            1e9, 1e4, "constant-stiffness spring in parallel with " + e));
+  const int i = m->registry.Add(LinearEntry("element." + e + ".parallel_stiffness", "N m/rad", s.stiffness, -1e9, 1e9,
+                                            1e4, "constant-stiffness spring in parallel with " + e));
   auto& d = MutableFamilyData<ParallelSpringFamily>(m);
   d.element.push_back(s.element);
   d.stiffness.push_back(i);

@@ -15,7 +15,7 @@ namespace flywheel {
 
 struct ParallelSpringSpec {
   int element = -1;
-  double stiffness = 0.0;   // k_p [N m/rad]
+  double stiffness = 0.0;  // k_p [N m/rad]
 };
 // Adds entry element.<e>.parallel_stiffness; returns its registry index.
 int AddParallelSpring(EngineModel* m, const ParallelSpringSpec& spec);
@@ -27,7 +27,7 @@ struct ParallelSpringFamily : FamilyBase {
     return !FamilyData<ParallelSpringFamily>(m).element.empty();
   }
   struct Data {
-    std::vector<int> element, stiffness;   // per spring: element index, registry index
+    std::vector<int> element, stiffness;  // per spring: element index, registry index
   };
   template <typename T>
   struct Values {

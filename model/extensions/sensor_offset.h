@@ -9,7 +9,7 @@
 namespace flywheel {
 
 struct SensorOffsetSpec {
-  double offset = 0.0;   // δ_s [rad]
+  double offset = 0.0;  // δ_s [rad]
 };
 // Adds entry sensor.angle_offset. Throws std::invalid_argument where the model has it.
 void AddSensorOffset(EngineModel* m, const SensorOffsetSpec& spec);
@@ -17,7 +17,7 @@ void AddSensorOffset(EngineModel* m, const SensorOffsetSpec& spec);
 struct SensorOffsetFamily : FamilyBase {
   static FamilyInfo Info();
   struct Data {
-    int offset = -1;   // registry index of δ_s, −1 without the family
+    int offset = -1;  // registry index of δ_s, −1 without the family
   };
   template <typename M, typename T, typename R, typename V>
   static void Resolve(const M& m, const T* p, R* P, V*) {

@@ -10,11 +10,11 @@ namespace flywheel {
 int AddMass(EngineModel* m, const MassSpec& s) {
   Mass ms;
   ms.name = s.name;
-  ms.inertia = m->registry.Add(LogEntry("mass." + s.name + ".inertia", "kg m^2", s.inertia,
-                                        "rotating inertia of mass " + s.name));
+  ms.inertia = m->registry.Add(
+      LogEntry("mass." + s.name + ".inertia", "kg m^2", s.inertia, "rotating inertia of mass " + s.name));
   ms.absolute_damping =
-      m->registry.Add(LinearEntry("mass." + s.name + ".absolute_damping", "N m s/rad", s.absolute_damping, 0.0,
-                                  1e4, std::max(s.absolute_damping, 0.1), "viscous damping of " + s.name + " to ground"));
+      m->registry.Add(LinearEntry("mass." + s.name + ".absolute_damping", "N m s/rad", s.absolute_damping, 0.0, 1e4,
+                                  std::max(s.absolute_damping, 0.1), "viscous damping of " + s.name + " to ground"));
   m->masses.push_back(ms);
   return m->num_masses() - 1;
 }

@@ -23,12 +23,12 @@ struct MassSpec {
 
 struct ElementSpec {
   std::string name;
-  int from = -1, to = -1;     // mass indices
-  double stiffness = 0.0;     // k [N m/rad] ≥ 0 (0: a neutral relative angle)
-  double damping = 0.0;       // c [N m s/rad] ≥ 0
-  double ratio = 1.0;         // g = ω_from/ω_to
-  bool frame_to = false;      // k and c in `to`'s angle
-  bool rigid_null = false;    // a structural extension: its null is the rigid limit
+  int from = -1, to = -1;   // mass indices
+  double stiffness = 0.0;   // k [N m/rad] ≥ 0 (0: a neutral relative angle)
+  double damping = 0.0;     // c [N m s/rad] ≥ 0
+  double ratio = 1.0;       // g = ω_from/ω_to
+  bool frame_to = false;    // k and c in `to`'s angle
+  bool rigid_null = false;  // a structural extension: its null is the rigid limit
 };
 
 // Adds a mass (entries mass.<name>.inertia, log; mass.<name>.absolute_damping, linear)
@@ -41,10 +41,10 @@ int AddElement(EngineModel* m, const ElementSpec& spec);
 // A new mass on a compliant element to an existing mass, finalised.
 struct CompliantMassSpec {
   MassSpec mass;
-  std::string attach_to;      // existing mass
-  std::string element;        // element name (default: "<attach_to>-<mass>")
+  std::string attach_to;  // existing mass
+  std::string element;    // element name (default: "<attach_to>-<mass>")
   double stiffness = 1e6, damping = 0.0, ratio = 1.0;
-  bool encoder = false;       // the new mass becomes the encoder body
+  bool encoder = false;  // the new mass becomes the encoder body
 };
 // Returns the new element's index. Throws std::invalid_argument on an unknown mass.
 int AddCompliantMass(EngineModel* m, const CompliantMassSpec& spec);

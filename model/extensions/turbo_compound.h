@@ -10,7 +10,7 @@ namespace flywheel {
 
 struct TurboCompoundSpec {
   int mass = -1;
-  double torque = 0.0;   // T_tc [N m]
+  double torque = 0.0;  // T_tc [N m]
 };
 // Adds entry turbo_compound.torque. Throws std::invalid_argument where the model has one.
 void AddTurboCompound(EngineModel* m, const TurboCompoundSpec& spec);
@@ -23,7 +23,7 @@ struct TurboCompoundFamily : FamilyBase {
   }
   struct Data {
     int mass = -1;
-    int torque = -1;   // registry index of T_tc, −1 without the family
+    int torque = -1;  // registry index of T_tc, −1 without the family
   };
   template <typename T>
   struct Values {
