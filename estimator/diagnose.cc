@@ -771,7 +771,7 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
   D.file = path;
   JsonNode root(j, path, "");
   root.ExpectObject({"format", "name", "description", "note", "fit", "candidates", "alpha", "max_effects", "holdout",
-                     "refit_classes"});
+                     "refit_classes", "refit_max_iterations"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-diagnose/1") root.Fail("format", "\"flywheel-diagnose/1\"", "\"" + fmt + "\"");
   D.name = root.String("name", "diagnosis");
@@ -820,6 +820,9 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
   D.max_effects = root.Integer("max_effects", 3);
   if (D.max_effects < 0 || D.max_effects > 10)
     root.Fail("max_effects", "an integer 0 .. 10", std::to_string(D.max_effects));
+  D.refit_max_iterations = root.Integer("refit_max_iterations", D.refit_max_iterations);
+  if (D.refit_max_iterations < 1 || D.refit_max_iterations > 1000)
+    root.Fail("refit_max_iterations", "an integer 1 .. 1000", std::to_string(D.refit_max_iterations));
   D.refit_classes = root.Integer("refit_classes", 3);
   if (D.refit_classes < 1 || D.refit_classes > 11)
     root.Fail("refit_classes", "an integer 1 .. 11", std::to_string(D.refit_classes));
@@ -1261,7 +1264,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         continue;
       }
       say("step " + std::to_string(step) + ": refit with " + cr.name + " (" + cr.cls + ")");
-      rs->max_iterations = std::min(rs->max_iterations, 20);
+      rs->max_iterations = D.refit_max_iterations;
       const FitResult rr = RunFit(*rs);
       cr.refitted = true;
       cr.refit_ok = rr.ran;

@@ -43,6 +43,9 @@ struct DiagnoseSpec {
   double alpha = 0.01;                  // family-wise false-alarm probability
   int max_effects = 3;
   int refit_classes = 3;  // classes refitted per step (at least 3)
+  // Iteration cap of a candidate's refit (config "refit_max_iterations"; it was 20, which
+  // left strong effects' refits unconverged and so judged on the held-out points unfairly).
+  int refit_max_iterations = 50;
   bool progress = true;
   ProgressCallback on_progress;  // one line per stage / refit
 };

@@ -299,6 +299,8 @@ TEST(DiagnoseCli, BadConfigsAreInputErrors) {
       {R"({"format": "flywheel-diagnose/1", "fit": ")" + fit + R"(", "alpha": 2})", "alpha"},
       {R"({"format": "flywheel-diagnose/1", "fit": ")" + fit + R"(", "holdout": ["nowhere"]})", "holdout[0]"},
       {R"({"format": "flywheel-diagnose/2", "fit": ")" + fit + R"("})", "format"},
+      {R"({"format": "flywheel-diagnose/1", "fit": ")" + fit + R"(", "refit_max_iterations": 0})",
+       "refit_max_iterations"},
   };
   for (size_t i = 0; i < bad.size(); ++i) {
     const fs::path cfg = dir / ("bad" + std::to_string(i) + ".json");
