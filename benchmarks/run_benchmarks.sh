@@ -95,7 +95,7 @@ def f(x, fmt):
     return "-" if x is None else format(x, fmt)
 
 cols = [
-    ("C++ CVODES BDF", f"rtol {cyc.get('rtol', 1e-8):g} (default)"),
+    ("C++ CVODES BDF", f"rtol {cyc.get('rtol', 1e-8):g} (CVODES default)"),
     ("C++ CVODES BDF", f"rtol {cfast['rtol']:g}" if cfast else "-"),
     (f"SciPy {sp['method']}", f"rtol {sp['rtol']:g}, step<=1deg"),
     (f"SciPy {fp['method']}" if fp else "-",
@@ -154,7 +154,9 @@ print(f"C++ col 2: loosest BM_CycleTol within {tol} rpm of the default-tolerance
 print(f"Load average at the start of the C++ run: {bench['context'].get('load_avg')}.")
 same = sp["cpu_per_cycle_s"] * 1e3 / cyc["cpu_ms"]
 matched = fp["best_cpu"] * 1e3 / cfast["cpu_ms"] if fp and cfast else same
-print(f"target C++ >= 100x faster per cycle: {'met' if min(same, matched) >= 100 else 'NOT met'} "
+print("(CVODES only: the default cycle method is fixed-step RK4 since issue 13; its ratios against the "
+      "peer are `make bench-cycle`'s)")
+print(f"target C++ (CVODES) >= 100x faster per cycle: {'met' if min(same, matched) >= 100 else 'NOT met'} "
       f"(CPU ratio {same:.1f}x at identical settings, {matched:.1f}x with each side at its "
       f"fastest setting within {tol} rpm)")
 PY
