@@ -825,54 +825,13 @@ FitResult RunFitPass(const FitSpec& spec) {
   // Correlated groups: the connected sets of estimates linked by |correlation| > 0.95,
   // each reported once with the combination its data determine least (the principal
   // direction of its block of the covariance, in x, normalised).
-  {
-    std::vector<int> group(n, -1);
-    int ng = 0;
-    for (int i = 0; i < n; ++i) {
-      if (group[i] >= 0) continue;
-      std::vector<int> stack{i};
-      group[i] = ng;
-      bool linked = false;
-      while (!stack.empty()) {
-        const int a = stack.back();
-        stack.pop_back();
-        for (int b = 0; b < n; ++b)
-          if (b != a && group[b] < 0 && std::abs(R.correlation(a, b)) > 0.95) {
-            group[b] = ng;
-            stack.push_back(b);
-            linked = true;
-          }
-      }
-      if (!linked) {
-        group[i] = -2;  // alone
-        continue;
-      }
-      ++ng;
-    }
-    for (int g = 0; g < ng; ++g) {
-      std::vector<int> mem;
-      for (int i = 0; i < n; ++i)
-        if (group[i] == g) mem.push_back(i);
-      const int k = static_cast<int>(mem.size());
-      Eigen::MatrixXd C(k, k);
-      double rmax = 0.0;
-      for (int a = 0; a < k; ++a)
-        for (int b = 0; b < k; ++b) {
-          C(a, b) = R.covariance_x(mem[a], mem[b]);
-          if (a != b) rmax = std::max(rmax, std::abs(R.correlation(mem[a], mem[b])));
-        }
-      Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(C);
-      Eigen::VectorXd v = Eigen::VectorXd::Zero(n);
-      const Eigen::VectorXd top = es.eigenvectors().col(k - 1);
-      for (int a = 0; a < k; ++a) v[mem[a]] = top[a];
-      std::string names;
-      for (int a = 0; a < k; ++a) names += (a ? ", " : "") + R.estimates[mem[a]].label();
-      char b[96];
-      std::snprintf(b, sizeof b,
-                    " are correlated (|r| up to %.4f); sd of the least determined combination %.3g: ", rmax,
-                    std::sqrt(std::max(0.0, es.eigenvalues()[k - 1])));
-      R.warnings.push_back("estimates " + names + b + Combination(spec, L, v));
-    }
+  for (const CorrelatedGroup& G : CorrelatedGroups(R.correlation, R.covariance_x, 0.95)) {
+    std::string names;
+    for (size_t a = 0; a < G.members.size(); ++a) names += (a ? ", " : "") + R.estimates[G.members[a]].label();
+    char b[96];
+    std::snprintf(b, sizeof b,
+                  " are correlated (|r| up to %.4f); sd of the least determined combination %.3g: ", G.max_abs_r, G.sd);
+    R.warnings.push_back("estimates " + names + b + Combination(spec, L, G.direction));
   }
   // Block reports at the solution: fitted, then held out (per-point parameters of a
   // held-out point at their initial values).

@@ -6,6 +6,49 @@
 
 namespace flywheel {
 
+std::vector<CorrelatedGroup> CorrelatedGroups(const Eigen::MatrixXd& R, const Eigen::MatrixXd& cov, double threshold) {
+  const int n = static_cast<int>(R.rows());
+  std::vector<int> group(n, -1);
+  std::vector<CorrelatedGroup> out;
+  for (int i = 0; i < n; ++i) {
+    if (group[i] >= 0) continue;
+    const int g = static_cast<int>(out.size());
+    std::vector<int> stack{i}, mem{i};
+    group[i] = g;
+    while (!stack.empty()) {
+      const int a = stack.back();
+      stack.pop_back();
+      for (int b = 0; b < n; ++b)
+        if (b != a && group[b] < 0 && std::abs(R(a, b)) > threshold) {
+          group[b] = g;
+          stack.push_back(b);
+          mem.push_back(b);
+        }
+    }
+    if (mem.size() < 2) {
+      group[i] = -2;  // alone
+      continue;
+    }
+    std::sort(mem.begin(), mem.end());
+    const int k = static_cast<int>(mem.size());
+    CorrelatedGroup G;
+    G.members = mem;
+    Eigen::MatrixXd C(k, k);
+    for (int a = 0; a < k; ++a)
+      for (int b = 0; b < k; ++b) {
+        C(a, b) = cov(mem[a], mem[b]);
+        if (a != b) G.max_abs_r = std::max(G.max_abs_r, std::abs(R(mem[a], mem[b])));
+      }
+    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(C);
+    const Eigen::VectorXd top = es.eigenvectors().col(k - 1);
+    G.direction = Eigen::VectorXd::Zero(n);
+    for (int a = 0; a < k; ++a) G.direction[mem[a]] = top[a];
+    G.sd = std::sqrt(std::max(0.0, es.eigenvalues()[k - 1]));
+    out.push_back(std::move(G));
+  }
+  return out;
+}
+
 double GammaQ(double a, double x) {
   if (!(x > 0.0)) return 1.0;
   const double lg = std::lgamma(a);

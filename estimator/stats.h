@@ -1,6 +1,7 @@
 // Distribution functions and multiple-testing corrections for the estimator's tests.
 #pragma once
 
+#include <Eigen/Dense>
 #include <vector>
 
 namespace flywheel {
@@ -18,5 +19,20 @@ std::vector<double> HolmAdjust(const std::vector<double>& p);
 // asymptotic p-value (Kolmogorov's series with Stephens' small-sample correction).
 double KsUniformStatistic(std::vector<double> u);
 double KsPValue(double d, int n);
+
+// Correlated groups of estimates: the connected sets linked by |correlation| > threshold
+// (a chain a–b, b–c is one group even where |r(a, c)| is below it), each with its largest
+// |r| between members and the combination its data determine least: the principal direction
+// of its block of the covariance (unit length, zero outside the group) and that direction's
+// standard deviation. Estimates linked to none are in no group. Groups in order of their
+// first member.
+struct CorrelatedGroup {
+  std::vector<int> members;
+  double max_abs_r = 0.0;
+  Eigen::VectorXd direction;
+  double sd = 0.0;
+};
+std::vector<CorrelatedGroup> CorrelatedGroups(const Eigen::MatrixXd& correlation, const Eigen::MatrixXd& covariance,
+                                              double threshold = 0.95);
 
 }  // namespace flywheel
