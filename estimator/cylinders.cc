@@ -251,6 +251,9 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
     std::snprintf(b, sizeof b, "%s = %.6g", name.c_str(), value);
     S.calibrated.push_back(b);
   }
+  // The pressure's mapping to the throw's angle at the calibrated values (ParseFitSpec
+  // mapped it at the engine config's).
+  if (!apply.empty() && S.fit.pressure_angle == FitSpec::PressureAngle::kThrow) MapFitPressures(&S.fit);
   // The split engine: the estimated gains and shifts act on the combustion part only.
   S.cylinders = nc;
   {

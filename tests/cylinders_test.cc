@@ -165,6 +165,40 @@ TEST_F(CylindersTest, SplitEngineAtNullIsTheOriginalModel) {
   EXPECT_LT((so - ss).cwiseAbs().maxCoeff() * 30.0 / M_PI, 1e-3);
 }
 
+// A fit's fit.json as the calibrated engine: its shared estimates are applied to its config's
+// engine (per-point values are not), the source says so, and the pressure is mapped to the
+// throw's angle at the calibrated values, not the config's.
+TEST_F(CylindersTest, AFitJsonIsTheCalibratedEngine) {
+  const std::string out = (dir_ / "fit").string();
+  const auto r = RunFlywheel("fit " + Q(Src("configs/fits/d12_testbed_simple.json")) + " --quiet --out " + Q(out));
+  ASSERT_EQ(r.code, 0) << r.err;
+  const json fj = json::parse(ReadText(out + "/fit.json"));
+  json j = Base({"1500rpm_50pct", "1500rpm_50pct_p3m1"});
+  j.erase("engine");
+  j["fit"] = out + "/fit.json";
+  const flywheel::CylindersSpec S = flywheel::LoadCylindersSpec(Write(j));
+  EXPECT_NE(S.engine_source.find("fit.json"), std::string::npos) << S.engine_source;
+  EXPECT_NE(S.engine_source.find("d12_simple.json"), std::string::npos) << S.engine_source;
+  const flywheel::EngineConfig plain = flywheel::LoadEngineConfig(Src("configs/d12_simple.json"));
+  int applied = 0;
+  for (const json& e : fj.at("estimates")) {
+    if (!e.value("point", std::string()).empty()) continue;
+    const std::string name = e.at("name");
+    const int idx = S.fit.engine.model.registry.Find(name);
+    ASSERT_GE(idx, 0) << name;
+    EXPECT_DOUBLE_EQ(S.fit.engine.params[idx], e.at("value").get<double>()) << name;
+    if (name.rfind("pressure.", 0) != 0) {
+      // A calibrated value, not the config's.
+      EXPECT_NE(S.fit.engine.params[idx], plain.params[plain.model.registry.Find(name)]) << name;
+      ++applied;
+    }
+  }
+  EXPECT_GE(applied, 5);
+  EXPECT_GE(S.calibrated.size(), static_cast<size_t>(applied));
+  ASSERT_EQ(S.fit.pressure_mapping.size(), 2u);
+  for (const auto& pm : S.fit.pressure_mapping) EXPECT_TRUE(pm.mapped) << pm.point << ": " << pm.note;
+}
+
 // Bad configs: exit 2, the message names the file and the key, nothing is written.
 TEST_F(CylindersTest, BadConfigsExitTwoNamingFileAndKey) {
   struct Case {
