@@ -568,6 +568,22 @@ FitResult RunFit(const FitSpec& spec) {
       break;
     }
     next.start_x = R.x;
+    // max_iterations and options.max_seconds bound the whole fit, remaps included.
+    if (R.iterations >= spec.max_iterations) {
+      R.warnings.push_back("the pressure's mapping was not redone at the estimate: max_iterations (" +
+                           std::to_string(spec.max_iterations) + ") was reached");
+      break;
+    }
+    next.max_iterations = spec.max_iterations - R.iterations;
+    if (spec.max_seconds > 0) {
+      const double left = spec.max_seconds - R.wall_seconds;
+      if (left <= 0) {
+        R.warnings.push_back("the pressure's mapping was not redone at the estimate: options.max_seconds (" +
+                             std::to_string(spec.max_seconds) + " s) was reached");
+        break;
+      }
+      next.max_seconds = left;
+    }
     FitResult Rn = RunFitPass(next);
     if (!Rn.ran) {
       R.warnings.push_back("the refit after remapping the pressure at the estimate could not run (" + Rn.message +
