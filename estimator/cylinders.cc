@@ -233,7 +233,10 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
   fj["parameters"] = params;
   fj["pressure_uncertainty"] = "off";
   fj["options"] = {{"progress", false}};
-  // Paths inside resolve against this config (data, solver); the engine is absolute.
+  // Paths inside resolve against this config (data, solver); the engine is absolute. With
+  // a fit's estimates to apply, the pressure is mapped to the throw's angle once they are in
+  // (not first at the engine config's values as well).
+  if (!apply.empty()) fj["pressure_angle"] = "timebase";
   S.fit = ParseFitSpec(fj, path);
   for (const auto& [name, value] : apply) {
     const int idx = S.fit.engine.model.registry.Find(name);
@@ -251,9 +254,11 @@ CylindersSpec LoadCylindersSpec(const std::string& path) {
     std::snprintf(b, sizeof b, "%s = %.6g", name.c_str(), value);
     S.calibrated.push_back(b);
   }
-  // The pressure's mapping to the throw's angle at the calibrated values (ParseFitSpec
-  // mapped it at the engine config's).
-  if (!apply.empty() && S.fit.pressure_angle == FitSpec::PressureAngle::kThrow) MapFitPressures(&S.fit);
+  // The pressure's mapping to the throw's angle at the calibrated values.
+  if (!apply.empty()) {
+    S.fit.pressure_angle = FitSpec::PressureAngle::kThrow;
+    MapFitPressures(&S.fit);
+  }
   // The split engine: the estimated gains and shifts act on the combustion part only.
   S.cylinders = nc;
   {

@@ -44,6 +44,13 @@ bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& par
   }
   // w on the table's own grid x_k (encoder angle x_k + ψ); the grid is the trace's.
   const std::vector<double>& x = T.x();
+  // The table's grid must be uniform from 0 over the cycle (as every point dataset's is).
+  const double h = kCycle / static_cast<double>(x.size());
+  for (size_t k = 0; k < x.size(); ++k)
+    if (std::abs(x[k] - h * static_cast<double>(k)) > 1e-9 * kCycle) {
+      info->note = "the pressure table's grid is not uniform over the cycle: not mapped";
+      return true;
+    }
   std::vector<double> angles(x.size());
   for (size_t k = 0; k < x.size(); ++k) angles[k] = Wrap(x[k] + cy.phase);
   const PeriodicResult pr = SolvePeriodic(m, params, *op, opt, nullptr, &angles);
@@ -53,13 +60,6 @@ bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& par
   }
   std::vector<double> wv(x.size());
   for (size_t k = 0; k < x.size(); ++k) wv[k] = pr.extra_states(static_cast<Eigen::Index>(k), qi);
-  // The table's grid must be uniform from 0 over the cycle (as every point dataset's is).
-  const double h = kCycle / static_cast<double>(x.size());
-  for (size_t k = 0; k < x.size(); ++k)
-    if (std::abs(x[k] - h * static_cast<double>(k)) > 1e-9 * kCycle) {
-      info->note = "the pressure table's grid is not uniform over the cycle: not mapped";
-      return true;
-    }
   std::vector<double> y(x.size());
   double s = 0.0, s2 = 0.0, mx = 0.0;
   info->twist_min = *std::min_element(wv.begin(), wv.end());
