@@ -7,6 +7,10 @@ namespace flywheel {
 
 namespace {
 constexpr double kCycle = 4.0 * M_PI;
+// Passes of the mapping with its own result as the forcing (below), and the change of the
+// mapped pressure [Pa] between two passes under which it counts as converged.
+constexpr int kMaxMappingPasses = 6;
+constexpr double kMappingPassTolerance = 1.0;
 double Wrap(double a) {
   a = std::fmod(a, kCycle);
   return a < 0.0 ? a + kCycle : a;
@@ -53,22 +57,40 @@ bool MapPressureToThrow(const EngineModel& model, const std::vector<double>& par
     }
   std::vector<double> angles(x.size());
   for (size_t k = 0; k < x.size(); ++k) angles[k] = Wrap(x[k] + cy.phase);
-  const PeriodicResult pr = SolvePeriodic(m, params, *op, opt, nullptr, &angles);
-  if (!pr.status.ok) {
-    *error = "the periodic solve for the pressure's throw mapping failed: " + pr.status.message;
-    return false;
+  // The twist is the shaft's response to the forcing, and the forcing is the pressure over
+  // the throw's angle, i.e. the mapped one: the solve is repeated with the mapped pressure
+  // as the forcing until the mapping stands still (a fixed point; each pass moves it by
+  // the twist's response to the previous pass's change, about 1 % of it). Solved with the
+  // table as measured, w is off by that response (0.002–0.006° on d12_simple at full load,
+  // which biased the damper's damping by 3 sd).
+  const std::vector<double>& t = T.y();
+  std::vector<double> wv(x.size()), y(t), prev;
+  OperatingPoint solve_op = *op;
+  for (int pass = 0; pass < kMaxMappingPasses; ++pass) {
+    solve_op.pressure.traces[trace] = PeriodicHermite(x, y, kCycle);
+    const PeriodicResult pr = SolvePeriodic(m, params, solve_op, opt, nullptr, &angles);
+    if (!pr.status.ok) {
+      *error = "the periodic solve for the pressure's throw mapping failed: " + pr.status.message;
+      return false;
+    }
+    for (size_t k = 0; k < x.size(); ++k) wv[k] = pr.extra_states(static_cast<Eigen::Index>(k), qi);
+    prev = y;
+    for (size_t k = 0; k < x.size(); ++k) {
+      double yk = x[k] - wv[k];
+      for (int it = 0; it < 6; ++it) yk = x[k] - Lagrange4(wv, h, yk);
+      y[k] = Lagrange4(t, h, yk);
+    }
+    double step = 0.0;
+    for (size_t k = 0; k < x.size(); ++k) step = std::max(step, std::abs(y[k] - prev[k]));
+    info->passes = pass + 1;
+    info->last_pass_change = step;
+    if (pass > 0 && step < kMappingPassTolerance) break;
   }
-  std::vector<double> wv(x.size());
-  for (size_t k = 0; k < x.size(); ++k) wv[k] = pr.extra_states(static_cast<Eigen::Index>(k), qi);
-  std::vector<double> y(x.size());
   double s = 0.0, s2 = 0.0, mx = 0.0;
   info->twist_min = *std::min_element(wv.begin(), wv.end());
   info->twist_max = *std::max_element(wv.begin(), wv.end());
   for (size_t k = 0; k < x.size(); ++k) {
-    double yk = x[k] - wv[k];
-    for (int it = 0; it < 6; ++it) yk = x[k] - Lagrange4(wv, h, yk);
-    y[k] = Lagrange4(T.y(), h, yk);
-    const double d = y[k] - T.y()[k];
+    const double d = y[k] - t[k];
     s += wv[k];
     s2 += d * d;
     mx = std::max(mx, std::abs(d));

@@ -9,7 +9,10 @@
 //
 // The model takes the pressure over the throw's own angle (model/engine_impl.h). So the
 // table T(x), x = θ_e − ψ_c, is remapped: P(φ) = T(y) with y + w(y + ψ_c) = φ, solved by
-// fixed-point iteration (|w'| ≪ 1), w from the periodic solution at the given parameters.
+// fixed-point iteration (|w'| ≪ 1), w from the periodic solution at the given parameters
+// forced by the mapped pressure itself (solved again with each pass's result as the forcing
+// until it stands still: w is the response to the pressure over the throw's angle, not to
+// the table as measured).
 // One solve per point; the mapping is held fixed through a fit (its dependence on the
 // parameters is second order: a 5 % change of a stiffness moves w by 5 % of ~0.1°).
 #pragma once
@@ -28,6 +31,8 @@ struct PressureMapping {
   std::string throw_mass, timebase_mass;
   double twist_mean = 0.0, twist_min = 0.0, twist_max = 0.0;  // w over the cycle [rad]
   double max_change = 0.0, rms_change = 0.0;                  // |P − T| on the table grid [Pa]
+  int passes = 0;                 // periodic solves, each with the previous pass's mapped forcing
+  double last_pass_change = 0.0;  // max |ΔP| of the last pass [Pa]
   bool mapped = false;
   std::string note;  // why not, where not mapped
 };

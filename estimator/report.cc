@@ -93,6 +93,8 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
                     {"twist_max_deg", m.twist_max * 180 / M_PI},
                     {"max_change_bar", m.max_change / 1e5},
                     {"rms_change_bar", m.rms_change / 1e5},
+                    {"solves", m.passes},
+                    {"last_solve_change_bar", m.last_pass_change / 1e5},
                     {"note", m.note}});
     j["pressure_angle"] = {
         {"mode", spec.pressure_angle == FitSpec::PressureAngle::kThrow ? "throw" : "timebase"},
@@ -101,7 +103,9 @@ nlohmann::json FitResultJson(const FitSpec& spec, const FitResult& r) {
         {"points", pm},
         {"note",
          "throw: each point's measured pressure is moved from its timebase body's angle (the Rotec disc's) to "
-         "the measured throw's own angle along the periodic solution, at the start values and again at the "
+         "the measured throw's own angle along the periodic solution (forced by the mapped pressure itself: "
+         "solves repeats the solve with each result as the forcing until it moves less than 1 Pa), at the start "
+         "values and again at the "
          "estimate until it moves less than 0.005 bar; max_change_bar is the move against the pressure as "
          "measured"}};
   }

@@ -9,6 +9,8 @@
 
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -132,6 +134,7 @@ TEST(PressureMapping, FitRemapsAtTheEstimateAndRecoversTheTruth) {
   const std::map<std::string, double> truth = {{"mass.flywheel.inertia", 2.8},
                                                {"element.shaft_6_fw.stiffness", 3498000.0},
                                                {"element.damper.stiffness", 13000.0},
+                                               {"element.damper.damping", 50.0},
                                                {"mass.damper_ring.inertia", 0.2}};
   int found = 0;
   for (const EstimateRow& e : R.estimates) {
@@ -140,9 +143,81 @@ TEST(PressureMapping, FitRemapsAtTheEstimateAndRecoversTheTruth) {
     ++found;
     EXPECT_LT(std::abs(e.value - it->second), 2.64 * e.sd_value) << e.name << " " << e.value << " sd " << e.sd_value;
   }
-  EXPECT_EQ(found, 4);
+  EXPECT_EQ(found, 5);
   for (const BlockReport& b : R.blocks)
     if (!b.holdout) EXPECT_LT(b.chi2 / b.samples, 1.3) << b.point << "/" << b.instrument;
+}
+
+// Against a noise-free pressure chain (no noise, no drift, 24 bits), the only errors left in
+// the mapped pressure are the peg's offset (which the fit's offset nuisance takes) and the
+// mapping's own. The twist is the shaft's response to the pressure over the throw's angle,
+// so the mapping must be solved with the mapped pressure as its forcing: solved with the
+// table as measured, w was off by 0.002-0.006 deg at 1900 rpm (an order-12 ripple), the
+// mapped pressure by 0.0044 bar rms there (0.02 bar on the flanks near TDC) and the damper's
+// damping came out 3 sd high in every seed (issue 17).
+TEST(PressureMapping, IsSolvedWithItsOwnResultAsTheForcing) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("flywheel_map_clean_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  nlohmann::json syn = ReadJsonFile(Src("configs/synth/d12_simple_truth.json"));
+  syn["truth_engine"] = Src("configs/d12_simple.json");
+  syn["instruments"]["pressure"]["noise_V"] = 0.0;
+  syn["instruments"]["pressure"]["drift_V_per_s"] = 0.0;
+  syn["instruments"]["pressure"]["bits"] = 24;
+  std::ofstream((dir / "synth.json").string()) << syn.dump(1);
+  const flywheel_test::CliResult r =
+      flywheel_test::RunFlywheel("synth " + flywheel_test::Q((dir / "synth.json").string()) + " --quiet --out " +
+                                 flywheel_test::Q((dir / "c").string()));
+  ASSERT_EQ(r.code, 0) << r.err;
+  nlohmann::json fit = ReadJsonFile(Src("configs/fits/d12_simple_truth.json"));
+  fit["data"]["campaign"] = (dir / "c" / "campaign.json").string();
+  FitSpec S = ParseFitSpec(fit, Src("configs/fits/d12_simple_truth.json"));
+  S.progress = false;
+  for (const PressureMapping& pm : S.pressure_mapping) {
+    ASSERT_TRUE(pm.mapped) << pm.note;
+    // Converged as a fixed point (the second pass moves it by ~1 % of the first's change).
+    EXPECT_GE(pm.passes, 2) << pm.point;
+    EXPECT_LT(pm.last_pass_change, 1.0) << pm.point;
+  }
+  const FitResult R = RunFit(S);
+  ASSERT_TRUE(R.ran) << R.message;
+  const FitSpec W = WithFitPressure(S, R);
+  for (const FitPoint& fp : W.points) {
+    const nlohmann::json tr = ReadJsonFile((dir / "c" / "truth" / (fp.name + ".json")).string());
+    const double after =
+        RmsAfterOffsetScale(Bar(fp.op.pressure.traces[0].y()), tr["pressure_bar"].get<std::vector<double>>());
+    std::printf("%s: %.5f bar rms mapped at the estimate (noise-free chain)\n", fp.name.c_str(), after);
+    // Measured: 0.0009, 0.0013, 0.0008, 0.0019 bar (the combustion kink at 2-6 deg,
+    // sampled at 0.5 deg, is most of it); with the measured table as forcing 0.0011,
+    // 0.0016, 0.0008, 0.0044.
+    EXPECT_LT(after, 0.0026) << fp.name;
+  }
+  // The damper's damping, the parameter the ripple biased, comes back within 1 sd (it was
+  // +3.0 sd with the ripple, +0.31 with the truth's own pressure in the points).
+  for (const EstimateRow& e : R.estimates)
+    if (e.name == "element.damper.damping") EXPECT_LT(std::abs(e.value - 50.0), 1.0 * e.sd_value) << e.value;
+  fs::remove_all(dir);
+}
+
+// The CI gate's campaign passes its gate: all five mechanical parameters inside 2.64 sd
+// (familywise 95 %), every block's chi2 and rms, the held-out point, and the phase.
+TEST(PressureMapping, TheCiGatePasses) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("flywheel_gate_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  const flywheel_test::CliResult r = flywheel_test::RunFlywheel(
+      "check configs/checks/d12_simple_truth.json --quiet --out " + flywheel_test::Q(dir.string()));
+  EXPECT_EQ(r.code, 0) << r.out << r.err;
+  const nlohmann::json c = ReadJsonFile((dir / "check.json").string());
+  int within = 0;
+  for (const auto& t : c["outcomes"])
+    if (t["name"].get<std::string>().rfind("within_sigmas[", 0) == 0) {
+      ++within;
+      EXPECT_TRUE(t["passed"].get<bool>()) << t.dump();
+    }
+  EXPECT_EQ(within, 5);
+  fs::remove_all(dir);
 }
 
 }  // namespace
