@@ -207,6 +207,13 @@ add_test(NAME Report.DemoRendersInChromium
 # About 2.5 min of CPU (three fits, a sensitivity study, a narrowed diagnosis); far longer in
 # wall time on a loaded 2-core machine.
 set_tests_properties(Report.DemoRendersInChromium PROPERTIES TIMEOUT 3000)
+# The blind withheld-effect suite's four CI cases (issue 11: one strong effect, one pair, one
+# effect-free campaign, one parameter error), each synthesised, diagnosed blind with the simple
+# model and checked against its truth's class (benchmarks/diagnosis/run.sh --ci --check).
+add_test(NAME Diagnose.BlindSuiteCiCases
+  COMMAND ${CMAKE_COMMAND} -E env BUILD=${CMAKE_BINARY_DIR} OUT=${CMAKE_BINARY_DIR}/bench-diagnosis-ci
+          ${CMAKE_SOURCE_DIR}/benchmarks/diagnosis/run.sh --ci --check)
+set_tests_properties(Diagnose.BlindSuiteCiCases PROPERTIES TIMEOUT 3000)
 
 # ---- benchmarks -------------------------------------------------------------
 add_executable(flywheel_bench benchmarks/bench_simulator.cc)

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <memory>
 #include <set>
 #include <sstream>
@@ -736,6 +737,40 @@ bool HasHoldout(const FitResult& R) {
 
 }  // namespace
 
+HoldoutChange CompareHoldout(const FitSpec& spec, const FitResult& before, const FitResult& after, double alpha) {
+  HoldoutChange h;
+  h.delta = HoldoutChi2(after) - HoldoutChi2(before);
+  double n2 = 0.0;
+  for (const BlockReport& a : after.blocks) {
+    if (!a.holdout) continue;
+    const BlockReport* b = nullptr;
+    for (const BlockReport& c : before.blocks)
+      if (c.holdout && c.point == a.point && c.instrument == a.instrument) b = &c;
+    double rho = 0.0;
+    for (const FitPoint& fp : spec.points)
+      if (fp.name == a.point)
+        for (const SpeedSamples& sg : fp.signals)
+          if (sg.instrument == a.instrument) rho = spec.whiten ? sg.lag1 : 0.0;
+    const size_t n = a.residual_rpm.size();
+    if (!b || b->residual_rpm.size() != n || a.sigma_rpm.size() != n) {
+      h.sd = std::numeric_limits<double>::infinity();  // cannot compare: no tolerance
+      continue;
+    }
+    const double c = 1.0 / std::sqrt(1.0 - rho * rho);
+    double prev = 0.0;
+    for (size_t k = 0; k < n; ++k) {
+      const double d = (a.residual_rpm[k] - b->residual_rpm[k]) / a.sigma_rpm[k];
+      const double w = k == 0 ? d : c * (d - rho * prev);
+      n2 += w * w;
+      prev = d;
+    }
+  }
+  if (std::isfinite(h.sd)) h.sd = 2.0 * std::sqrt(n2);
+  const double z = std::sqrt(ChiSquareQuantile(1.0 - 2.0 * alpha, 1.0));
+  h.worse = !std::isfinite(h.sd) ? h.delta > 0.0 : h.delta > z * h.sd;
+  return h;
+}
+
 double ScoreStatistic(const Eigen::VectorXd& r, const Eigen::MatrixXd& U, const Eigen::MatrixXd& Z, int* rank) {
   // A direction that keeps less than 1e-4 of its norm outside the fitted span is absorbed.
   const Eigen::MatrixXd Q = RangeBasis(ProjectOut(U, Normalised(Z)), 1e-4);
@@ -771,7 +806,7 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
   D.file = path;
   JsonNode root(j, path, "");
   root.ExpectObject({"format", "name", "description", "note", "fit", "candidates", "alpha", "max_effects", "holdout",
-                     "refit_classes", "refit_max_iterations"});
+                     "refit_classes", "refit_max_iterations", "refit_rank_tolerance"});
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-diagnose/1") root.Fail("format", "\"flywheel-diagnose/1\"", "\"" + fmt + "\"");
   D.name = root.String("name", "diagnosis");
@@ -823,6 +858,10 @@ DiagnoseSpec LoadDiagnoseSpec(const std::string& path, const std::string& campai
   D.refit_max_iterations = root.Integer("refit_max_iterations", D.refit_max_iterations);
   if (D.refit_max_iterations < 1 || D.refit_max_iterations > 1000)
     root.Fail("refit_max_iterations", "an integer 1 .. 1000", std::to_string(D.refit_max_iterations));
+  D.refit_rank_tolerance =
+      root.Has("refit_rank_tolerance") ? root.NonNegative("refit_rank_tolerance", 0.0) : D.refit_rank_tolerance;
+  if (D.refit_rank_tolerance >= 0.1)
+    root.Fail("refit_rank_tolerance", "a relative cost change in [0, 0.1)", Fmt("%g", D.refit_rank_tolerance));
   D.refit_classes = root.Integer("refit_classes", 3);
   if (D.refit_classes < 1 || D.refit_classes > 11)
     root.Fail("refit_classes", "an integer 1 .. 11", std::to_string(D.refit_classes));
@@ -881,6 +920,7 @@ namespace {
 struct Scored {
   Entry entry;
   CandidateResult res;
+  double log_p = 0.0;                   // ln p of the score (ranking where p underflows)
   Eigen::MatrixXd Zf;                   // fit-row columns (score) or the best grid direction (structural)
   std::shared_ptr<FitSpec> refit_spec;  // the refit, kept for the selection
   std::shared_ptr<FitResult> refit;
@@ -935,6 +975,13 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   st.free = base.params;
   out.initial_chi2 = Chi2Of(R);
   std::map<std::string, double> base_sig;  // significant baseline cells: key → χ²
+  // A pair look-ahead that took its first effect: the partner's joint refit, to start the
+  // partner's refit from at the next step (same free set, so the same coordinates).
+  struct PairStart {
+    std::string partner;
+    std::vector<std::string> names;
+    std::vector<double> x;
+  } pair_start;
   for (int step = 0;; ++step) {
     DiagnosisStep S;
     S.step = step;
@@ -1098,6 +1145,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         cr.score = ScoreStatistic(E.r, E.U, Zf, &rank);
         cr.dof = rank;
         cr.p = rank ? ChiSquareSf(cr.score, rank) : 1.0;
+        x.log_p = rank ? ChiSquareLogSf(cr.score, rank) : 0.0;
         HoldoutScore(E, Zf, Zh, &cr);
         x.Zf = Zf;
       } else {
@@ -1141,6 +1189,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         cr.score = std::max(0.0, best);
         cr.dof = best >= 0 ? 1 : 0;
         cr.p = best >= 0 ? std::min(1.0, G * ChiSquareSf(cr.score, 1)) : 1.0;
+        x.log_p = best >= 0 ? std::min(0.0, std::log(static_cast<double>(G)) + ChiSquareLogSf(cr.score, 1)) : 0.0;
       }
       sc.push_back(std::move(x));
     }
@@ -1150,9 +1199,12 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       const std::vector<double> adj = HolmAdjust(p);
       for (size_t i = 0; i < sc.size(); ++i) sc[i].res.p_adjusted = adj[i];
     }
+    // Ranked by p, in log space: on a large gap every p underflows to 0, and a tie broken
+    // by score per dof would rank a six-parameter candidate behind one-parameter ones that
+    // explain less than a third of what it does.
     std::stable_sort(sc.begin(), sc.end(), [](const Scored& a, const Scored& b) {
       if (a.res.p != b.res.p) return a.res.p < b.res.p;
-      return a.res.score / std::max(1, a.res.dof) > b.res.score / std::max(1, b.res.dof);
+      return a.log_p < b.log_p;
     });
     t_score += Seconds(ts) + t_eval;
     int n_sig = 0;
@@ -1238,6 +1290,8 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     }
     const bool have_holdout = HasHoldout(st.fit);
     const int m_rows = static_cast<int>(E.r.size());
+    const PairStart prev_pair = pair_start;  // the previous step's, used once
+    pair_start = PairStart{};
     for (size_t i : pick) {
       Scored& x = sc[i];
       CandidateResult& cr = x.res;
@@ -1265,6 +1319,15 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       }
       say("step " + std::to_string(step) + ": refit with " + cr.name + " (" + cr.cls + ")");
       rs->max_iterations = D.refit_max_iterations;
+      rs->function_tolerance = std::max(rs->function_tolerance, D.refit_rank_tolerance);
+      if (!prev_pair.partner.empty() && prev_pair.partner == cr.name) {
+        std::vector<std::string> names;
+        for (const FreeParameter& f : rs->params) names.push_back(f.name + (f.per_point ? "@" : ""));
+        if (names == prev_pair.names && MakeLayout(*rs).num_coordinates() == static_cast<int>(prev_pair.x.size())) {
+          rs->start_x = prev_pair.x;
+          say("step " + std::to_string(step) + ": " + cr.name + "'s refit starts from the previous step's joint refit");
+        }
+      }
       const FitResult rr = RunFit(*rs);
       cr.refitted = true;
       cr.refit_ok = rr.ran;
@@ -1282,6 +1345,11 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       cr.delta_bic = -cr.lr + k * std::log(static_cast<double>(m_rows));
       cr.holdout_chi2_before = S.holdout_chi2;
       cr.holdout_chi2_after = HoldoutChi2(rr);
+      if (have_holdout) {
+        const HoldoutChange hc = CompareHoldout(*rs, st.fit, rr, D.alpha);
+        cr.holdout_change_sd = hc.sd;
+        cr.holdout_worse = hc.worse;
+      }
       for (const auto& est : rr.estimates)
         for (const auto& pn : e.params)
           if (est.name == pn) cr.estimates.push_back(est);
@@ -1299,8 +1367,103 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     for (size_t i : pick) {
       const CandidateResult& cr = sc[i].res;
       if (!cr.refit_ok || !(cr.lr_p_adjusted < D.alpha)) continue;
-      if (have_holdout && cr.holdout_chi2_after > cr.holdout_chi2_before) continue;
+      if (have_holdout && cr.holdout_worse) continue;
       if (win < 0 || cr.delta_bic < sc[win].res.delta_bic) win = static_cast<int>(i);
+    }
+    // Effects that only show together: when the best significant refit fails the held-out
+    // rule alone, the held-out points are judged with the next significant refit's effect
+    // added on top of it (one joint refit per partner, best partner first). If the pair
+    // does not make them worse, the best one is taken at this step (its partner comes up
+    // at the next step on its own merits). With one effect of a pair missing, the other's
+    // parameters absorb part of it at the fitted points, and the held-out points see that.
+    int best_rejected = -1;
+    for (size_t i : pick) {
+      const CandidateResult& cr = sc[i].res;
+      if (!cr.refit_ok || !(cr.lr_p_adjusted < D.alpha) || !cr.holdout_worse) continue;
+      if (best_rejected < 0 || cr.delta_bic < sc[best_rejected].res.delta_bic) best_rejected = static_cast<int>(i);
+    }
+    if (have_holdout && best_rejected >= 0 && (win < 0 || sc[best_rejected].res.delta_bic < sc[win].res.delta_bic) &&
+        step + 2 <= D.max_effects) {
+      Scored& a = sc[best_rejected];
+      std::vector<size_t> partners;
+      for (size_t i : pick)
+        if (static_cast<int>(i) != best_rejected && sc[i].res.refit_ok && sc[i].res.lr_p_adjusted < D.alpha &&
+            sc[i].res.cls != a.res.cls)
+          partners.push_back(i);
+      std::stable_sort(partners.begin(), partners.end(),
+                       [&](size_t x, size_t y) { return sc[x].res.delta_bic < sc[y].res.delta_bic; });
+      if (partners.size() > 2) partners.resize(2);
+      for (size_t j : partners) {
+        const Scored& b = sc[j];
+        State with_a = st;
+        with_a.overlay = MergeOverlay(st.overlay, a.entry.overlay);
+        for (const auto& [n, v] : a.entry.values) with_a.values[n] = v;
+        for (const auto& [i2, b2] : a.entry.bodies) with_a.bodies[i2] = b2;
+        AbsorbFit(*a.refit_spec, *a.refit, &with_a);
+        std::shared_ptr<FitSpec> ps;
+        try {
+          ps = MakeSpec(D, with_a, b.entry.overlay, b.entry.values, b.entry.params, b.entry.bodies);
+        } catch (const std::exception&) {
+          continue;
+        }
+        say("step " + std::to_string(step) + ": " + a.res.name + " makes the held-out points worse alone; refit with " +
+            b.res.name + " added to it");
+        ps->max_iterations = D.refit_max_iterations;
+        ps->function_tolerance = std::max(ps->function_tolerance, D.refit_rank_tolerance);
+        auto tp = std::chrono::steady_clock::now();
+        const FitResult pr = RunFit(*ps);
+        t_refit += Seconds(tp);
+        if (!pr.ran) continue;
+        const HoldoutChange hc = CompareHoldout(*ps, st.fit, pr, D.alpha);
+        a.res.pair_partner = b.res.name;
+        a.res.pair_chi2 = Chi2Of(pr);
+        a.res.pair_holdout_chi2 = HoldoutChi2(pr);
+        a.res.pair_holdout_worse = hc.worse;
+        say("step " + std::to_string(step) + ": with " + b.res.name + " as well: chi2 " + Fmt("%.1f", Chi2Of(pr)) +
+            ", held-out chi2 " + Fmt("%.1f", S.holdout_chi2) + " -> " + Fmt("%.1f", HoldoutChi2(pr)) +
+            (hc.worse ? " (worse)" : " (not worse)"));
+        if (!hc.worse) {
+          win = best_rejected;
+          pair_start.partner = b.res.name;
+          pair_start.names.clear();
+          for (const FreeParameter& f : ps->params) pair_start.names.push_back(f.name + (f.per_point ? "@" : ""));
+          pair_start.x = pr.x;
+          break;
+        }
+      }
+    }
+    // The winner's ranking refit stopped at the looser ranking tolerance: continue it at the
+    // fit's own before it becomes the current model (its reported LR is the continued one).
+    if (win >= 0 && sc[win].refit_spec && sc[win].refit_spec->function_tolerance > cur->function_tolerance) {
+      Scored& w = sc[win];
+      FitSpec more = WithFitPressure(*w.refit_spec, *w.refit);
+      more.function_tolerance = cur->function_tolerance;
+      more.start_x = w.refit->x;
+      say("step " + std::to_string(step) + ": continuing " + w.res.name + "'s refit to function_tolerance " +
+          Fmt("%g", more.function_tolerance));
+      auto tc = std::chrono::steady_clock::now();
+      const FitResult rc = RunFit(more);
+      t_refit += Seconds(tc);
+      if (rc.ran && rc.final_cost <= w.refit->final_cost) {
+        CandidateResult& cr = w.res;
+        cr.refit_iterations += rc.iterations;
+        cr.refit_converged = rc.converged;
+        cr.refit_chi2 = Chi2Of(rc);
+        const int k = static_cast<int>(w.entry.params.size());
+        cr.lr = std::max(0.0, S.chi2 - cr.refit_chi2);
+        const double g = w.entry.method == "sup_score_grid" ? static_cast<double>(w.entry.grid.size()) : 1.0;
+        cr.lr_p = std::min(1.0, g * ChiSquareSf(cr.lr, k));
+        cr.lr_p_adjusted = std::min(1.0, cr.lr_p * static_cast<double>(sc.size()));
+        cr.delta_aic = -cr.lr + 2.0 * k;
+        cr.delta_bic = -cr.lr + k * std::log(static_cast<double>(m_rows));
+        cr.holdout_chi2_after = HoldoutChi2(rc);
+        cr.estimates.clear();
+        for (const auto& est : rc.estimates)
+          for (const auto& pn : w.entry.params)
+            if (est.name == pn) cr.estimates.push_back(est);
+        w.refit_spec = std::make_shared<FitSpec>(more);
+        w.refit = std::make_shared<FitResult>(rc);
+      }
     }
     // Report order: refitted by their refit ranking (BIC), then the rest by p.
     std::vector<size_t> order;
@@ -1405,9 +1568,19 @@ json CandJson(const CandidateResult& c) {
               {"delta_bic", c.delta_bic},
               {"holdout_chi2_before", c.holdout_chi2_before},
               {"holdout_chi2_after", c.holdout_chi2_after},
+              {"holdout_change_noise_sd", c.holdout_change_sd},
+              {"holdout_worse", c.holdout_worse},
               {"iterations", c.refit_iterations},
               {"converged", c.refit_converged},
               {"message", c.refit_message}};
+    if (!c.pair_partner.empty())
+      r["pair"] = {{"partner", c.pair_partner},
+                   {"chi2", c.pair_chi2},
+                   {"holdout_chi2", c.pair_holdout_chi2},
+                   {"holdout_worse", c.pair_holdout_worse},
+                   {"note",
+                    "this candidate made the held-out points worse alone; refitted with the partner's effect added "
+                    "as well, the held-out points are judged with both"}};
     json est = json::array();
     for (const auto& e : c.estimates)
       est.push_back({{"name", e.name},

@@ -46,6 +46,11 @@ struct DiagnoseSpec {
   // Iteration cap of a candidate's refit (config "refit_max_iterations"; it was 20, which
   // left strong effects' refits unconverged and so judged on the held-out points unfairly).
   int refit_max_iterations = 50;
+  // Relative cost change at which a ranking refit stops (config "refit_rank_tolerance"):
+  // the refits rank candidates by LR, which needs the cost to a part in 1e3, not 1e5; the
+  // winner's refit is then continued at the fit's own function_tolerance before it becomes
+  // the current model. 0: every refit at the fit's tolerance.
+  double refit_rank_tolerance = 1e-3;
   bool progress = true;
   ProgressCallback on_progress;  // one line per stage / refit
 };
@@ -86,6 +91,14 @@ struct CandidateResult {
   bool refitted = false, refit_ok = false;
   double refit_chi2 = 0.0, lr = 0.0, lr_p = 1.0, lr_p_adjusted = 1.0, delta_aic = 0.0, delta_bic = 0.0;
   double holdout_chi2_before = 0.0, holdout_chi2_after = 0.0;
+  // The held-out change's noise standard deviation (2|δ|, δ the whitened change of the
+  // held-out residual) and whether the change exceeds z(α)·that: a worsening the data show.
+  double holdout_change_sd = 0.0;
+  bool holdout_worse = false;
+  // Where it failed the held-out rule alone: the joint refit with the next candidate on top.
+  std::string pair_partner;
+  double pair_chi2 = 0.0, pair_holdout_chi2 = 0.0;
+  bool pair_holdout_worse = false;
   int refit_iterations = 0;
   bool refit_converged = false;
   std::vector<EstimateRow> estimates;  // the candidate's own parameters after the refit
@@ -132,6 +145,18 @@ std::string DiagnosisStepsCsv(const Diagnosis& d);
 std::string DiagnosisSummaryText(const DiagnoseSpec& spec, const Diagnosis& d);
 
 // Building blocks, exposed for tests.
+// The held-out points' χ² change from `before` to `after`, against what the noise alone
+// gives it. With δ the change of the whitened held-out residual, Δχ² = −2 r·δ + |δ|²; the
+// measurement noise in r moves it by a standard deviation of 2|δ|. A change below
+// z·2|δ| (one-sided, z at α) is not a worsening the data show: the held-out points cannot
+// tell the two models apart. δ is whitened as the fit whitens (AR(1) with each signal's
+// lag-1 correlation, from `spec`); blocks are matched by point and instrument.
+struct HoldoutChange {
+  double delta = 0.0;  // χ²_after − χ²_before
+  double sd = 0.0;     // 2|δ|
+  bool worse = false;  // delta > z·sd
+};
+HoldoutChange CompareHoldout(const FitSpec& spec, const FitResult& before, const FitResult& after, double alpha);
 // The score statistic of columns Z against residual r after projecting out the
 // orthonormal columns U (the fitted span): (r, Z̃ = Z − U Uᵀ Z) → rᵀ P_Z̃ r and rank(Z̃).
 double ScoreStatistic(const Eigen::VectorXd& r, const Eigen::MatrixXd& U, const Eigen::MatrixXd& Z, int* rank);

@@ -82,6 +82,31 @@ double GammaQ(double a, double x) {
   return std::exp(-x + a * std::log(x) - lg) * h;
 }
 
+double LogGammaQ(double a, double x) {
+  if (!(x > 0.0)) return 0.0;
+  if (x < a + 1.0) return std::log(GammaQ(a, x));  // Q ≥ about 0.3 here: no underflow
+  // The continued fraction of GammaQ, kept in log space: Q underflows for x ≳ 700 + a ln x.
+  const double tiny = 1e-300;
+  double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 100000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < tiny) d = tiny;
+    c = b + an / c;
+    if (std::abs(c) < tiny) c = tiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < 1e-16) break;
+  }
+  return -x + a * std::log(x) - std::lgamma(a) + std::log(h);
+}
+
+double ChiSquareLogSf(double x, double k) {
+  return x <= 0.0 ? 0.0 : LogGammaQ(0.5 * k, 0.5 * x);
+}
+
 double ChiSquareSf(double x, double k) {
   return x <= 0.0 ? 1.0 : GammaQ(0.5 * k, 0.5 * x);
 }

@@ -10,6 +10,10 @@ namespace flywheel {
 double GammaQ(double a, double x);
 // Upper tail P(X > x) of a χ² variable with k degrees of freedom (k > 0); 1 for x ≤ 0.
 double ChiSquareSf(double x, double k);
+// Their logarithms, accurate where the tail underflows to 0 (ranking tests whose p-values
+// are all below 1e-300: a score of 5e6 with 6 dof against one of 2e6 with 1 dof).
+double LogGammaQ(double a, double x);
+double ChiSquareLogSf(double x, double k);
 // The χ² quantile: x with P(X ≤ x) = q (0 < q < 1), by bisection on ChiSquareSf.
 double ChiSquareQuantile(double q, double k);
 // Holm's step-down adjusted p-values (family-wise error control, any dependence):

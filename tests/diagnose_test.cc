@@ -43,6 +43,66 @@ TEST(Stats, ChiSquareTailMatchesClosedForms) {
   EXPECT_NEAR(ChiSquareQuantile(0.999, 10), 29.588, 1e-3);
 }
 
+// The log tail where the tail itself underflows: closed forms in log space, k = 2:
+// −x/2; k = 4: −x/2 + ln(1 + x/2); and where it does not underflow, ln of ChiSquareSf.
+TEST(Stats, ChiSquareLogTailMatchesClosedFormsBeyondUnderflow) {
+  for (double x : {0.5, 7.3, 120.0, 1500.0, 2e6, 9.6e6}) {
+    EXPECT_NEAR(ChiSquareLogSf(x, 2), -x / 2, 1e-12 * x) << x;
+    EXPECT_NEAR(ChiSquareLogSf(x, 4), -x / 2 + std::log1p(x / 2), 1e-12 * x) << x;
+    // k = 1: ln erfc(√(x/2)) ~ −x/2 − ln(√(πx/2)) + ln(1 − 1/x + ...)
+    if (x > 1000) EXPECT_NEAR(ChiSquareLogSf(x, 1), -x / 2 - 0.5 * std::log(M_PI * x / 2) - 1.0 / x, 1e-9 * x) << x;
+  }
+  for (double x : {0.01, 3.0, 40.0, 300.0})
+    for (double k : {1.0, 3.0, 6.0})
+      EXPECT_NEAR(ChiSquareLogSf(x, k), std::log(ChiSquareSf(x, k)), 1e-9) << x << " " << k;
+  // The ranking it serves: 5e6 on 6 dof is far more significant than 2e6 on 1 dof.
+  EXPECT_EQ(ChiSquareSf(5e6, 6), 0.0);
+  EXPECT_LT(ChiSquareLogSf(5e6, 6), ChiSquareLogSf(2e6, 1) - 1e6);
+}
+
+// The held-out rule's noise scale, by hand: one held-out block of four samples, lag-1
+// correlation ρ = −0.4 in the spec; residuals before r = (1, −2, 0.5, 3) rpm and after
+// r − d with d = (0.2, 0.2, −0.4, 0.1) rpm, σ = 0.5 rpm. Whitened δ: δ₀ = d₀/σ,
+// δ_k = (d_k/σ − ρ d_{k−1}/σ)/√(1 − ρ²); sd = 2|δ|. Δχ² comes from the blocks' own χ².
+TEST(Diagnose, HeldOutChangeIsJudgedAgainstItsNoise) {
+  FitSpec spec;
+  FitPoint fp;
+  fp.name = "p";
+  SpeedSamples sg;
+  sg.instrument = "rotec";
+  sg.lag1 = -0.4;
+  fp.signals.push_back(sg);
+  spec.points.push_back(fp);
+  spec.whiten = true;
+  auto block = [](const std::vector<double>& r, double chi2) {
+    BlockReport b;
+    b.point = "p";
+    b.instrument = "rotec";
+    b.holdout = true;
+    b.residual_rpm = r;
+    b.sigma_rpm.assign(r.size(), 0.5);
+    b.chi2 = chi2;
+    return b;
+  };
+  const std::vector<double> r = {1, -2, 0.5, 3}, d = {0.2, 0.2, -0.4, 0.1};
+  std::vector<double> ra(4);
+  for (int k = 0; k < 4; ++k) ra[k] = r[k] - d[k];
+  FitResult before, after;
+  before.blocks.push_back(block(r, 100.0));
+  after.blocks.push_back(block(ra, 100.5));
+  const double rho = -0.4, c = 1 / std::sqrt(1 - rho * rho);
+  double n2 = std::pow(d[0] / 0.5, 2);
+  for (int k = 1; k < 4; ++k) n2 += std::pow(c * (-d[k] / 0.5 + rho * d[k - 1] / 0.5), 2);
+  const HoldoutChange h = CompareHoldout(spec, before, after, 0.01);
+  EXPECT_NEAR(h.delta, 0.5, 1e-12);
+  EXPECT_NEAR(h.sd, 2 * std::sqrt(n2), 1e-12);
+  EXPECT_FALSE(h.worse);  // 0.5 against 2.33 × 2|δ| ≈ 5.3
+  after.blocks[0].chi2 = 100.0 + 2.4 * h.sd;
+  EXPECT_TRUE(CompareHoldout(spec, before, after, 0.01).worse);  // beyond z = 2.326
+  after.blocks[0].chi2 = 100.0 + 2.2 * h.sd;
+  EXPECT_FALSE(CompareHoldout(spec, before, after, 0.01).worse);
+}
+
 TEST(Stats, HolmAndKolmogorovSmirnov) {
   const std::vector<double> adj = HolmAdjust({0.01, 0.04, 0.03, 0.005});
   // Sorted 0.005, 0.01, 0.03, 0.04 → 0.02, 0.03, 0.06, max(0.06, 0.04) = 0.06.
