@@ -49,6 +49,27 @@ std::vector<CorrelatedGroup> CorrelatedGroups(const Eigen::MatrixXd& R, const Ei
   return out;
 }
 
+namespace {
+// Q(a, x) = e^{−x} x^a / Γ(a) · h for x ≥ a + 1: the continued fraction h (modified Lentz).
+double QContinuedFraction(double a, double x) {
+  const double tiny = 1e-300;
+  double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 100000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < tiny) d = tiny;
+    c = b + an / c;
+    if (std::abs(c) < tiny) c = tiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < 1e-16) break;
+  }
+  return h;
+}
+}  // namespace
+
 double GammaQ(double a, double x) {
   if (!(x > 0.0)) return 1.0;
   const double lg = std::lgamma(a);
@@ -64,43 +85,14 @@ double GammaQ(double a, double x) {
     const double p = sum * std::exp(-x + a * std::log(x) - lg);
     return std::max(0.0, 1.0 - p);
   }
-  // Continued fraction for Q(a, x) (modified Lentz).
-  const double tiny = 1e-300;
-  double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
-  for (int i = 1; i < 100000; ++i) {
-    const double an = -i * (i - a);
-    b += 2.0;
-    d = an * d + b;
-    if (std::abs(d) < tiny) d = tiny;
-    c = b + an / c;
-    if (std::abs(c) < tiny) c = tiny;
-    d = 1.0 / d;
-    const double del = d * c;
-    h *= del;
-    if (std::abs(del - 1.0) < 1e-16) break;
-  }
-  return std::exp(-x + a * std::log(x) - lg) * h;
+  return std::exp(-x + a * std::log(x) - lg) * QContinuedFraction(a, x);
 }
 
 double LogGammaQ(double a, double x) {
   if (!(x > 0.0)) return 0.0;
   if (x < a + 1.0) return std::log(GammaQ(a, x));  // Q ≥ about 0.3 here: no underflow
   // The continued fraction of GammaQ, kept in log space: Q underflows for x ≳ 700 + a ln x.
-  const double tiny = 1e-300;
-  double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
-  for (int i = 1; i < 100000; ++i) {
-    const double an = -i * (i - a);
-    b += 2.0;
-    d = an * d + b;
-    if (std::abs(d) < tiny) d = tiny;
-    c = b + an / c;
-    if (std::abs(c) < tiny) c = tiny;
-    d = 1.0 / d;
-    const double del = d * c;
-    h *= del;
-    if (std::abs(del - 1.0) < 1e-16) break;
-  }
-  return -x + a * std::log(x) - std::lgamma(a) + std::log(h);
+  return -x + a * std::log(x) - std::lgamma(a) + std::log(QContinuedFraction(a, x));
 }
 
 double ChiSquareLogSf(double x, double k) {
