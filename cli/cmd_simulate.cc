@@ -112,9 +112,9 @@ int RunSimulate(int argc, char** argv) {
   std::printf("periodic steady state in %d cycles (residual", r.iterations);
   for (double v : r.residual_history) std::printf(" %.2e", v * kRpm);
   std::printf(" rpm); %ld steps, %ld rhs evals\n", r.stats.steps, r.stats.rhs_evals);
-  if (r.method == "rk4")
-    std::printf("cycle method rk4, %d steps per cycle, error estimate %.2e rpm (step doubling)\n", r.steps_per_cycle,
-                r.error_estimate * kRpm);
+  if (r.method == "rk4" || r.method == "abm4")
+    std::printf("cycle method %s, %d steps per cycle, error estimate %.2e rpm (step doubling)\n", r.method.c_str(),
+                r.steps_per_cycle, r.error_estimate * kRpm);
   else
     std::printf("cycle method %s%s%s\n", r.method.c_str(), r.method_note.empty() ? "" : ": ", r.method_note.c_str());
   std::printf("%s speed: min %.3f, max %.3f, peak-to-peak %.3f rpm\n", m.masses[e].name.c_str(), mn, mx, mx - mn);

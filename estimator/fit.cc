@@ -185,8 +185,10 @@ bool SpeedBlock::Evaluate(const std::vector<double>& p, const std::vector<Parame
     if (error) *error = ps.status.message;
     return false;
   }
-  if (!inject && ps.pss.method == "rk4" && solver_.fixed_steps == 0) {
+  if (!inject && (ps.pss.method == "rk4" || ps.pss.method == "abm4") && solver_.fixed_steps == 0) {
+    // The block keeps the step count and the scheme (auto keeps its fallback to CVODES).
     solver_.fixed_steps = ps.pss.steps_per_cycle;
+    solver_.auto_scheme = ps.pss.method == "abm4" ? FixedScheme::kAbm4 : FixedScheme::kRk4;
     solver_.certify = false;
   }
   const int it = model_.time_index();

@@ -657,12 +657,13 @@ SolverOptions ParseSolverOptions(const nlohmann::json& j, const std::string& fil
     o.output_step = s * kDeg;
   }
   const std::string method = root.String("method", "auto");
-  if (method != "bdf" && method != "adams" && method != "rk4" && method != "auto")
-    root.Fail("method", "\"auto\", \"rk4\", \"bdf\" or \"adams\"", "\"" + method + "\"");
+  if (method != "bdf" && method != "adams" && method != "rk4" && method != "abm4" && method != "auto")
+    root.Fail("method", "\"auto\", \"rk4\", \"abm4\", \"bdf\" or \"adams\"", "\"" + method + "\"");
   o.adams = method == "adams";
-  o.method = method == "auto"  ? SolverOptions::Method::kAuto
-             : method == "rk4" ? SolverOptions::Method::kRk4
-                               : SolverOptions::Method::kCvodes;
+  o.method = method == "auto"   ? SolverOptions::Method::kAuto
+             : method == "rk4"  ? SolverOptions::Method::kRk4
+             : method == "abm4" ? SolverOptions::Method::kAbm4
+                                : SolverOptions::Method::kCvodes;
   if (root.Has("trace_tol_rpm")) o.trace_tol_speed = root.Positive("trace_tol_rpm") * M_PI / 30.0;
   if (root.Has("fixed_steps")) {
     const long v = root.Integer("fixed_steps");

@@ -50,8 +50,9 @@ struct SensitivityIntegrator::Impl {
   int ans = -1;
   std::vector<double> atol_state;
 
-  // Fixed-step RK4 on Jets (0: CVODES).
+  // Fixed-step RK4 or ABM4 on Jets (0: CVODES).
   int fixed_steps = 0;
+  FixedScheme scheme = FixedScheme::kRk4;
   fixed_step::Workspace<Jet> ws;
 
   Impl(const EngineModel& m, const SolverOptions& o) : model(m), opt(o) {}
@@ -292,7 +293,7 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params, co
     }
   }
   if (I.fixed_steps > 0) {
-    // The discrete scheme's tangent-linear: the cycle integrator's RK4 steps and
+    // The discrete scheme's tangent-linear: the cycle integrator's RK4 or ABM4 steps and
     // interpolant on Jets whose derivative parts carry 8 directions at a time.
     const int steps = std::max(1, static_cast<int>(std::llround(I.fixed_steps * (theta_end - theta0) / kCycle)));
     const int ng = static_cast<int>(grid.size());
@@ -318,7 +319,9 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params, co
         }
       };
       const fixed_step::Outcome o =
-          fixed_step::Rk4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps, grid.data(), ng, put, &I.ws);
+          I.scheme == FixedScheme::kAbm4
+              ? fixed_step::Abm4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps, grid.data(), ng, put, &I.ws)
+              : fixed_step::Rk4(m, I.PJ[chunk], inl, yj.data(), theta0, theta_end, steps, grid.data(), ng, put, &I.ws);
       s.steps += o.steps;
       s.rhs_evals += o.rhs;
       if (!o.ok) {
@@ -419,8 +422,9 @@ SimStatus SensitivityIntegrator::Integrate(const std::vector<double>& params, co
   return st;
 }
 
-void SensitivityIntegrator::SetFixedSteps(int steps_per_cycle) {
+void SensitivityIntegrator::SetFixedSteps(int steps_per_cycle, FixedScheme scheme) {
   impl_->fixed_steps = std::max(0, steps_per_cycle);
+  impl_->scheme = scheme;
 }
 
 PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::vector<double>& p,
@@ -492,7 +496,8 @@ PeriodicSensitivity SolvePeriodicSensitivity(const EngineModel& m, const std::ve
   for (size_t k = 0; k < order.size(); ++k) sorted[k] = grid[order[k]];
   // The periodic solve's own scheme: with fixed steps its tangent-linear (the exact
   // derivative of the residual it gives), otherwise CVODES sensitivities.
-  sens->SetFixedSteps(R.pss.method == "rk4" ? R.pss.steps_per_cycle : 0);
+  sens->SetFixedSteps(R.pss.method == "rk4" || R.pss.method == "abm4" ? R.pss.steps_per_cycle : 0,
+                      R.pss.method == "abm4" ? FixedScheme::kAbm4 : FixedScheme::kRk4);
   SimStatus st = sens->Integrate(p, in, R.pss.y0, dirs, 0.0, kCycle, sorted, &st_unused, &S, &y_end, &S_end);
   R.sens_stats = sens->last_stats();
   R.cycle_equivalents += 1 + nu + nx;

@@ -75,10 +75,11 @@ class SensitivityIntegrator {
                       const std::vector<Direction>& dirs, double theta0, double theta_end,
                       const std::vector<double>& grid, Eigen::MatrixXd* states, std::vector<Eigen::MatrixXd>* sens,
                       Eigen::VectorXd* y_end, Eigen::MatrixXd* s_end);
-  // Fixed-step RK4 with this many steps per 4π (0: CVODES): the same steps as the
-  // cycle integrator's, run on Jets, so the sensitivities are the exact derivatives of
-  // the discrete scheme's states (its tangent-linear), not an approximation of the ODE's.
-  void SetFixedSteps(int steps_per_cycle);
+  // Fixed-step RK4 or ABM4 with this many steps per 4π (0: CVODES): the same steps as
+  // the cycle integrator's, run on Jets, so the sensitivities are the exact derivatives
+  // of the discrete scheme's states (its tangent-linear), not an approximation of the
+  // ODE's.
+  void SetFixedSteps(int steps_per_cycle, FixedScheme scheme = FixedScheme::kRk4);
   const SolverStats& stats() const { return stats_; }            // over the integrator's life
   const SolverStats& last_stats() const { return last_stats_; }  // of the last Integrate
 

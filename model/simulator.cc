@@ -44,8 +44,9 @@ struct CycleIntegrator::Impl {
   Resolved<double> P;
   Resolved<Jet> PJ;
   bool rhs_failed_speed = false;
-  // Fixed-step RK4 (0: CVODES).
+  // Fixed-step RK4 or ABM4 (0: CVODES).
   int fixed_steps = 0;
+  FixedScheme scheme = FixedScheme::kRk4;
   fixed_step::Workspace<double> ws;
   std::vector<double> yfix;
   // The caller's inputs with this workspace's pressure-interval hints (one per cylinder).
@@ -110,11 +111,19 @@ struct CycleIntegrator::Impl {
 CycleIntegrator::CycleIntegrator(const EngineModel& model, const SolverOptions& opt)
     : impl_(std::make_unique<Impl>(model, opt)) {}
 CycleIntegrator::~CycleIntegrator() = default;
-void CycleIntegrator::SetFixedSteps(int steps_per_cycle) {
+const char* FixedSchemeName(FixedScheme s) {
+  return s == FixedScheme::kAbm4 ? "abm4" : "rk4";
+}
+
+void CycleIntegrator::SetFixedSteps(int steps_per_cycle, FixedScheme scheme) {
   impl_->fixed_steps = std::max(0, steps_per_cycle);
+  impl_->scheme = scheme;
 }
 int CycleIntegrator::fixed_steps() const {
   return impl_->fixed_steps;
+}
+FixedScheme CycleIntegrator::fixed_scheme() const {
+  return impl_->scheme;
 }
 
 SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const OperatingInputs& in,
@@ -150,8 +159,8 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
     const int steps = std::max(1, static_cast<int>(std::llround(I.fixed_steps * (theta_end - theta0) / kCycle)));
     if (steps > I.opt.max_steps) {  // the same budget as CVODES's steps per call
       st.ok = false;
-      st.message = "fixed-step RK4 needs " + std::to_string(steps) + " steps, more than max_steps " +
-                   std::to_string(I.opt.max_steps);
+      st.message = std::string("fixed-step ") + (I.scheme == FixedScheme::kAbm4 ? "ABM4" : "RK4") + " needs " +
+                   std::to_string(steps) + " steps, more than max_steps " + std::to_string(I.opt.max_steps);
       return st;
     }
     I.yfix.assign(y0.data(), y0.data() + n);
@@ -160,8 +169,11 @@ SimStatus CycleIntegrator::Integrate(const std::vector<double>& params, const Op
     auto put = [&](int k, const double* yy) {
       for (int i = 0; i < n; ++i) (*out)(k, i) = yy[i];
     };
-    const fixed_step::Outcome o = fixed_step::Rk4(m, I.P, I.in_local, I.yfix.data(), theta0, theta_end, steps,
-                                                  ng ? grid->data() : nullptr, ng, put, &I.ws);
+    const double* g = ng ? grid->data() : nullptr;
+    const fixed_step::Outcome o =
+        I.scheme == FixedScheme::kAbm4
+            ? fixed_step::Abm4(m, I.P, I.in_local, I.yfix.data(), theta0, theta_end, steps, g, ng, put, &I.ws)
+            : fixed_step::Rk4(m, I.P, I.in_local, I.yfix.data(), theta0, theta_end, steps, g, ng, put, &I.ws);
     stats_.steps += o.steps;
     stats_.rhs_evals += o.rhs;
     st.theta = o.theta;
@@ -286,7 +298,8 @@ LinearModel Linearise(const EngineModel& m, const std::vector<double>& p, double
   return L;
 }
 
-StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, double friction_scale, double w) {
+StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, double friction_scale, double w,
+                            FixedScheme scheme) {
   const int n = m.num_masses();
   const LinearModel L = Linearise(m, p, friction_scale);
   Eigen::MatrixXd Ac = Eigen::MatrixXd::Zero(2 * n, 2 * n);
@@ -303,10 +316,38 @@ StepChoice ChooseFixedSteps(const EngineModel& m, const std::vector<double>& p, 
     const double s = std::ceil(kCycle * c.lambda_max / hl);
     return s > 1e9 ? 1000000000 : static_cast<int>(s);
   };
-  c.stable_steps = steps(2.5);
-  // At least 2° per step so that the pressure trace's features are resolved before
-  // the estimate is asked; a multiple of 8.
-  c.steps = std::max(360, steps(1.0));
+  if (scheme == FixedScheme::kRk4) {
+    c.stable_steps = steps(2.5);
+    // At least 2° per step so that the pressure trace's features are resolved before
+    // the estimate is asked; a multiple of 8.
+    c.steps = std::max(360, steps(1.0));
+  } else {
+    // ABM4 PECE: per eigenvalue (per rad of encoder angle), the largest h·|λ_i| along its
+    // ray with the step's spectral radius below 1, found on a grid of 1/256 and refined by
+    // bisection; the stable count keeps a factor 0.85 below the tightest.
+    double hmax = std::numeric_limits<double>::infinity();
+    for (int i = 0; i < 2 * n; ++i) {
+      const std::complex<double> l = es.eigenvalues()[i] / std::max(w, 1e-12);
+      const double r = std::abs(l);
+      if (!(r > 1e-9 * c.lambda_max) || l.imag() < 0.0) continue;  // the rigid mode; conjugates
+      const std::complex<double> dir = l / r;
+      double lo = 0.0, hi = 0.0;
+      for (int k = 1; k <= 512; ++k) {  // |z| up to 2 (the region ends at 1.29 on the real axis)
+        hi = k / 256.0;
+        if (!fixed_step::Abm4StableWithin(hi * dir, 1.0)) break;
+        lo = hi;
+      }
+      for (int it = 0; it < 30 && lo < hi; ++it) {
+        const double mid = 0.5 * (lo + hi);
+        (fixed_step::Abm4StableWithin(mid * dir, 1.0) ? lo : hi) = mid;
+      }
+      hmax = std::min(hmax, lo / r);
+    }
+    // No oscillating or decaying mode: no bound; a mode with no stable step: none.
+    const double s = !std::isfinite(hmax) ? 1.0 : hmax > 0.0 ? std::ceil(kCycle / (0.85 * hmax)) : 1e10;
+    c.stable_steps = s > 1e9 ? 1000000000 : static_cast<int>(s);
+    c.steps = std::max({360, steps(0.75), c.stable_steps});
+  }
   c.steps = std::min(1000000000, (c.steps + 7) / 8 * 8);
   return c;
 }
@@ -843,17 +884,21 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   if (opt.method == SolverOptions::Method::kCvodes) return cvodes("", 0.0);
 
   const bool autom = opt.method == SolverOptions::Method::kAuto;
+  const FixedScheme scheme = opt.method == SolverOptions::Method::kRk4    ? FixedScheme::kRk4
+                             : opt.method == SolverOptions::Method::kAbm4 ? FixedScheme::kAbm4
+                                                                          : opt.auto_scheme;
+  const std::string name = FixedSchemeName(scheme);
   // The step count from the linear model at the start's balance (friction scale).
-  const StepChoice choice = ChooseFixedSteps(m, p, base.in.friction_scale, base.w);
+  const StepChoice choice = ChooseFixedSteps(m, p, base.in.friction_scale, base.w, scheme);
   // The accuracy asked: the trace tolerance, and no looser than ten periodic tolerances
   // (a solve asked to converge to pss_tol wants an orbit that good).
   const double tol = std::min(opt.trace_tol_speed, 10.0 * opt.pss_tol_speed);
   int n = opt.fixed_steps > 0 ? opt.fixed_steps : choice.steps;
   auto give_up = [&](const std::string& why) {
-    if (autom) return cvodes("fallback from rk4: " + why, choice.lambda_max);
+    if (autom) return cvodes("fallback from " + name + ": " + why, choice.lambda_max);
     PeriodicResult R;
-    R.status = {false, 0, 0.0, "rk4: " + why + " (use \"method\": \"bdf\")"};
-    R.method = "rk4";
+    R.status = {false, 0, 0.0, name + ": " + why + " (use \"method\": \"bdf\")"};
+    R.method = name;
     R.lambda_max = choice.lambda_max;
     return R;
   };
@@ -865,33 +910,33 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   }
   // Work in steps; reported as cycle-equivalents at the returned step count.
   double work = 0.0;
-  integrator->SetFixedSteps(n);
+  integrator->SetFixedSteps(n, scheme);
   Attempt a = SolveFrom(base, integrator, nullptr);
   work += a.R.cycle_equivalents * n;
   auto done = [&](Attempt& x, double est) {
-    integrator->SetFixedSteps(n);
+    integrator->SetFixedSteps(n, scheme);
     x.R.steps_per_cycle = n;
     x.R.error_estimate = est;
     x.R.lambda_max = choice.lambda_max;
     x.R.cycle_equivalents = work / n;
-    return finish(x, "rk4");
+    return finish(x, name);
   };
   for (int refine = 0;; ++refine) {
     if (!a.R.status.ok) {
       const std::string why =
           "periodic solve at " + std::to_string(n) + " steps per cycle failed: " + a.R.status.message;
       if (autom) return give_up(why);
-      a.R.status.message = "rk4: " + why;
+      a.R.status.message = name + ": " + why;
       return done(a, std::numeric_limits<double>::quiet_NaN());
     }
     if (!opt.certify) return done(a, std::numeric_limits<double>::quiet_NaN());
     // Step doubling on the converged cycle: the solve at 2n starts from this one's orbit.
-    integrator->SetFixedSteps(2 * n);
+    integrator->SetFixedSteps(2 * n, scheme);
     Attempt b = SolveFrom(base, integrator, &a.R);
     work += b.R.cycle_equivalents * 2.0 * n;
     if (!b.R.status.ok)
       return give_up("step-doubling solve at " + std::to_string(2 * n) + " steps failed: " + b.R.status.message);
-    // RK4 is fourth order: e(n) ≈ (y_n − y_2n) · 2⁴/(2⁴ − 1).
+    // RK4 and ABM4 are fourth order: e(n) ≈ (y_n − y_2n) · 2⁴/(2⁴ − 1).
     const double est = TraceDifference(m, a.fine, b.fine) * 16.0 / 15.0;
     if (est <= tol || opt.fixed_steps > 0) return done(a, est);  // a given step count is estimated, not refined
     // Refine: e ∝ n⁻⁴, aiming at half the tolerance; at least the doubled count (whose
@@ -910,7 +955,7 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
       continue;
     }
     n = n_new;
-    integrator->SetFixedSteps(n);
+    integrator->SetFixedSteps(n, scheme);
     a = SolveFrom(base, integrator, &b.R);
     work += a.R.cycle_equivalents * n;
   }

@@ -21,6 +21,10 @@
 
 namespace flywheel {
 
+// The fixed-step schemes of the cycle integration (model/fixed_step.h).
+enum class FixedScheme { kRk4, kAbm4 };
+const char* FixedSchemeName(FixedScheme s);  // "rk4", "abm4"
+
 struct SolverOptions {
   double rtol = 1e-8;
   double atol_angle = 1e-10;  // [rad]
@@ -52,12 +56,17 @@ struct SolverOptions {
   // classical RK4 in equal steps of encoder angle, the step count chosen from |λ|max of
   // the mean-inertia linear model and certified on the converged cycle by step doubling
   // (PeriodicResult::error_estimate), refined while the estimate exceeds trace_tol_speed.
-  // kAuto (default): kRk4 where the explicit steps are stable within max_fixed_steps and
-  // the estimate converges, CVODES BDF otherwise (the result names the method and why).
-  enum class Method { kCvodes, kRk4, kAuto };
+  // kAbm4: the same with the Adams–Bashforth–Moulton PECE predictor–corrector (2
+  // right-hand sides per step, RK4 start; smaller stability region, its step count from
+  // the linear model's eigenvalues). kAuto (default): auto_scheme where its steps are
+  // stable within max_fixed_steps and the estimate converges, CVODES BDF otherwise (the
+  // result names the method and why).
+  enum class Method { kCvodes, kRk4, kAbm4, kAuto };
   Method method = Method::kAuto;
+  // The fixed-step scheme kAuto uses (not a config key; a fit keeps its first solve's).
+  FixedScheme auto_scheme = FixedScheme::kRk4;
   double trace_tol_speed = 0.01 * M_PI / 30.0;  // [rad/s] (trace_tol_rpm 0.01)
-  int fixed_steps = 0;         // RK4 steps per cycle as given (estimated, not refined); 0 = chosen and certified
+  int fixed_steps = 0;         // fixed steps per cycle as given (estimated, not refined); 0 = chosen and certified
   bool certify = true;         // estimate the fixed-step trace error (step doubling)
   int max_fixed_steps = 6000;  // per cycle; beyond it kAuto falls back to CVODES BDF
 };
@@ -116,10 +125,11 @@ class CycleIntegrator {
 
   const SolverStats& stats() const { return stats_; }
   void ResetStats() { stats_ = SolverStats(); }
-  // Steps per 4π of encoder angle for fixed-step RK4 (model/fixed_step.h); 0 = CVODES.
-  // An interval of length L takes round(steps · L / 4π) steps (at least one).
-  void SetFixedSteps(int steps_per_cycle);
+  // Steps per 4π of encoder angle for fixed-step RK4 or ABM4 (model/fixed_step.h); 0 =
+  // CVODES. An interval of length L takes round(steps · L / 4π) steps (at least one).
+  void SetFixedSteps(int steps_per_cycle, FixedScheme scheme = FixedScheme::kRk4);
   int fixed_steps() const;
+  FixedScheme fixed_scheme() const;
 
   struct Impl;
 
@@ -174,8 +184,8 @@ struct PeriodicResult {
   Eigen::MatrixXd extra_states;
   // The converged solution as a start for a later solve at nearby parameters.
   PeriodicStart as_start;
-  // The cycle integration used: "rk4", "cvodes_bdf" or "cvodes_adams"; for "rk4" its
-  // steps per cycle and the certified estimate of the encoder speed trace's error [rad/s]
+  // The cycle integration used: "rk4", "abm4", "cvodes_bdf" or "cvodes_adams"; for the
+  // fixed-step ones their steps per cycle and the certified estimate of the encoder speed trace's error [rad/s]
   // (|trace(n) − trace(2n)|∞ · 16/15 on the converged cycles; NaN when not estimated);
   // method_note says why a fallback was taken. lambda_max: |λ|max of the mean-inertia
   // linear model per rad of encoder angle (0 where not computed).
@@ -217,16 +227,22 @@ TransientResult SimulateTransient(const EngineModel& model, const std::vector<do
                                   const SolverOptions& opt);
 
 // |λ|max of the mean-inertia linear model (friction_scale applied) per rad of encoder
-// angle at mean encoder speed w [rad/s], and the RK4 step counts per cycle that it asks
-// for: stability (h|λ| ≤ 2.5, inside RK4's region: 2.83 on the imaginary axis, 2.79 on
-// the real one) and a first accuracy guess (h|λ| ≤ 1, certified afterwards).
+// angle at mean encoder speed w [rad/s], and the step counts per cycle that it asks for.
+// RK4: stability h|λ| ≤ 2.5 (inside RK4's region: 2.83 on the imaginary axis, 2.79 on the
+// real one) and a first accuracy guess h|λ| ≤ 1 (at least 360 steps; certified
+// afterwards). ABM4 PECE: its region depends on each eigenvalue's damping angle (it is
+// weakly unstable on the imaginary axis itself), so stability is checked per eigenvalue:
+// the fewest steps with every hλ_i · 1/0.85 inside the region (the spectral radius of the
+// PECE step below 1; fixed_step::Abm4StableWithin), and the first guess is h|λ| ≤ 0.75
+// (its error constant 19/720 is 3.2× RK4's 1/120: 3.2^(1/4) ≈ 1.33× RK4's steps for the
+// same error), at least the stable count and 360.
 struct StepChoice {
   double lambda_max = 0.0;
   int stable_steps = 0;
   int steps = 0;
 };
 StepChoice ChooseFixedSteps(const EngineModel& model, const std::vector<double>& params, double friction_scale,
-                            double w);
+                            double w, FixedScheme scheme = FixedScheme::kRk4);
 
 // Derived signals on a trace: absolute angles, speeds, element torques per grid point.
 struct TraceSignals {

@@ -33,17 +33,20 @@ struct Coordinate {
 // made of), for each coordinate: max |dS − CD| / max |CD| ≤ 1e-6. With `richardson`, the
 // central difference is extrapolated from h and 2h ((4 D(h) − D(2h))/3), for a response
 // whose CD truncation error (∝ h²) is itself above 1e-6 at h = 1e-4.
-void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coords, bool richardson = false) {
+void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coords, bool richardson = false,
+                   SolverOptions::Method method = SolverOptions::Method::kAuto) {
+  const std::string name = method == SolverOptions::Method::kAbm4 ? "abm4" : "rk4";
   const EngineConfig cfg = LoadEngineConfig(Src(engine));
   const OperatingPoint op =
       LoadOperatingPoint(cfg.default_operating_point, static_cast<int>(cfg.model.cylinders.size()));
   const EngineModel& m = cfg.model;
   // The default method (rk4 here) with its certified step count, then that count fixed
   // and the periodic solve converged to the map's rounding.
-  const PeriodicResult first = SolvePeriodic(m, cfg.params, op, SolverOptions{});
-  ASSERT_TRUE(first.status.ok) << first.status.message;
-  ASSERT_EQ(first.method, "rk4");
   SolverOptions opt;
+  opt.method = method;
+  const PeriodicResult first = SolvePeriodic(m, cfg.params, op, opt);
+  ASSERT_TRUE(first.status.ok) << first.status.message;
+  ASSERT_EQ(first.method, name);
   opt.fixed_steps = first.steps_per_cycle;
   opt.certify = false;
   opt.pss_tol_speed = 3e-11;
@@ -59,7 +62,7 @@ void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coo
   }
   const PeriodicSensitivity S = SolvePeriodicSensitivity(m, cfg.params, op, opt, angles, &dirs);
   ASSERT_TRUE(S.status.ok) << S.status.message;
-  ASSERT_EQ(S.pss.method, "rk4");
+  ASSERT_EQ(S.pss.method, name);
   const int ie = m.omega_index(m.encoder_mass), it = m.time_index();
   const double h = 1e-4;
   for (size_t j = 0; j < coords.size(); ++j) {
@@ -83,8 +86,8 @@ void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coo
     Eigen::VectorXd an(angles.size());
     for (size_t k = 0; k < angles.size(); ++k) an[k] = S.dstates[k](ie, j);
     const double rel = (an - cd).cwiseAbs().maxCoeff() / cd.cwiseAbs().maxCoeff();
-    std::printf("%s %s encoder speed%s: max |dS - CD| / max |CD| = %.2e (max |CD| %.3e rad/s)\n", engine.c_str(),
-                coords[j].name, richardson ? " (Richardson)" : "", rel, cd.cwiseAbs().maxCoeff());
+    std::printf("%s %s %s encoder speed%s: max |dS - CD| / max |CD| = %.2e (max |CD| %.3e rad/s)\n", name.c_str(),
+                engine.c_str(), coords[j].name, richardson ? " (Richardson)" : "", rel, cd.cwiseAbs().maxCoeff());
     EXPECT_LE(rel, 1e-6);
     (void)it;
   }
@@ -95,6 +98,15 @@ TEST(DiscreteSensitivity, CentralDifferenceGradientCheckD12Simple) {
                                             {"element.shaft_6_fw.stiffness", true, 0},
                                             {"element.shaft_hub_1.stiffness", true, 0},
                                             {"pressure.shift", false, 0.0175}});
+}
+
+// The same with ABM4 PECE (its steps and its RK4 start on Jets).
+TEST(DiscreteSensitivity, CentralDifferenceGradientCheckD12SimpleAbm4) {
+  GradientCheck("configs/d12_simple.json",
+                {{"mass.flywheel.inertia", true, 0},
+                 {"element.shaft_6_fw.stiffness", true, 0},
+                 {"pressure.shift", false, 0.0175}},
+                false, SolverOptions::Method::kAbm4);
 }
 
 // The test bed: the coupling's 12.5 Hz mode sits at 1500 rpm's half order, and the
@@ -112,13 +124,15 @@ TEST(DiscreteSensitivity, CentralDifferenceGradientCheckTestbed) {
 // The fit's own Jacobian: a SpeedBlock (d12_simple on its truth campaign, S6, 1500 rpm)
 // at its frozen RK4 step count, whitened residuals against central differences of the
 // block's residuals at h = 1e-4 in the fit coordinates (ln p, or p/scale).
-TEST(DiscreteSensitivity, FitBlockJacobianMatchesCentralDifferences) {
+void FitBlockCheck(FixedScheme scheme) {
   FitSpec S = LoadFitSpec(Src("tests/data/fit_small_truth.json"));
   const EngineModel& m = S.engine.model;
+  const std::string name = FixedSchemeName(scheme);
+  S.solver.auto_scheme = scheme;
   {
     const PeriodicResult first = SolvePeriodic(m, S.engine.params, S.points[0].op, S.solver);
     ASSERT_TRUE(first.status.ok) << first.status.message;
-    ASSERT_EQ(first.method, "rk4");
+    ASSERT_EQ(first.method, name);
     S.solver.fixed_steps = first.steps_per_cycle;
   }
   S.solver.certify = false;
@@ -133,7 +147,7 @@ TEST(DiscreteSensitivity, FitBlockJacobianMatchesCentralDifferences) {
   Eigen::MatrixXd J;
   std::string err;
   ASSERT_TRUE(block.Evaluate(S.engine.params, &dirs, &r0, &J, &err)) << err;
-  ASSERT_EQ(block.last_periodic().method, "rk4");
+  ASSERT_EQ(block.last_periodic().method, name);
   const double h = 1e-4;
   for (size_t j = 0; j < S.params.size(); ++j) {
     const FreeParameter& f = S.params[j];
@@ -145,10 +159,18 @@ TEST(DiscreteSensitivity, FitBlockJacobianMatchesCentralDifferences) {
     ASSERT_TRUE(block.Evaluate(pm, nullptr, &rm, nullptr, &err)) << err;
     const Eigen::VectorXd cd = (rp - rm) / (2 * h);
     const double rel = (J.col(j) - cd).cwiseAbs().maxCoeff() / cd.cwiseAbs().maxCoeff();
-    std::printf("fit block, %s: max |J - CD| / max |CD| = %.2e (max |CD| %.3e)\n", f.name.c_str(), rel,
-                cd.cwiseAbs().maxCoeff());
+    std::printf("fit block (%s), %s: max |J - CD| / max |CD| = %.2e (max |CD| %.3e)\n", name.c_str(), f.name.c_str(),
+                rel, cd.cwiseAbs().maxCoeff());
     EXPECT_LE(rel, 1e-6) << f.name;
   }
+}
+TEST(DiscreteSensitivity, FitBlockJacobianMatchesCentralDifferences) {
+  FitBlockCheck(FixedScheme::kRk4);
+}
+// The same block with ABM4 as auto's scheme: the block keeps abm4 and its step count,
+// and its Jacobian is ABM4's tangent-linear.
+TEST(DiscreteSensitivity, FitBlockJacobianMatchesCentralDifferencesAbm4) {
+  FitBlockCheck(FixedScheme::kAbm4);
 }
 
 // The fit's cost is then smooth: a small fit reaches function_tolerance 1e-10 (Ceres's
