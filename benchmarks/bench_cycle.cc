@@ -8,15 +8,18 @@
 //   - one cycle from the reference's periodic state: RK4 at the step count the default
 //     method certifies, and CVODES BDF at the default rtol 1e-8; each with RHS calls and
 //     its max encoder-speed error against the reference trace (1° grid);
-//   - the whole periodic solve with the default method (auto) and with CVODES BDF
-//     (the previous default), with cycle-equivalents and the error against the reference;
+//   - the same cycle with ABM4 PECE at the step count its own certification gives
+//     (`"method": "abm4"`);
+//   - the whole periodic solve with the default method (auto), with RK4 and ABM4 named,
+//     and with CVODES BDF (the previous default), with cycle-equivalents and the error
+//     against the reference;
 //   - the same RK4 steps through Boost odeint's runge_kutta4 on std::vector<double>
 //     (the library the issue suggests), to compare its per-step overhead;
 //   - the right-hand side alone, fast path (one sin/cos, carried interval) and the
 //     reference path (sin/cos per throw, fmod + binary search);
-//   - the transient from rigid rotation (RK4, same steps) until the encoder speed trace
-//     is within 0.01 rpm of the periodic orbit of the same scheme: the cycles a
-//     transient needs.
+//   - the transient from rigid rotation (the default's scheme and steps, at its own
+//     balance) until the encoder speed trace is within 0.01 rpm of the periodic orbit
+//     of the same scheme: the cycles a transient needs.
 // Prints one JSON object.
 #include <time.h>
 
@@ -140,6 +143,27 @@ int main(int argc, char** argv) {
                       {"cycle_equivalents", rd.cycle_equivalents},
                       {"wall_ms", td.wall * 1e3},
                       {"cpu_ms", td.cpu * 1e3}};
+  // The fixed-step schemes by name (the default is one of them).
+  auto named = [&](SolverOptions::Method meth, const char* what) {
+    SolverOptions o;
+    o.method = meth;
+    PeriodicResult r;
+    const Timing t = Time(reps, [&] { r = SolvePeriodic(m, cfg.params, op, o); });
+    if (!r.status.ok) Die(std::string(what) + ": " + r.status.message);
+    return std::make_pair(r, nlohmann::json{{"method", r.method},
+                                            {"steps_per_cycle", r.steps_per_cycle},
+                                            {"error_estimate_rpm", r.error_estimate * kRpm},
+                                            {"true_error_rpm", trace_error(r.trace.y)},
+                                            {"mean_speed_error_rpm", (r.mean_speed - ref.mean_speed) * kRpm},
+                                            {"cycle_equivalents", r.cycle_equivalents},
+                                            {"rhs_evals", r.stats.rhs_evals},
+                                            {"wall_ms", t.wall * 1e3},
+                                            {"cpu_ms", t.cpu * 1e3}});
+  };
+  const auto [rr, jr] = named(SolverOptions::Method::kRk4, "rk4");
+  const auto [ra, ja] = named(SolverOptions::Method::kAbm4, "abm4");
+  j["pss_rk4"] = jr;
+  j["pss_abm4"] = ja;
   j["pss_cvodes_bdf"] = {{"true_error_rpm", trace_error(rb.trace.y)},
                          {"mean_speed_error_rpm", (rb.mean_speed - ref.mean_speed) * kRpm},
                          {"cycle_equivalents", rb.cycle_equivalents},
@@ -147,9 +171,9 @@ int main(int argc, char** argv) {
                          {"cpu_ms", tb.cpu * 1e3}};
 
   // One cycle from the reference's periodic state.
-  auto cycle = [&](const SolverOptions& o, int steps, const char* name) {
+  auto cycle = [&](const SolverOptions& o, int steps, const char* name, FixedScheme scheme = FixedScheme::kRk4) {
     CycleIntegrator ci(m, o);
-    ci.SetFixedSteps(steps);
+    ci.SetFixedSteps(steps, scheme);
     Eigen::VectorXd ye;
     Eigen::MatrixXd out;
     SimStatus st = ci.Integrate(cfg.params, in, ref.y0, 0.0, kCycle, &grid, &out, &ye);
@@ -168,7 +192,9 @@ int main(int argc, char** argv) {
                           {"wall_ms", t.wall * 1e3},
                           {"cpu_ms", t.cpu * 1e3}};
   };
-  if (rd.method == "rk4") j["cycle_rk4"] = cycle(def, rd.steps_per_cycle, "rk4 cycle");
+  // RK4 at the step count its certification gives (the default's where that is RK4).
+  j["cycle_rk4"] = cycle(def, rr.steps_per_cycle, "rk4 cycle");
+  j["cycle_abm4"] = cycle(def, ra.steps_per_cycle, "abm4 cycle", FixedScheme::kAbm4);
   j["cycle_cvodes_bdf_1e-8"] = cycle(bdf, 0, "bdf cycle");
   {
     SolverOptions loose = bdf;
@@ -181,7 +207,7 @@ int main(int argc, char** argv) {
 
   // The same steps through Boost odeint (no output grid: odeint's runge_kutta4 has no
   // dense output), with the fast right-hand side and carried intervals, as RK4 above.
-  if (rd.method == "rk4") {
+  {
     namespace ode = boost::numeric::odeint;
     using State = std::vector<double>;
     const int n = m.num_states();
@@ -191,7 +217,7 @@ int main(int argc, char** argv) {
     fast.pressure_hint = hints.empty() ? nullptr : hints.data();
     const Resolved<double> P = Resolve(m, cfg.params.data(), fast);
     auto sys = [&](const State& x, State& dx, double t) { AngleRhs(m, P, fast, t, x.data(), dx.data()); };
-    const int N = rd.steps_per_cycle;
+    const int N = rr.steps_per_cycle;
     const double h = kCycle / N;
     State x;
     const Timing t = Time(reps, [&] {
@@ -235,16 +261,20 @@ int main(int argc, char** argv) {
   }
 
   // Transient from rigid rotation at the reference's friction and load.
-  if (rd.method == "rk4") {
+  if (rd.method == "rk4" || rd.method == "abm4") {
     CycleIntegrator ci(m, def);
-    ci.SetFixedSteps(rd.steps_per_cycle);
+    ci.SetFixedSteps(rd.steps_per_cycle, rd.method == "abm4" ? FixedScheme::kAbm4 : FixedScheme::kRk4);
     Eigen::VectorXd y = RigidState(m, ref.mean_speed), ye;
     Eigen::MatrixXd out;
+    // At the scheme's own balance (friction scale, load): at the reference's, the orbit
+    // it tends to is offset by the balance's difference (up to 0.3 rpm at 1900 rpm with
+    // ABM4), and the count measured only when that offset dips below 0.01 rpm.
+    const OperatingInputs tin{&op.pressure, rd.load_torque, rd.friction_scale};
     int cycles = 0;
     const int kMax = 5000;
     for (; cycles < kMax; ++cycles) {
       y[m.time_index()] = 0.0;
-      SimStatus st = ci.Integrate(cfg.params, in, y, 0.0, kCycle, &grid, &out, &ye);
+      SimStatus st = ci.Integrate(cfg.params, tin, y, 0.0, kCycle, &grid, &out, &ye);
       if (!st.ok) Die("transient: " + st.message);
       // Against the periodic orbit of the same scheme (its own error is certified apart).
       if ((out.col(ie) - rd.trace.y.col(ie)).cwiseAbs().maxCoeff() * kRpm <= 0.01) break;

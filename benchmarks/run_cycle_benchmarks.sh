@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Issue 13: forward cycles, C++ (fixed-step RK4 as certified by the default method, and
-# CVODES BDF) against the SciPy peer, both sides in the same run, per case:
+# Issue 13: forward cycles, C++ (fixed-step RK4 and ABM4 PECE, each at the step count its
+# own certification gives, and CVODES BDF) against the SciPy peer, both sides in the same
+# run, per case:
 # d12_simple at 1000 / 1500 / 1900 rpm, d12_testbed and d12_truck_moa at their defaults.
 #
 #   ./benchmarks/run_cycle_benchmarks.sh          (make bench-cycle calls this)
@@ -88,12 +89,19 @@ for c in cases:
     pcpu = best.get("cpu_per_cycle_s", best.get("best_cpu")) * 1e3
     pname = f"{best['method']} rtol {best['rtol']:.0e}"
     rk = cpp.get("cycle_rk4")
+    ab = cpp.get("cycle_abm4")
+    pr, pa = cpp["pss_rk4"], cpp["pss_abm4"]
     bdf = cpp["cycle_cvodes_bdf_1e-8"]
     d, b = cpp["pss_default"], cpp["pss_cvodes_bdf"]
     tr = cpp.get("transient_cycles_to_0.01rpm")
     rows.append(dict(case=c, rpm=cpp["speed_rpm"], n=d["steps_per_cycle"], lam=d["lambda_max_per_rad"],
                      est=d["error_estimate_rpm"], err=d["true_error_rpm"], bdf_err=b["true_error_rpm"],
                      rk_ms=rk and rk["cpu_ms"], rk_rhs=rk and rk["rhs_per_cycle"], rk_err=rk and rk["error_rpm"],
+                     rk_n=pr["steps_per_cycle"], ab_n=pa["steps_per_cycle"], ab_ms=ab["cpu_ms"],
+                     ab_rhs=ab["rhs_per_cycle"], ab_err=ab["error_rpm"], method=d["method"],
+                     prk_ms=pr["cpu_ms"], prk_ce=pr["cycle_equivalents"], prk_est=pr["error_estimate_rpm"],
+                     prk_err=pr["true_error_rpm"], pab_ms=pa["cpu_ms"], pab_ce=pa["cycle_equivalents"],
+                     pab_est=pa["error_estimate_rpm"], pab_err=pa["true_error_rpm"],
                      bdf_ms=bdf["cpu_ms"], bdf_rhs=bdf["rhs_per_cycle"], peer_ms=pcpu, peer=pname,
                      peer_rhs=best.get("rhs_calls"), peer_err=best.get("max_abs_dspeed_rpm", best.get("dmax")),
                      pss_ms=d["cpu_ms"], pss_ce=d["cycle_equivalents"], pss_bdf_ms=b["cpu_ms"],
@@ -101,13 +109,22 @@ for c in cases:
                      transient=tr))
 f = lambda x, s: "-" if x is None else format(x, s)
 print("\nper cycle (CPU, best of repeats; peer = its fastest run within 0.01 rpm of the rtol-1e-12 trace):")
-print(f"{'case':12s} {'rpm':>5s} {'RK4 n':>6s} {'RK4 ms':>7s} {'RK4 RHS':>8s} {'RK4 err':>8s} {'BDF ms':>7s} {'BDF RHS':>8s} "
-      f"{'peer ms':>8s} {'peer RHS':>8s} {'peer err':>8s} {'peer/RK4':>9s} {'peer/BDF':>9s}  peer method")
+print(f"{'case':12s} {'rpm':>5s} {'RK4 n':>6s} {'RK4 ms':>7s} {'RK4 RHS':>8s} {'RK4 err':>8s} "
+      f"{'ABM4 n':>6s} {'ABM4 ms':>7s} {'ABM4 RHS':>8s} {'ABM4 err':>8s} {'BDF ms':>7s} {'BDF RHS':>8s} "
+      f"{'peer ms':>8s} {'peer RHS':>8s} {'peer err':>8s} {'peer/RK4':>9s} {'peer/ABM4':>9s} {'peer/BDF':>9s}  peer method")
 for r in rows:
-    print(f"{r['case']:12s} {r['rpm']:5.0f} {r['n']:6d} {f(r['rk_ms'], '7.3f')} {f(r['rk_rhs'], '8.0f')} {f(r['rk_err'], '8.1e')} "
+    print(f"{r['case']:12s} {r['rpm']:5.0f} {r['rk_n']:6d} {f(r['rk_ms'], '7.3f')} {f(r['rk_rhs'], '8.0f')} {f(r['rk_err'], '8.1e')} "
+          f"{r['ab_n']:6d} {r['ab_ms']:7.3f} {r['ab_rhs']:8.0f} {r['ab_err']:8.1e} "
           f"{r['bdf_ms']:7.2f} {r['bdf_rhs']:8.0f} {r['peer_ms']:8.1f} {f(r['peer_rhs'], '8')} {f(r['peer_err'], '8.1e')} "
-          f"{f(r['rk_ms'] and r['peer_ms'] / r['rk_ms'], '8.0f')}x {r['peer_ms'] / r['bdf_ms']:8.0f}x  {r['peer']}")
-print("\nperiodic solve (default method) and its accuracy against the rtol-1e-12 reference:")
+          f"{f(r['rk_ms'] and r['peer_ms'] / r['rk_ms'], '8.0f')}x {r['peer_ms'] / r['ab_ms']:8.0f}x "
+          f"{r['peer_ms'] / r['bdf_ms']:8.0f}x  {r['peer']}")
+print("\nperiodic solve, RK4 and ABM4 by name (each certified to trace_tol_rpm), against the rtol-1e-12 reference:")
+print(f"{'case':12s} {'RK4 PSS ms':>10s} {'cyc-eq':>6s} {'estimate':>9s} {'true err':>9s} "
+      f"{'ABM4 PSS ms':>11s} {'cyc-eq':>6s} {'estimate':>9s} {'true err':>9s} {'RK4/ABM4':>8s}")
+for r in rows:
+    print(f"{r['case']:12s} {r['prk_ms']:10.2f} {r['prk_ce']:6.1f} {r['prk_est']:9.1e} {r['prk_err']:9.1e} "
+          f"{r['pab_ms']:11.2f} {r['pab_ce']:6.1f} {r['pab_est']:9.1e} {r['pab_err']:9.1e} {r['prk_ms'] / r['pab_ms']:7.2f}x")
+print("\nperiodic solve (default method: " + ", ".join(sorted({r['method'] for r in rows})) + ") and its accuracy against the rtol-1e-12 reference:")
 print(f"{'case':12s} {'|lam|/rad':>9s} {'estimate':>9s} {'true err':>9s} {'BDF 1e-8 err':>12s} {'PSS ms':>7s} {'cyc-eq':>6s} "
       f"{'BDF PSS ms':>10s} {'transient cyc':>13s} {'peer transient ms':>17s} {'ratio':>7s}")
 for r in rows:

@@ -884,12 +884,21 @@ PeriodicResult SolvePeriodic(const EngineModel& m, const std::vector<double>& p,
   if (opt.method == SolverOptions::Method::kCvodes) return cvodes("", 0.0);
 
   const bool autom = opt.method == SolverOptions::Method::kAuto;
-  const FixedScheme scheme = opt.method == SolverOptions::Method::kRk4    ? FixedScheme::kRk4
-                             : opt.method == SolverOptions::Method::kAbm4 ? FixedScheme::kAbm4
-                                                                          : opt.auto_scheme;
+  // The scheme, and its step count from the linear model at the start's balance
+  // (friction scale).
+  FixedScheme scheme = FixedScheme::kRk4;
+  if (opt.method == SolverOptions::Method::kAbm4) scheme = FixedScheme::kAbm4;
+  if (autom && opt.auto_scheme) scheme = *opt.auto_scheme;
+  StepChoice choice = ChooseFixedSteps(m, p, base.in.friction_scale, base.w, scheme);
+  if (autom && !opt.auto_scheme && opt.fixed_steps <= 0) {
+    // The cheaper of the two by their first guesses (both are certified the same way).
+    const StepChoice ab = ChooseFixedSteps(m, p, base.in.friction_scale, base.w, FixedScheme::kAbm4);
+    if (ab.stable_steps <= opt.max_fixed_steps && 2.0 * ab.steps < 4.0 * choice.steps) {
+      scheme = FixedScheme::kAbm4;
+      choice = ab;
+    }
+  }
   const std::string name = FixedSchemeName(scheme);
-  // The step count from the linear model at the start's balance (friction scale).
-  const StepChoice choice = ChooseFixedSteps(m, p, base.in.friction_scale, base.w, scheme);
   // The accuracy asked: the trace tolerance, and no looser than ten periodic tolerances
   // (a solve asked to converge to pss_tol wants an orbit that good).
   const double tol = std::min(opt.trace_tol_speed, 10.0 * opt.pss_tol_speed);

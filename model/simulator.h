@@ -14,6 +14,7 @@
 #include <Eigen/Dense>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -58,13 +59,16 @@ struct SolverOptions {
   // (PeriodicResult::error_estimate), refined while the estimate exceeds trace_tol_speed.
   // kAbm4: the same with the Adams–Bashforth–Moulton PECE predictor–corrector (2
   // right-hand sides per step, RK4 start; smaller stability region, its step count from
-  // the linear model's eigenvalues). kAuto (default): auto_scheme where its steps are
-  // stable within max_fixed_steps and the estimate converges, CVODES BDF otherwise (the
-  // result names the method and why).
+  // the linear model's eigenvalues). kAuto (default): the fixed-step scheme below where
+  // its steps are stable within max_fixed_steps and the estimate converges, CVODES BDF
+  // otherwise (the result names the method and why).
   enum class Method { kCvodes, kRk4, kAbm4, kAuto };
   Method method = Method::kAuto;
-  // The fixed-step scheme kAuto uses (not a config key; a fit keeps its first solve's).
-  FixedScheme auto_scheme = FixedScheme::kRk4;
+  // kAuto's fixed-step scheme (not a config key; a fit's block keeps its first solve's).
+  // Unset: ABM4 where its stable count is within max_fixed_steps and its first-guess step
+  // count costs fewer right-hand sides per cycle than RK4's (2 n_ABM4 < 4 n_RK4), RK4
+  // otherwise; RK4 where fixed_steps is given.
+  std::optional<FixedScheme> auto_scheme;
   double trace_tol_speed = 0.01 * M_PI / 30.0;  // [rad/s] (trace_tol_rpm 0.01)
   int fixed_steps = 0;         // fixed steps per cycle as given (estimated, not refined); 0 = chosen and certified
   bool certify = true;         // estimate the fixed-step trace error (step doubling)

@@ -34,13 +34,13 @@ struct Coordinate {
 // central difference is extrapolated from h and 2h ((4 D(h) − D(2h))/3), for a response
 // whose CD truncation error (∝ h²) is itself above 1e-6 at h = 1e-4.
 void GradientCheck(const std::string& engine, const std::vector<Coordinate>& coords, bool richardson = false,
-                   SolverOptions::Method method = SolverOptions::Method::kAuto) {
+                   SolverOptions::Method method = SolverOptions::Method::kRk4) {
   const std::string name = method == SolverOptions::Method::kAbm4 ? "abm4" : "rk4";
   const EngineConfig cfg = LoadEngineConfig(Src(engine));
   const OperatingPoint op =
       LoadOperatingPoint(cfg.default_operating_point, static_cast<int>(cfg.model.cylinders.size()));
   const EngineModel& m = cfg.model;
-  // The default method (rk4 here) with its certified step count, then that count fixed
+  // The scheme named (RK4 or ABM4) with its certified step count, then that count fixed
   // and the periodic solve converged to the map's rounding.
   SolverOptions opt;
   opt.method = method;

@@ -415,7 +415,7 @@ TEST(Driveline, TruckPeriodicSolveConvergesFast) {
     // step-doubling certification adds a solve at twice the steps (2 cycle-equivalents
     // per cycle it takes: 3 + 2·2 = 7 here).
     EXPECT_LE(r.iterations, 5) << name;
-    EXPECT_LE(r.cycle_equivalents, r.method == "rk4" ? 5.0 + 2.0 * 3 : 5.0) << name;
+    EXPECT_LE(r.cycle_equivalents, (r.method == "rk4" || r.method == "abm4") ? 5.0 + 2.0 * 3 : 5.0) << name;
     EXPECT_NEAR(r.mean_speed, op.mean_speed, opt.pss_tol_speed) << name;
     // Load work at the rollers: 4384.3 N m over 4π/2.579 rad = 1700 N m · 4π.
     EXPECT_NEAR(r.load_work, 1700.0 * 4.0 * M_PI, 1e-6 * r.load_work) << name;

@@ -63,16 +63,23 @@ std::vector<Case> Cases() {
           Load("configs/d12_simple.json", 1900), Load("configs/d12_testbed.json"), Load("configs/d12_truck_moa.json")};
 }
 
-// The default (SolverOptions{}: method auto) is RK4 here and its trace, mean speed
-// included, is within trace_tol_rpm of the rtol 1e-12 reference.
+// The default (SolverOptions{}: method auto) is ABM4 here (2 × its first-guess steps
+// below 4 × RK4's), and RK4 named; each trace, mean speed included, is within
+// trace_tol_rpm of the rtol 1e-12 reference.
 TEST(FixedStep, DefaultMeetsTraceTolAgainstCvodesReference) {
   for (const Case& c : Cases()) {
     SCOPED_TRACE(c.label);
     const SolverOptions def;
-    const PeriodicResult r = SolvePeriodic(c.cfg.model, c.cfg.params, c.op, def);
+    SolverOptions rk4;
+    rk4.method = SolverOptions::Method::kRk4;
     const PeriodicResult ref = SolvePeriodic(c.cfg.model, c.cfg.params, c.op, Reference());
-    ASSERT_TRUE(r.status.ok) << r.status.message;
     ASSERT_TRUE(ref.status.ok) << ref.status.message;
+    const PeriodicResult a = SolvePeriodic(c.cfg.model, c.cfg.params, c.op, def);
+    ASSERT_TRUE(a.status.ok) << a.status.message;
+    EXPECT_EQ(a.method, "abm4");
+    EXPECT_LE(MaxEncoderDiff(c.cfg.model, a, ref), def.trace_tol_speed);
+    const PeriodicResult r = SolvePeriodic(c.cfg.model, c.cfg.params, c.op, rk4);
+    ASSERT_TRUE(r.status.ok) << r.status.message;
     EXPECT_EQ(r.method, "rk4");
     const double d = MaxEncoderDiff(c.cfg.model, r, ref);
     std::printf(

@@ -93,7 +93,7 @@ TEST(Periodic, DefaultPointConvergesAndBalancesEnergy) {
   // Chord cycles as before; the default's (RK4) step-doubling certification adds a solve at
   // twice the steps (2 cycle-equivalents per cycle it takes, at most 3).
   EXPECT_LE(R.iterations, 5);
-  EXPECT_LE(R.cycle_equivalents, R.method == "rk4" ? 5.0 + 6.0 : 5.0);
+  EXPECT_LE(R.cycle_equivalents, (R.method == "rk4" || R.method == "abm4") ? 5.0 + 6.0 : 5.0);
   EXPECT_NEAR(R.mean_speed * kRpm, 1500.0, 1e-3);
   EXPECT_NEAR(kCycle / R.cycle_time, R.mean_speed, 1e-12 * R.mean_speed);
   // The residual history is what the solver converged on.
@@ -220,7 +220,7 @@ TEST(Periodic, NeutralDamperAngleConvergesAndMatchesTransient) {
     // Chord cycles as before; the default's (RK4) step-doubling certification adds a solve at
     // twice the steps (2 cycle-equivalents per cycle it takes, at most 3).
     EXPECT_LE(R.iterations, 6);
-    EXPECT_LE(R.cycle_equivalents, R.method == "rk4" ? 6.0 + 6.0 : 6.0);
+    EXPECT_LE(R.cycle_equivalents, (R.method == "rk4" || R.method == "abm4") ? 6.0 + 6.0 : 6.0);
     EXPECT_NEAR(R.mean_speed * kRpm, 1500.0, 1e-3);
     EXPECT_NEAR(R.gas_work, R.load_work + R.dissipated_absolute + R.dissipated_relative, 1e-4 * R.gas_work);
   }

@@ -166,7 +166,7 @@ TEST(StagedLaw, TruckPeriodicSteadyState) {
   // Chord cycles as before; the default's (RK4) step-doubling certification adds a solve at
   // twice the steps (2 cycle-equivalents per cycle it takes, at most 3).
   EXPECT_LE(r.iterations, 5);
-  EXPECT_LE(r.cycle_equivalents, r.method == "rk4" ? 5.0 + 6.0 : 5.0);
+  EXPECT_LE(r.cycle_equivalents, (r.method == "rk4" || r.method == "abm4") ? 5.0 + 6.0 : 5.0);
   EXPECT_NEAR(r.mean_speed * 30 / M_PI, 1500.0, 1e-3);
   const double imb = r.gas_work + r.extension_work - r.load_work - r.dissipated_absolute - r.dissipated_relative;
   EXPECT_LT(std::abs(imb) / r.gas_work, 1e-5);
