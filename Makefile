@@ -96,7 +96,7 @@ bench: build
 bench-fit: build
 	./benchmarks/run_fit_benchmarks.sh
 
-# Issue 13: forward cycles (RK4 / CVODES) against the SciPy peer at 1000/1500/1900 rpm,
+# Issue 13: forward cycles (RK4 / ABM4 / CVODES) against the SciPy peer at 1000/1500/1900 rpm,
 # test bed and MOA, both sides per case in one run.
 bench-cycle: build
 	./benchmarks/run_cycle_benchmarks.sh

@@ -40,7 +40,14 @@ struct SynthOptions {
   double motion_step_deg = 0.1;
   CycleVariation variation;
   std::uint64_t seed = 1;
-  SolverOptions solver;
+  // The truth's integration: auto with RK4 as its fixed-step scheme (ABM4, auto's own
+  // choice, is faster, but RK4's error at the certified step counts is about half ABM4's,
+  // and the bundled datasets were made with RK4: `make datasets` reproduces them).
+  SolverOptions solver = [] {
+    SolverOptions o;
+    o.auto_scheme = FixedScheme::kRk4;
+    return o;
+  }();
 };
 
 // Everything one synthesised operating point produced.

@@ -128,7 +128,7 @@ Outcome Rk4Steps(int n, Rhs rhs_in, T* y, double theta0, double theta_end, int s
 // four steps are all RK4. Dense output as RK4's: the Hermite cubic through (y_n, f_n) and
 // (y_{n+1}, f_{n+1}), the final E's derivative. Linear stability (y' = λy, z = hλ): see
 // Abm4StableWithin below; the real interval is [−1.285, 0], and on the imaginary axis the
-// principal root grows by ≈ 0.1–0.14 |z|⁶ per step (1.6e-7 at |z| = 0.1, 1.5e-3 at 0.5),
+// principal root grows by ≈ 0.1–0.16 |z|⁶ per step (1.6e-7 at |z| = 0.1, 1.5e-3 at 0.5),
 // so a mode is stable only with some damping: the boundary along the ray at angle φ past
 // the imaginary axis is at |z| = 0.26 (φ = 0.01°), 0.43 (0.1°), 0.69 (0.5°), 0.92 (1°),
 // 0.89–0.93 (2°–45°).

@@ -5,7 +5,7 @@
 //   - the linear stability region: the growth per step measured by running the stepper on
 //     y' = λy agrees with the spectral radius derived from its characteristic polynomial
 //     (fixed_step::Abm4Amplification), and the limits quoted in the header hold: the real
-//     interval ends at z = −1.285, the imaginary axis is weakly unstable (≈ 0.13 |z|⁶ per
+//     interval ends at z = −1.285, the imaginary axis is weakly unstable (≈ 0.1–0.16 |z|⁶ per
 //     step), and along a ray 1° past it the region ends at |z| ≈ 0.92;
 //   - the step count that ChooseFixedSteps derives from those limits keeps every
 //     eigenvalue of the linear model inside the region.
@@ -169,7 +169,7 @@ TEST(Abm4, StabilityRegionMeasuredAgreesWithDerived) {
     EXPECT_EQ(derived < 1.0, p.stable) << p.z;
     EXPECT_EQ(fixed_step::Abm4StableWithin(p.z, 1.0), p.stable) << p.z;
   }
-  // On the imaginary axis the principal root grows like c|z|⁶ with c ≈ 0.1–0.14.
+  // On the imaginary axis the principal root grows like c|z|⁶ with c ≈ 0.1–0.16.
   for (double y : {0.2, 0.3, 0.5}) {
     const double g = fixed_step::Abm4Amplification({0.0, y}) - 1.0;
     EXPECT_GT(g / std::pow(y, 6), 0.08) << y;
