@@ -12,6 +12,7 @@
 #include <optional>
 #include <set>
 #include <sstream>
+#include <stdexcept>
 #include <thread>
 
 #include "estimator/fit_config.h"
@@ -80,7 +81,8 @@ void SplitEngine(EngineConfig* e, std::vector<int>* gain, std::vector<int>* shif
     m.cylinders[c].pressure_gain = m.registry.Index("cylinder." + std::to_string(c + 1) + ".pressure_gain");
     m.cylinders[c].pressure_offset = m.registry.Index("cylinder." + std::to_string(c + 1) + ".pressure_offset");
     m.cylinders[c].pressure_shift = m.registry.Index("cylinder." + std::to_string(c + 1) + ".pressure_shift");
-    // The common offset o is added to each of the pair: the second one takes it back.
+    // The common offset o is added to each of the pair: the second one takes it back (and
+    // the point's crankcase pressure, SplitPointPressure), so that it carries s (1 + g) D.
     e->params[m.cylinders[c].pressure_offset] = -e->params[m.pressure.offset];
     gain->push_back(m.cylinders[c].pressure_gain);
     shift->push_back(m.cylinders[c].pressure_shift);
@@ -94,8 +96,11 @@ void SplitEngine(EngineConfig* e, std::vector<int>* gain, std::vector<int>* shif
 
 // The measured trace split into its motored part (the compression mirrored about firing
 // TDC over the expansion stroke, blended back to the trace over 150°..180°; the trace
-// itself elsewhere) and its combustion part (the rest, plus the crankcase pressure so
-// that the pair's p − p_cc sums to the original).
+// itself elsewhere) and its combustion part D (the rest). D carries no crankcase pressure:
+// the gain must scale D alone. (It once carried p_cc so that the pair's p − p_cc summed to
+// the original; the gain then also scaled p_cc, a constant g·p_cc over the whole cycle,
+// whose torque p A ds/dθ is 360°-periodic: the pair sums at the integer orders came out
+// short, issue 15.) The combustion cylinder's offset takes p_cc instead (SplitPointPressure).
 PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const PeriodicHermite* increment) {
   const PeriodicHermite& p = in.traces.at(0);
   const double period = p.period();
@@ -111,7 +116,7 @@ PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const Period
     }
     const double pm = increment ? p(phi) - (*increment)(phi) : w * p(period - phi) + (1.0 - w) * p(phi);
     mot[k] = pm;
-    comb[k] = p(phi) - pm + in.crankcase_pressure;
+    comb[k] = p(phi) - pm;
   }
   PressureSet out;
   out.traces = {PeriodicHermite(x, mot, period), PeriodicHermite(x, comb, period)};
@@ -123,7 +128,19 @@ PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const Period
   return out;
 }
 
-namespace {}  // namespace
+void SplitPointPressure(FitSpec* fs, int num_cylinders, const PressureSet& whole, const PeriodicHermite* increment) {
+  if (fs->points.size() != 1) throw std::invalid_argument("SplitPointPressure: a fit spec of one point");
+  PressureSet& ps = fs->points[0].op.pressure;
+  ps = SplitPressure(whole, num_cylinders, increment);
+  // Cylinder n + N: s (1 + g) D + o + o_c − p_cc with o_c = p_cc − o is s (1 + g) D; its
+  // partner n: s (p_ref − D) + o − p_cc. At g = 0 the pair is the original cylinder.
+  EngineConfig& e = fs->engine;
+  const EngineModel& m = e.model;
+  if (static_cast<int>(m.cylinders.size()) != 2 * num_cylinders)
+    throw std::invalid_argument("SplitPointPressure: not a split engine");
+  for (int c = num_cylinders; c < 2 * num_cylinders; ++c)
+    e.params[m.cylinders[c].pressure_offset] = ps.crankcase_pressure - e.params[m.pressure.offset];
+}
 
 // ---- config ---------------------------------------------------------------------------
 
@@ -852,7 +869,7 @@ CylindersResult RunCylinders(const CylindersSpec& spec) {
     w.data = ReadPoint(base.points[k].file);
     w.measured = w.data.pressure.empty() ? 0 : std::clamp(w.data.pressure[0].cylinder - 1, 0, nc - 1);
     const PressureSet whole = ref ? *ref : w.fs.points[0].op.pressure;
-    w.fs.points[0].op.pressure = SplitPressure(whole, nc, nullptr);
+    SplitPointPressure(&w.fs, nc, whole, nullptr);
     EngineGeometryForCombustion geo;
     geo.bore = base.engine.params[m.geometry.bore];  // (the split engine's masses are halved; not used here)
     geo.stroke = base.engine.params[m.geometry.stroke];
@@ -885,7 +902,7 @@ CylindersResult RunCylinders(const CylindersSpec& spec) {
             ys.push_back((pp(xs.back()) - pm(xs.back())) * w.trace_work / dw);
           }
           const PeriodicHermite inc(xs, ys, per);
-          w.fs.points[0].op.pressure = SplitPressure(whole, nc, &inc);
+          SplitPointPressure(&w.fs, nc, whole, &inc);
           w.share = 1.0;
         } catch (const std::invalid_argument& e) {
           R0.warnings.push_back(std::string("the fuel increment could not be made (") + e.what() +

@@ -178,7 +178,13 @@ Decision Decide(const Eigen::VectorXd& g, const Eigen::MatrixXd& cov, double alp
 // combustion part (trace 1, cylinders N+1..2N of the split engine).
 // increment: the fuel-increment shape (trace 0 = in − increment, trace 1 = increment);
 // null: the mirrored split.
+// Trace 1 is the deviation D alone (no crankcase pressure), so that a gain scales D only.
 PressureSet SplitPressure(const PressureSet& in, int num_cylinders, const PeriodicHermite* increment);
+
+// The split of `whole` as the pressure of fs's one point, and the split engine's combustion
+// cylinders' offsets set to the point's crankcase pressure less the common offset, so that
+// cylinder n + N's gas pressure is exactly s (1 + g_n) D and the pair at g = 0 is cylinder n.
+void SplitPointPressure(FitSpec* fs, int num_cylinders, const PressureSet& whole, const PeriodicHermite* increment);
 
 // The fast path's gains from one set of stacked samples [rad/s].
 Eigen::VectorXd FastEstimate(const FastPath& f, const Eigen::VectorXd& speed);
