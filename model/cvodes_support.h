@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <string>
 #include <vector>
 
@@ -106,9 +107,13 @@ inline SimStatus Failure(const std::string& who, int flag, double t, bool speed_
   st.ok = false;
   st.cvode_flag = flag;
   st.theta = t;
-  const char* name = CVodeGetReturnFlagName(flag);
+  // CVodeGetReturnFlagName returns a string it allocated with malloc, the caller's to free
+  // (SUNDIALS' CVODES guide; LeakSanitizer found it in `make sanitize`).
+  char* name = CVodeGetReturnFlagName(flag);
+  const std::string flag_name = name ? name : "?";
+  std::free(name);
   st.message =
-      who + " failed with " + (name ? name : "?") + " at encoder angle " + std::to_string(t * 180.0 / M_PI) + " deg";
+      who + " failed with " + flag_name + " at encoder angle " + std::to_string(t * 180.0 / M_PI) + " deg";
   if (speed_failed) st.message += " (encoder speed fell to zero or below)";
   return st;
 }
