@@ -67,11 +67,17 @@ test: build
 $(SAN_BUILD)/CMakeCache.txt: | fuzz-deps
 	CC=clang CXX=clang++ cmake -S . -B $(SAN_BUILD) -DCMAKE_BUILD_TYPE=RelWithDebInfo -DFLYWHEEL_FUZZ=ON
 
-# ASan + UBSan, own build folder; any report aborts the test that triggered it.
+# ASan + UBSan, own build folder; any report aborts the test that triggered it. The MPI
+# tests run with ASan and UBSan but no leak check: Open MPI keeps allocations from MPI_Init
+# to exit inside plug-ins it has unloaded by then, whose frames LeakSanitizer cannot name
+# (so tests/lsan.supp cannot match them); none is flywheel's.
 sanitize: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 	cmake --build $(SAN_BUILD) -j $(JOBS) --target flywheel flywheel_tests
 	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
-	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500
+	  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/lsan.supp:print_suppressions=0 \
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500 -E '^Mpi'
+	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500 -R '^Mpi'
 
 # libFuzzer harnesses (fuzz/), each run for FUZZ_SECONDS from its committed seed corpus
 # (fuzz/corpus/<target>); new inputs go to $(SAN_BUILD)/corpus, crashes to $(SAN_BUILD)/crashes.

@@ -371,13 +371,18 @@ TEST_F(Hardening, EmptyOutputPrefixWritesNothing) {
 
 // ---- class 6: outputs checked before the work ------------------------------------------------------
 TEST_F(Hardening, UnwritableOutputsFailBeforeTheWork) {
-  const auto t0 = std::chrono::steady_clock::now();
-  Refused("fit tests/data/fit_small_truth.json --out /proc/x", 2, {"/proc/x", "--out"});
-  Refused("check tests/data/check_small_truth.json --junit /proc/x/j.xml", 2, {"/proc/x/j.xml", "--junit"});
-  Refused("sensitivity configs/d12_simple.json --out /proc/x", 2, {"/proc/x", "--out"});
-  Refused("simulate configs/d12_simple.json --out /proc/x/y", 2, {"/proc/x/y.json"});
-  // No fit ran: each refusal is immediate (a fit or sensitivity takes seconds).
-  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 5.0);
+  // No work ran: with progress on, a fit prints one "fit: iter" line per iteration and a
+  // sensitivity study one "sensitivity: [k/n]" line per point before anything is written;
+  // a refusal before the work prints neither. (Not a timing bound: under the sanitizers
+  // on a loaded machine the four refusals alone took 11 s.)
+  auto no_work = [](const CliResult& r) {
+    EXPECT_EQ(r.err.find("fit: iter"), std::string::npos) << r.err;
+    EXPECT_EQ(r.err.find("sensitivity: ["), std::string::npos) << r.err;
+  };
+  no_work(Refused("fit tests/data/fit_small_truth.json --out /proc/x", 2, {"/proc/x", "--out"}));
+  no_work(Refused("check tests/data/check_small_truth.json --junit /proc/x/j.xml", 2, {"/proc/x/j.xml", "--junit"}));
+  no_work(Refused("sensitivity configs/d12_simple.json --out /proc/x", 2, {"/proc/x", "--out"}));
+  no_work(Refused("simulate configs/d12_simple.json --out /proc/x/y", 2, {"/proc/x/y.json"}));
 }
 
 // ---- class 7: unbounded resources --------------------------------------------------------------------
