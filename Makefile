@@ -75,9 +75,9 @@ sanitize: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 	cmake --build $(SAN_BUILD) -j $(JOBS) --target flywheel flywheel_tests
 	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/lsan.supp:print_suppressions=0 \
-	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500 -E '^Mpi'
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 3600 -E '^Mpi'
 	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
-	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500 -R '^Mpi'
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 3600 -R '^Mpi'
 
 # libFuzzer harnesses (fuzz/), each run for FUZZ_SECONDS from its committed seed corpus
 # (fuzz/corpus/<target>); new inputs go to $(SAN_BUILD)/corpus, crashes to $(SAN_BUILD)/crashes.

@@ -300,7 +300,17 @@ TEST(Report, LargeCampaignStaysSmallAndFast) {
   EXPECT_EQ(r.code, 0) << r.err;
   const auto size = std::filesystem::file_size(out);
   EXPECT_LT(size, 10u * 1000 * 1000) << "bytes";
+#if defined(__SANITIZE_ADDRESS__)
+  (void)dt;  // the time bound holds for the optimised build; ASan (make sanitize) runs it 2-10x slower
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+  (void)dt;
+#else
   EXPECT_LT(dt, 2.0) << "seconds, the whole command";
+#endif
+#else
+  EXPECT_LT(dt, 2.0) << "seconds, the whole command";
+#endif
   // One trace chart with a selector of all 40 blocks, not 40 charts.
   const std::string html = ReadText(out);
   size_t figures = 0;
