@@ -1290,6 +1290,25 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     }
     const bool have_holdout = HasHoldout(st.fit);
     const int m_rows = static_cast<int>(E.r.size());
+    // LR, its p-values, ΔAIC and ΔBIC of a refit whose χ² is in cr->refit_chi2.
+    auto set_lr = [&](const Entry& e, CandidateResult* cr) {
+      const int k = static_cast<int>(e.params.size());
+      cr->lr = std::max(0.0, S.chi2 - cr->refit_chi2);
+      const double g = e.method == "sup_score_grid" ? static_cast<double>(e.grid.size()) : 1.0;
+      cr->lr_p = std::min(1.0, g * ChiSquareSf(cr->lr, k));
+      cr->lr_p_adjusted = std::min(1.0, cr->lr_p * static_cast<double>(sc.size()));
+      cr->delta_aic = -cr->lr + 2.0 * k;
+      cr->delta_bic = -cr->lr + k * std::log(static_cast<double>(m_rows));
+    };
+    // The current state with a refitted candidate's effect in it, at its refit's estimate.
+    auto with_effect = [&](const Scored& x) {
+      State t = st;
+      t.overlay = MergeOverlay(st.overlay, x.entry.overlay);
+      for (const auto& [n, v] : x.entry.values) t.values[n] = v;
+      for (const auto& [i2, b2] : x.entry.bodies) t.bodies[i2] = b2;
+      AbsorbFit(*x.refit_spec, *x.refit, &t);
+      return t;
+    };
     const PairStart prev_pair = pair_start;  // the previous step's, used once
     pair_start = PairStart{};
     for (size_t i : pick) {
@@ -1336,13 +1355,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       cr.refit_converged = rr.converged;
       if (!rr.ran) continue;
       cr.refit_chi2 = Chi2Of(rr);
-      const int k = static_cast<int>(e.params.size());
-      cr.lr = std::max(0.0, S.chi2 - cr.refit_chi2);
-      const double g = e.method == "sup_score_grid" ? static_cast<double>(e.grid.size()) : 1.0;
-      cr.lr_p = std::min(1.0, g * ChiSquareSf(cr.lr, k));
-      cr.lr_p_adjusted = std::min(1.0, cr.lr_p * static_cast<double>(sc.size()));
-      cr.delta_aic = -cr.lr + 2.0 * k;
-      cr.delta_bic = -cr.lr + k * std::log(static_cast<double>(m_rows));
+      set_lr(e, &cr);
       cr.holdout_chi2_before = S.holdout_chi2;
       cr.holdout_chi2_after = HoldoutChi2(rr);
       if (have_holdout) {
@@ -1395,11 +1408,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
       if (partners.size() > 2) partners.resize(2);
       for (size_t j : partners) {
         const Scored& b = sc[j];
-        State with_a = st;
-        with_a.overlay = MergeOverlay(st.overlay, a.entry.overlay);
-        for (const auto& [n, v] : a.entry.values) with_a.values[n] = v;
-        for (const auto& [i2, b2] : a.entry.bodies) with_a.bodies[i2] = b2;
-        AbsorbFit(*a.refit_spec, *a.refit, &with_a);
+        const State with_a = with_effect(a);
         std::shared_ptr<FitSpec> ps;
         try {
           ps = MakeSpec(D, with_a, b.entry.overlay, b.entry.values, b.entry.params, b.entry.bodies);
@@ -1449,13 +1458,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         cr.refit_iterations += rc.iterations;
         cr.refit_converged = rc.converged;
         cr.refit_chi2 = Chi2Of(rc);
-        const int k = static_cast<int>(w.entry.params.size());
-        cr.lr = std::max(0.0, S.chi2 - cr.refit_chi2);
-        const double g = w.entry.method == "sup_score_grid" ? static_cast<double>(w.entry.grid.size()) : 1.0;
-        cr.lr_p = std::min(1.0, g * ChiSquareSf(cr.lr, k));
-        cr.lr_p_adjusted = std::min(1.0, cr.lr_p * static_cast<double>(sc.size()));
-        cr.delta_aic = -cr.lr + 2.0 * k;
-        cr.delta_bic = -cr.lr + k * std::log(static_cast<double>(m_rows));
+        set_lr(w.entry, &cr);
         cr.holdout_chi2_after = HoldoutChi2(rc);
         cr.estimates.clear();
         for (const auto& est : rc.estimates)
@@ -1493,13 +1496,9 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     out.selected.push_back({w.res.name, w.res.cls});
     // The winner's refit is the new current model.
     {
-      State tmp = st;
-      tmp.overlay = MergeOverlay(st.overlay, w.entry.overlay);
-      for (const auto& [n, v] : w.entry.values) tmp.values[n] = v;
-      for (const auto& [i2, b2] : w.entry.bodies) tmp.bodies[i2] = b2;
+      State tmp = with_effect(w);
       tmp.added.insert(w.res.name);
       if (w.res.cls == "driveline") tmp.added.insert("driveline");
-      AbsorbFit(*w.refit_spec, *w.refit, &tmp);
       st = tmp;
     }
     out.steps.push_back(std::move(S));
