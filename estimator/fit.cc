@@ -1,7 +1,6 @@
 #include "estimator/fit.h"
 
 #include <ceres/ceres.h>
-#include <ceres/covariance.h>
 #include <ceres/evaluation_callback.h>
 
 #include <algorithm>
@@ -9,9 +8,11 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <exception>
 #include <map>
 #include <mutex>
 #include <sstream>
+#include <thread>
 
 #include "estimator/fit_problem.h"
 #include "estimator/stats.h"
@@ -246,10 +247,20 @@ struct Shared {
   std::string last_failure;
 };
 
-// spec.block_service (issue 14): before every evaluation Ceres asks for, the service
-// evaluates all blocks at the point (Ceres has put it in the parameter blocks' memory);
-// the cost functions then hand out its outcomes.
-class RemoteBlocks : public ceres::EvaluationCallback {
+// Every block's outcome at the point of the evaluation Ceres is about to make, worked out
+// before Ceres calls the cost functions (Ceres has put the point in the parameter blocks'
+// memory); the cost functions then hand the outcomes out. Ceres itself runs on one thread,
+// so it sums the blocks' costs and gradients in block order: a fit's numbers do not depend
+// on the thread count or on which thread took which block.
+class CachedBlocks : public ceres::EvaluationCallback {
+ public:
+  std::vector<double> x;
+  bool jac = false;
+  std::vector<BlockOutcome> out;
+};
+
+// spec.block_service (issue 14): the service evaluates all blocks at the point.
+class RemoteBlocks : public CachedBlocks {
  public:
   RemoteBlocks(BlockService* svc, const std::vector<double>* xs, const std::vector<double>* xpp)
       : svc_(svc), xs_(xs), xpp_(xpp) {}
@@ -259,18 +270,72 @@ class RemoteBlocks : public ceres::EvaluationCallback {
     jac = jacobians;
     out = svc_->EvaluateBlocks(x, jacobians, false);
   }
-  std::vector<double> x;
-  bool jac = false;
-  std::vector<BlockOutcome> out;
 
  private:
   BlockService* svc_;
   const std::vector<double>*xs_, *xpp_;
 };
 
+// In this process: the fit's own blocks, side by side on up to `threads` threads (each
+// block keeps its own workspaces and warm starts, so its outcome does not depend on the
+// thread that evaluates it).
+class LocalBlocks : public CachedBlocks {
+ public:
+  LocalBlocks(const FitProblem& fp, const std::vector<double>* xs, const std::vector<double>* xpp, int threads)
+      : fp_(fp), xs_(xs), xpp_(xpp), threads_(std::max(1, threads)) {}
+  void PrepareForEvaluation(bool jacobians, bool) override {
+    x.assign(xs_->begin(), xs_->end());
+    x.insert(x.end(), xpp_->begin(), xpp_->end());
+    jac = jacobians;
+    const auto& blocks = fp_.blocks();
+    const int nb = static_cast<int>(blocks.size());
+    out.assign(nb, BlockOutcome{});
+    std::atomic<int> next{0};
+    std::vector<std::exception_ptr> thrown(nb);
+    auto work = [&] {
+      for (int i = next++; i < nb; i = next++) {
+        try {
+          Evaluate(*blocks[i], &out[i]);
+        } catch (...) {
+          thrown[i] = std::current_exception();
+        }
+      }
+    };
+    const int nt = std::min(threads_, nb);
+    std::vector<std::thread> pool;
+    for (int t = 1; t < nt; ++t) pool.emplace_back(work);
+    work();
+    for (std::thread& t : pool) t.join();
+    for (const std::exception_ptr& e : thrown)
+      if (e) std::rethrow_exception(e);
+  }
+
+ private:
+  // As BlockCost's own evaluation: the block's coordinates alone, the others zero.
+  void Evaluate(SpeedBlock& b, BlockOutcome* o) const {
+    const FitLayout& L = fp_.layout();
+    const int ns = static_cast<int>(L.shared.size()), npp = static_cast<int>(L.per_point.size());
+    const int slot = fp_.Slot(b.point());
+    std::vector<double> xb(L.num_coordinates(), 0.0);
+    for (int i = 0; i < ns; ++i) xb[i] = x[i];
+    for (int i = 0; i < npp; ++i) xb[ns + slot * npp + i] = x[ns + slot * npp + i];
+    for (int i = 0; i < ns + npp; ++i)
+      if (!std::isfinite(i < ns ? xb[i] : xb[ns + slot * npp + (i - ns)])) return;  // not evaluated
+    const std::vector<double> p = fp_.Values(xb, b.point());
+    std::vector<ParameterDirection> dirs;
+    if (jac) dirs = fp_.Directions(b.point(), p);
+    o->evaluated = true;
+    Eigen::MatrixXd J;
+    o->ok = b.Evaluate(p, jac ? &dirs : nullptr, &o->residual, jac ? &o->jacobian : &J, &o->error);
+  }
+  const FitProblem& fp_;
+  const std::vector<double>*xs_, *xpp_;
+  int threads_;
+};
+
 class BlockCost : public ceres::CostFunction {
  public:
-  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh, const RemoteBlocks* remote = nullptr,
+  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh, const CachedBlocks* remote = nullptr,
             int index = -1)
       : fp_(fp), L_(fp.layout()), block_(block), slot_(slot), sh_(sh), remote_(remote), index_(index) {
     set_num_residuals(block->num_residuals());
@@ -308,7 +373,7 @@ class BlockCost : public ceres::CostFunction {
       }
       if (!same) {
         std::lock_guard<std::mutex> lk(sh_->mu);
-        sh_->last_failure = "distributed evaluation out of step with the solver";
+        sh_->last_failure = "block evaluation out of step with the solver";
         ++sh_->failed;
         return false;
       }
@@ -317,7 +382,7 @@ class BlockCost : public ceres::CostFunction {
       ok = o.ok && (!want || o.jacobian.rows() == o.residual.size());
       r = o.residual;
       J = o.jacobian;
-      err = o.ok ? "no Jacobian in the distributed outcome" : o.error;
+      err = o.ok ? "no Jacobian in the block's outcome" : o.error;
     } else {
       if (want) dirs = fp_.Directions(block_->point(), p);
       ok = block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err);
@@ -351,7 +416,7 @@ class BlockCost : public ceres::CostFunction {
   SpeedBlock* block_;
   int slot_;
   Shared* sh_;
-  const RemoteBlocks* remote_;
+  const CachedBlocks* remote_;
   int index_;
 };
 
@@ -640,10 +705,15 @@ FitResult RunFitPass(const FitSpec& spec) {
   }
   ceres::Problem::Options po;
   std::unique_ptr<RemoteBlocks> remote;
+  std::unique_ptr<LocalBlocks> local;
   if (spec.block_service) {
     remote = std::make_unique<RemoteBlocks>(spec.block_service.get(), &xs, &xpp);
     po.evaluation_callback = remote.get();
+  } else {
+    local = std::make_unique<LocalBlocks>(fp, &xs, &xpp, spec.threads);
+    po.evaluation_callback = local.get();
   }
+  const CachedBlocks* cached = remote ? static_cast<const CachedBlocks*>(remote.get()) : local.get();
   ceres::Problem problem(po);
   Shared sh;
   std::vector<double*> pblocks;
@@ -653,7 +723,7 @@ FitResult RunFitPass(const FitSpec& spec) {
     std::vector<double*> pb;
     if (ns) pb.push_back(xs.data());
     if (npp) pb.push_back(xpp.data() + slot * npp);
-    problem.AddResidualBlock(new BlockCost(fp, b.get(), slot, &sh, remote.get(), &b - &blocks[0]), nullptr, pb);
+    problem.AddResidualBlock(new BlockCost(fp, b.get(), slot, &sh, cached, &b - &blocks[0]), nullptr, pb);
   }
   if (npp)
     for (size_t k = 0; k < L.fit_points.size(); ++k) pblocks.push_back(xpp.data() + k * npp);
@@ -688,7 +758,9 @@ FitResult RunFitPass(const FitSpec& spec) {
   ceres::Solver::Options so;
   so.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
   so.linear_solver_type = ceres::DENSE_QR;
-  so.num_threads = std::max(1, spec.threads);
+  // One thread: the blocks are evaluated side by side before Ceres asks (CachedBlocks), and
+  // Ceres' own threads would sum their costs in an order that depends on scheduling.
+  so.num_threads = 1;
   // With bounds, Ceres would follow each trust-region step with a projected line search
   // that evaluates Jacobians (a sensitivity cycle per block) at trial points; the
   // step's projection onto the bounds is enough here.
@@ -779,32 +851,31 @@ FitResult RunFitPass(const FitSpec& spec) {
   } else {
     R.warnings.push_back("the Jacobian at the solution could not be evaluated");
   }
-  // Covariance (DENSE_SVD, pseudo-inverse over the determinable directions), σ̂²-scaled.
+  // Covariance: the pseudo-inverse of JᵀJ over the determinable directions, from the SVD of
+  // the Jacobian at the solution above (singular values below 1e-6 of the largest, i.e.
+  // eigenvalues of JᵀJ below 1e-12 of the largest, are dropped: the rule of Ceres' DENSE_SVD
+  // covariance with automatic truncation), σ̂²-scaled. Computed here rather than by
+  // ceres::Covariance, which evaluates the problem again and whose off-diagonal entries
+  // differed in the last bit between reruns with 2 threads.
   R.covariance_x = Eigen::MatrixXd::Zero(n, n);
-  {
-    ceres::Covariance::Options co;
-    co.algorithm_type = ceres::DENSE_SVD;
-    co.null_space_rank = -1;
-    co.min_reciprocal_condition_number = 1e-12;
-    co.num_threads = so.num_threads;
-    co.apply_loss_function = false;
-    ceres::Covariance cov(co);
-    std::vector<std::pair<const double*, const double*>> pairs;
-    for (size_t a = 0; a < pblocks.size(); ++a)
-      for (size_t b = a; b < pblocks.size(); ++b) pairs.push_back({pblocks[a], pblocks[b]});
-    if (eval_ok && cov.Compute(pairs, &problem)) {
-      std::vector<const double*> cb(pblocks.begin(), pblocks.end());
-      Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> C(n, n);
-      if (cov.GetCovarianceMatrix(cb, C.data())) {
-        const bool stated = spec.sigma == FitSpec::Sigma::kStated;
-        R.sigma_scaling = stated ? "stated" : "estimated";
-        R.covariance_scale = stated ? std::max(1.0, R.sigma2_hat) : R.sigma2_hat;
-        R.covariance_x = C * R.covariance_scale;
-        R.covariance_ok = true;
-      }
+  const int nsv = static_cast<int>(R.singular_values.size());
+  if (eval_ok && nsv > 0 && R.svd_v.rows() == n && R.svd_v.cols() == nsv && J.allFinite() && R.singular_values[0] > 0) {
+    Eigen::VectorXd inv = Eigen::VectorXd::Zero(nsv);
+    const double smax = R.singular_values[0];
+    for (int i = 0; i < nsv; ++i) {
+      const double sv = R.singular_values[i];
+      if (!(sv / smax >= 1e-6)) break;
+      inv[i] = 1.0 / (sv * sv);
     }
-    if (!R.covariance_ok) R.warnings.push_back("covariance could not be computed");
+    const Eigen::MatrixXd C = R.svd_v * inv.asDiagonal() * R.svd_v.transpose();
+    const bool stated = spec.sigma == FitSpec::Sigma::kStated;
+    R.sigma_scaling = stated ? "stated" : "estimated";
+    R.covariance_scale = stated ? std::max(1.0, R.sigma2_hat) : R.sigma2_hat;
+    R.covariance_x = C * R.covariance_scale;
+    R.covariance_ok = R.covariance_x.allFinite();
+    if (!R.covariance_ok) R.covariance_x.setZero();
   }
+  if (!R.covariance_ok) R.warnings.push_back("covariance could not be computed");
   R.correlation = Eigen::MatrixXd::Zero(n, n);
   for (int i = 0; i < n; ++i)
     for (int j = 0; j < n; ++j) {

@@ -1,4 +1,5 @@
-// Determinism (issue 16): synth and fit rerun bit-identically, the fit also with 2 threads.
+// Determinism (issue 16): synth and fit rerun bit-identically, the fit also with 2 threads
+// (its blocks evaluated side by side before Ceres, which sums them on one thread).
 // synth: every file of the campaign folder, byte for byte. fit: the CSVs byte for byte
 // and fit.json with its wall-clock time left out.
 #include <gtest/gtest.h>
@@ -77,6 +78,34 @@ TEST(Determinism, FitRerunsBitIdenticallyWithOneAndTwoThreads) {
     for (const auto& [name, bytes] : runs["t1"]) {
       ASSERT_TRUE(runs[other].count(name)) << name;
       EXPECT_TRUE(bytes == runs[other].at(name)) << name << ": 1 thread and 2 threads (" << other << ") differ";
+    }
+  fs::remove_all(d);
+}
+
+// The bundled test-bed fit (8 fitted points × S6 and Rotec: 16 blocks evaluated side by
+// side, 15 coordinates), once with 1 thread and five times with 2. Its covariance came from
+// ceres::Covariance, whose off-diagonal entries (the correlation matrix in fit.json)
+// differed in the last bit in about one rerun in four with 2 threads (4 of 16 measured);
+// it is now the pseudo-inverse from the fit's own SVD of the Jacobian.
+TEST(Determinism, CampaignFitRerunsBitIdenticallyWithTwoThreads) {
+  const fs::path d = Temp("campaign");
+  std::map<std::string, std::map<std::string, std::string>> runs;
+  for (const char* run : {"t1", "t2a", "t2b", "t2c", "t2d", "t2e"}) {
+    const std::string threads = std::string(run) == "t1" ? "1" : "2";
+    const CliResult r = RunFlywheel("fit configs/fits/d12_testbed_simple.json --quiet --threads " + threads +
+                                    " --out " + Q((d / run).string()));
+    ASSERT_EQ(r.code, 0) << r.err;
+    auto files = Files(d / run);
+    json j = json::parse(files.at("fit.json"));
+    ASSERT_EQ(j["correlation"].size(), 15u);
+    j.erase("wall_seconds");
+    files["fit.json"] = j.dump(1);
+    runs[run] = files;
+  }
+  for (const auto& [run, files] : runs)
+    for (const auto& [name, bytes] : runs["t1"]) {
+      ASSERT_TRUE(files.count(name)) << name;
+      EXPECT_TRUE(bytes == files.at(name)) << name << ": 1 thread and " << run << " differ";
     }
   fs::remove_all(d);
 }
