@@ -5,6 +5,7 @@
 #   make test   build and run the whole test suite through ctest
 # and, for hardening (README "Limits and safety"):
 #   make sanitize      the suite built with AddressSanitizer + UndefinedBehaviorSanitizer (clang, build-asan/)
+#   make sanitize-ci   the same build, the suite without its slowest suites (what .ci/run adds to make test)
 #   make fuzz          libFuzzer harnesses, FUZZ_SECONDS per target (the same build-asan/)
 #   make bench-starts  fits from random starts on the bundled truth campaign
 BUILD ?= build
@@ -23,7 +24,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi bench-cycle datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize sanitize-ci fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi bench-cycle datasets clean
 
 all: build
 
@@ -79,11 +80,21 @@ sanitize: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 3600 -R '^Mpi'
 
+# What CI runs under the sanitizers: every test but those of the slowest suites, which
+# take about 90 % of the sanitized suite's two core-hours (benchmarks/RESULTS.md, issue 16);
+# a new suite is in by default. The MPI tests are among those left out.
+SAN_CI_SKIP := ^(DiscreteSensitivity|SensitivityReport|FitCli|Determinism|SynthRegeneration|Periodic|PeriodicSensitivity|Mpi[A-Za-z]*|FixedStep|FitBlock|DiagnoseCli|CylindersTest|PressureMapping|Report|Diagnose|FitRecovery)[.]
+sanitize-ci: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
+	cmake --build $(SAN_BUILD) -j $(JOBS) --target flywheel flywheel_tests
+	cd $(SAN_BUILD) && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/lsan.supp:print_suppressions=0 \
+	  ctest --output-on-failure --no-tests=error -j $(JOBS) --timeout 1500 -E '$(SAN_CI_SKIP)'
+
 # libFuzzer harnesses (fuzz/), each run for FUZZ_SECONDS from its committed seed corpus
 # (fuzz/corpus/<target>); new inputs go to $(SAN_BUILD)/corpus, crashes to $(SAN_BUILD)/crashes.
 fuzz: fuzz-deps $(SAN_BUILD)/CMakeCache.txt
 	cmake --build $(SAN_BUILD) -j $(JOBS) --target fuzz_targets
-	./fuzz/run_fuzz.sh $(SAN_BUILD) $(FUZZ_SECONDS)
+	FUZZ_JOBS=$(JOBS) ./fuzz/run_fuzz.sh $(SAN_BUILD) $(FUZZ_SECONDS)
 
 # Regenerates every bundled data set (deterministic from the configs' seeds).
 datasets: build

@@ -65,7 +65,7 @@ void AddPressureNuisances(FitSpec* S, double sys_offset, double sys_scale_rel, d
   }
 }
 
-FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
+FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file, bool map_pressures) {
   FitSpec S;
   S.file = file;
   JsonNode root(j, file, "");
@@ -368,7 +368,7 @@ FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file) {
         o.Fail("max_seconds", "a time limit in (0, 1e6] seconds", Describe(o.json()["max_seconds"]));
     }
   }
-  if (S.pressure_angle == FitSpec::PressureAngle::kThrow) MapFitPressures(&S);
+  if (map_pressures && S.pressure_angle == FitSpec::PressureAngle::kThrow) MapFitPressures(&S);
   return S;
 }
 
@@ -425,7 +425,7 @@ CheckSpec LoadCheckSpec(const std::string& path) {
   return ParseCheckSpec(ReadJsonFile(path), path);
 }
 
-CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path) {
+CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path, bool map_pressures) {
   CheckSpec C;
   C.file = path;
   JsonNode root(j, path, "");
@@ -433,7 +433,10 @@ CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path) {
   const std::string fmt = root.String("format");
   if (fmt != "flywheel-check/1") root.Fail("format", "\"flywheel-check/1\"", "\"" + fmt + "\"");
   C.name = root.String("name");
-  C.fit = LoadFitSpec(ResolvePath(path, root.String("fit")));
+  {
+    const std::string fit_file = ResolvePath(path, root.String("fit"));
+    C.fit = ParseFitSpec(ReadJsonFile(fit_file), fit_file, map_pressures);
+  }
   JsonNode t = root.Child("thresholds");
   t.ExpectObject({"max_chi2_per_dof", "max_global_chi2_per_dof", "max_order_sigmas", "max_rms_rpm",
                   "max_holdout_rms_rpm", "require_convergence", "parameters", "note"});

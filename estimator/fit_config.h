@@ -25,7 +25,9 @@ FitSpec LoadFitSpecWithData(const std::string& path, const std::string& campaign
 // prior at the engine's value; one with no stated systematic (0, or offset unstated at
 // some point: all_stated false) is left out. Records each decision in pressure_nuisances.
 void AddPressureNuisances(FitSpec* spec, double sys_offset, double sys_scale_rel, double sys_phase, bool all_stated);
-FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file);
+// map_pressures false leaves out the mapping below (the numerical part of loading: a
+// periodic solve per point), for callers that check the config alone (the fuzz harness).
+FitSpec ParseFitSpec(const nlohmann::json& j, const std::string& file, bool map_pressures = true);
 // Maps every point's measured pressure from its timebase body's angle to the measured
 // throw's own angle (estimator/pressure_mapping.h) at the parameters' initial values;
 // ParseFitSpec calls it unless the config says "pressure_angle": "timebase". Failures are
@@ -55,6 +57,6 @@ struct CheckSpec {
   std::vector<CheckParameter> parameters;
 };
 CheckSpec LoadCheckSpec(const std::string& path);
-CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path);
+CheckSpec ParseCheckSpec(const nlohmann::json& j, const std::string& path, bool map_pressures = true);
 
 }  // namespace flywheel

@@ -1,6 +1,8 @@
 // libFuzzer: the JSON config loaders (engine, operating point, solver, fit, check). The
 // first byte picks the loader; the rest is the file's text. The virtual file sits in the
-// source tree's configs/ so that the relative paths of the seeds resolve.
+// source tree's configs/ so that the relative paths of the seeds resolve. The fit and check
+// loaders run without their pressure mapping (a periodic solve per point: numerics, not
+// parsing; at about 14 s per input under ASan it held the harness to 16 inputs/s).
 #include <cstdint>
 #include <string>
 
@@ -31,12 +33,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       }
       case 3: {
         const std::string f = fuzz::Src("configs/fits/fuzz_fit.json");
-        flywheel::ParseFitSpec(flywheel::ParseJsonText(text, f), f);
+        flywheel::ParseFitSpec(flywheel::ParseJsonText(text, f), f, /*map_pressures=*/false);
         break;
       }
       case 4: {
         const std::string f = fuzz::Src("configs/checks/fuzz_check.json");
-        flywheel::ParseCheckSpec(flywheel::ParseJsonText(text, f), f);
+        flywheel::ParseCheckSpec(flywheel::ParseJsonText(text, f), f, /*map_pressures=*/false);
         break;
       }
     }
