@@ -335,8 +335,7 @@ class LocalBlocks : public CachedBlocks {
 
 class BlockCost : public ceres::CostFunction {
  public:
-  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh, const CachedBlocks* remote = nullptr,
-            int index = -1)
+  BlockCost(const FitProblem& fp, SpeedBlock* block, int slot, Shared* sh, const CachedBlocks* remote, int index = -1)
       : fp_(fp), L_(fp.layout()), block_(block), slot_(slot), sh_(sh), remote_(remote), index_(index) {
     set_num_residuals(block->num_residuals());
     if (!L_.shared.empty()) mutable_parameter_block_sizes()->push_back(static_cast<int>(L_.shared.size()));
@@ -352,41 +351,34 @@ class BlockCost : public ceres::CostFunction {
     }
     if (npp)
       for (int i = 0; i < npp; ++i) x[ns + slot_ * npp + i] = params[b][i];
-    const std::vector<double> p = fp_.Values(x, block_->point());
     for (int i = 0; i < ns + npp; ++i) {
       const double v = i < ns ? x[i] : x[ns + slot_ * npp + (i - ns)];
       if (!std::isfinite(v)) return false;
     }
-    std::vector<ParameterDirection> dirs;
     const bool want = jacobians && ((ns && jacobians[0]) || (npp && jacobians[ns ? 1 : 0]));
     Eigen::VectorXd r;
     Eigen::MatrixXd J;
     std::string err;
     bool ok = false;
-    if (remote_) {
-      // The outcome evaluated for this point (checked: the same coordinates, a Jacobian
-      // if one is wanted), as the block's own evaluation below would have given it.
-      bool same = index_ < static_cast<int>(remote_->out.size()) && (!want || remote_->jac);
-      for (int i = 0; same && i < ns + npp; ++i) {
-        const int c = i < ns ? i : ns + slot_ * npp + (i - ns);
-        same = remote_->x[c] == x[c];
-      }
-      if (!same) {
-        std::lock_guard<std::mutex> lk(sh_->mu);
-        sh_->last_failure = "block evaluation out of step with the solver";
-        ++sh_->failed;
-        return false;
-      }
-      const BlockOutcome& o = remote_->out[index_];
-      if (!o.evaluated) return false;
-      ok = o.ok && (!want || o.jacobian.rows() == o.residual.size());
-      r = o.residual;
-      J = o.jacobian;
-      err = o.ok ? "no Jacobian in the block's outcome" : o.error;
-    } else {
-      if (want) dirs = fp_.Directions(block_->point(), p);
-      ok = block_->Evaluate(p, want ? &dirs : nullptr, &r, &J, &err);
+    // The outcome evaluated for this point (checked: the same coordinates, a Jacobian
+    // if one is wanted), worked out by CachedBlocks before Ceres asked.
+    bool same = index_ < static_cast<int>(remote_->out.size()) && (!want || remote_->jac);
+    for (int i = 0; same && i < ns + npp; ++i) {
+      const int c = i < ns ? i : ns + slot_ * npp + (i - ns);
+      same = remote_->x[c] == x[c];
     }
+    if (!same) {
+      std::lock_guard<std::mutex> lk(sh_->mu);
+      sh_->last_failure = "block evaluation out of step with the solver";
+      ++sh_->failed;
+      return false;
+    }
+    const BlockOutcome& o = remote_->out[index_];
+    if (!o.evaluated) return false;
+    ok = o.ok && (!want || o.jacobian.rows() == o.residual.size());
+    r = o.residual;
+    J = o.jacobian;
+    err = o.ok ? "no Jacobian in the block's outcome" : o.error;
     if (!ok) {
       ++sh_->failed;
       std::lock_guard<std::mutex> lk(sh_->mu);
