@@ -319,7 +319,12 @@ std::unique_ptr<FitSpec> MakeSpec(const DiagnoseSpec& D, const State& st, const 
                                   const std::map<std::string, double>& extra_values,
                                   const std::vector<std::string>& extra_free,
                                   const std::map<std::string, std::string>& extra_bodies) {
-  auto S = std::make_unique<FitSpec>(D.fit);
+  // The pressure as the current fit mapped it at its estimate, not remapped: a candidate at
+  // its null then reproduces the current fit's residual, and the ranking refits' likelihood
+  // ratios compare fits of the same data. (The winner's refit, continued to the fit's own
+  // tolerance, is remapped at its estimate before it becomes the current model.)
+  auto S = std::make_unique<FitSpec>(WithFitPressure(D.fit, st.fit));
+  S->pressure_remaps = 0;
   S->progress = false;
   S->inject_failure = nullptr;
   const json ov = MergeOverlay(st.overlay, extra);
@@ -937,6 +942,13 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   const auto t_all = std::chrono::steady_clock::now();
   auto say = [&](const std::string& s) { ReportProgress(D.on_progress, D.progress, "diagnose", s); };
   double t_base = 0, t_gap = 0, t_score = 0, t_refit = 0;
+  double w_base = 0, w_score = 0, w_refit = 0;  // cycle equivalents per stage
+  // The cycles a problem's blocks integrated in one evaluation (they are fresh problems).
+  auto cycles_of = [](const std::vector<const SpeedBlock*>& blocks) {
+    double c = 0;
+    for (const SpeedBlock* b : blocks) c += b->total_cycle_equivalents();
+    return c;
+  };
   // Stage 1: the baseline.
   auto t0 = std::chrono::steady_clock::now();
   FitSpec base = D.fit;
@@ -946,11 +958,14 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     out.message = "the baseline fit could not run: " + R.message;
     return out;
   }
-  // Everything after the baseline stands on the pressure mapping it ended on (a candidate's
-  // evaluation at its null must reproduce the baseline's residual), and is not remapped.
+  // Everything after the baseline stands on the pressure mapping of the current fit (a
+  // candidate's evaluation at its null must reproduce the current fit's residual): the
+  // baseline's, then each added effect's refit's (see MakeSpec).
   base = WithFitPressure(base, R);
   base.pressure_remaps = 0;
   out.fit_wall_seconds = R.wall_seconds;
+  out.fit_cycle_equivalents = R.cycle_equivalents;
+  w_base = R.cycle_equivalents;
   if (!R.converged) {
     say("baseline did not converge after " + std::to_string(R.iterations) + " iterations (" + R.termination +
         "); continuing from where it stopped");
@@ -958,6 +973,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     more.start_x = R.x;
     more.max_iterations = 2 * base.max_iterations;
     FitResult R2 = RunFit(more);
+    w_base += R2.cycle_equivalents;
     if (R2.ran && R2.final_cost <= R.final_cost) R = R2;
     if (!R.converged)
       out.warnings.push_back("the baseline fit has not converged (" + R.termination +
@@ -1042,6 +1058,11 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         }
       A.problem = std::make_unique<FitProblem>(*A.spec);
       A.E = EvaluateAt(*A.spec, *A.problem, st, extra, D.fit.threads);
+      {
+        std::vector<const SpeedBlock*> bl;
+        for (const auto& bd : A.E.blocks) bl.push_back(bd.block);
+        w_score += cycles_of(bl);
+      }
       if (!A.E.ok) A.error = A.E.error;
       return A;
     };
@@ -1159,6 +1180,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
             gs = MakeSpec(D, st, lib[c].overlay, vals, {}, lib[c].bodies);
             const FitProblem GP(*gs);
             ge = GP.Evaluate(gs->start_x, false, {}, true, D.fit.threads);
+            w_score += cycles_of(ge.block);
           } catch (const std::exception& e) {
             ge.ok = false;
             ge.error = e.what();
@@ -1348,10 +1370,13 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         }
       }
       const FitResult rr = RunFit(*rs);
+      w_refit += rr.cycle_equivalents;
       cr.refitted = true;
       cr.refit_ok = rr.ran;
       cr.refit_message = rr.message;
       cr.refit_iterations = rr.iterations;
+      cr.refit_cycle_equivalents = rr.cycle_equivalents;
+      cr.refit_initial_chi2 = 2.0 * rr.initial_cost;
       cr.refit_converged = rr.converged;
       if (!rr.ran) continue;
       cr.refit_chi2 = Chi2Of(rr);
@@ -1422,6 +1447,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         auto tp = std::chrono::steady_clock::now();
         const FitResult pr = RunFit(*ps);
         t_refit += Seconds(tp);
+        w_refit += pr.cycle_equivalents;
         if (!pr.ran) continue;
         const HoldoutChange hc = CompareHoldout(*ps, st.fit, pr, D.alpha);
         a.res.pair_partner = b.res.name;
@@ -1443,19 +1469,25 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     }
     // The winner's ranking refit stopped at the looser ranking tolerance: continue it at the
     // fit's own before it becomes the current model (its reported LR is the continued one).
-    if (win >= 0 && sc[win].refit_spec && sc[win].refit_spec->function_tolerance > cur->function_tolerance) {
+    bool remap = false;  // the winner's refit is remapped at its estimate, as a fit is
+    for (const PressureMapping& pm : D.fit.pressure_mapping) remap = remap || (pm.mapped && D.fit.pressure_remaps > 0);
+    if (win >= 0 && sc[win].refit_spec && (sc[win].refit_spec->function_tolerance > cur->function_tolerance || remap)) {
       Scored& w = sc[win];
       FitSpec more = WithFitPressure(*w.refit_spec, *w.refit);
       more.function_tolerance = cur->function_tolerance;
+      more.pressure_remaps = D.fit.pressure_remaps;
       more.start_x = w.refit->x;
       say("step " + std::to_string(step) + ": continuing " + w.res.name + "'s refit to function_tolerance " +
-          Fmt("%g", more.function_tolerance));
+          Fmt("%g", more.function_tolerance) + (remap ? ", the pressure remapped at its estimate" : ""));
       auto tc = std::chrono::steady_clock::now();
       const FitResult rc = RunFit(more);
       t_refit += Seconds(tc);
-      if (rc.ran && rc.final_cost <= w.refit->final_cost) {
+      w_refit += rc.cycle_equivalents;
+      // (A remapped fit's cost is of slightly different data: it is kept as a fit's would be.)
+      if (rc.ran && (rc.final_cost <= w.refit->final_cost || rc.pressure_remaps > 0)) {
         CandidateResult& cr = w.res;
         cr.refit_iterations += rc.iterations;
+        cr.refit_cycle_equivalents += rc.cycle_equivalents;
         cr.refit_converged = rc.converged;
         cr.refit_chi2 = Chi2Of(rc);
         set_lr(w.entry, &cr);
@@ -1521,6 +1553,10 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   out.timings["score_s"] = t_score;
   out.timings["refit_s"] = t_refit;
   out.timings["total_s"] = Seconds(t_all);
+  out.work["baseline"] = w_base;
+  out.work["score"] = w_score;
+  out.work["refit"] = w_refit;
+  out.work["total"] = w_base + w_score + w_refit;
   out.ok = true;
   return out;
 }
@@ -1570,6 +1606,8 @@ json CandJson(const CandidateResult& c) {
               {"holdout_change_noise_sd", c.holdout_change_sd},
               {"holdout_worse", c.holdout_worse},
               {"iterations", c.refit_iterations},
+              {"cycle_equivalents", c.refit_cycle_equivalents},
+              {"initial_chi2", c.refit_initial_chi2},
               {"converged", c.refit_converged},
               {"message", c.refit_message}};
     if (!c.pair_partner.empty())
@@ -1688,6 +1726,12 @@ json DiagnosisJson(const DiagnoseSpec& spec, const Diagnosis& d) {
       {"final_chi2", d.final_chi2},           {"final_dof", d.final_dof}, {"fraction_explained", d.fraction_explained}};
   j["timings"] = d.timings;
   j["timings"]["fit_wall_s"] = d.fit_wall_seconds;
+  j["work"] = d.work;
+  j["work"]["fit"] = d.fit_cycle_equivalents;
+  j["work"]["note"] =
+      "cycle equivalents integrated per stage (a cycle with N_s sensitivity directions counts 1 + N_s); "
+      "fit: the baseline fit's own, as in fit.json's work; baseline, refit: the fitted blocks during the "
+      "optimisations; score: the augmented evaluations and the structural grid, fitted and held-out blocks";
   return j;
 }
 

@@ -100,6 +100,10 @@ struct CandidateResult {
   double pair_chi2 = 0.0, pair_holdout_chi2 = 0.0;
   bool pair_holdout_worse = false;
   int refit_iterations = 0;
+  double refit_cycle_equivalents = 0.0;  // the refit's integration work (fitted blocks)
+  // χ² where the refit started: the current model with the candidate at its start values
+  // (for a score entry its null, so the current model's own χ²).
+  double refit_initial_chi2 = 0.0;
   bool refit_converged = false;
   std::vector<EstimateRow> estimates;  // the candidate's own parameters after the refit
   std::string refit_message;
@@ -133,7 +137,11 @@ struct Diagnosis {
   double initial_chi2 = 0.0, final_chi2 = 0.0, final_dof = 0.0;
   double fraction_explained = 0.0;        // of the baseline's significant order cells' χ²
   std::map<std::string, double> timings;  // seconds per stage
-  double fit_wall_seconds = 0.0;          // the baseline fit's own wall time
+  // Integration work per stage in cycle equivalents (a cycle with N_s sensitivity
+  // directions counts 1 + N_s, as a fit's "work"): independent of the machine's load.
+  std::map<std::string, double> work;
+  double fit_cycle_equivalents = 0.0;  // the baseline fit's own work
+  double fit_wall_seconds = 0.0;       // the baseline fit's own wall time
 };
 
 Diagnosis RunDiagnosis(const DiagnoseSpec& spec);

@@ -381,6 +381,45 @@ TEST(DiagnoseCli, BadConfigsAreInputErrors) {
 namespace flywheel {
 namespace {
 
+TEST(Diagnose, CandidatesStandOnTheCurrentFitsPressureMapping) {
+  // The bundled campaign's pressure is measured on the Rotec's timebase and mapped to the
+  // throw's angle along the periodic solution, at the start values and again at the
+  // estimate. A candidate at its null is the current model: its refit must start at the
+  // current fit's own χ², which holds only when the candidates are evaluated with the
+  // mapping the current fit ended on (they once used the start values' mapping, 62 χ²
+  // units away on the bundled diagnosis).
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / "flywheel_diag_mapping";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  std::ofstream(dir / "diag.json") << R"({"format": "flywheel-diagnose/1", "name": "mapping",
+    "fit": {"format": "flywheel-fit/1", "name": "mapping", "engine": ")"
+                                   << kRoot << R"(/configs/d12_simple.json",
+      "data": {"campaign": ")" << kRoot
+                                   << R"(/datasets/d12_testbed/campaign.json",
+               "points": ["1000rpm_100pct", "1500rpm_50pct"]},
+      "instruments": ["s6", "rotec"], "unmodelled_bodies": "rigid", "friction": "energy_balance",
+      "parameters": [{"name": "mass.flywheel.inertia"}, {"name": "element.damper.stiffness"},
+                     {"name": "pressure.shift"}],
+      "options": {"threads": 2, "max_iterations": 30}, "pressure_uncertainty": "off"},
+    "candidates": ["aux_torque"], "refit_classes": 1, "max_effects": 1})";
+  const DiagnoseSpec D = LoadDiagnoseSpec((dir / "diag.json").string());
+  bool mapped = false;
+  for (const auto& m : D.fit.pressure_mapping) mapped = mapped || m.mapped;
+  ASSERT_TRUE(mapped) << "the case must exercise the pressure mapping";
+  ASSERT_GT(D.fit.pressure_remaps, 0);
+  const Diagnosis d = RunDiagnosis(D);
+  ASSERT_TRUE(d.ok) << d.message;
+  int refits = 0;
+  for (const auto& c : d.steps[0].candidates) {
+    if (!c.refit_ok) continue;
+    ++refits;
+    EXPECT_NEAR(c.refit_initial_chi2 / d.steps[0].chi2, 1.0, 1e-9) << c.name;
+    EXPECT_LT(c.refit_chi2, d.steps[0].chi2) << c.name;
+  }
+  EXPECT_EQ(refits, 1);
+}
+
 TEST(DiagnoseCli, CheckGatesOnADiagnosis) {
   // The CI gate on a diagnosis: on the simple model's own campaign, a turbo-compound torque
   // (a constant torque, which the energy balance absorbs) is not found: the "no significant
