@@ -420,6 +420,26 @@ TEST(Diagnose, CandidatesStandOnTheCurrentFitsPressureMapping) {
   EXPECT_EQ(refits, 1);
 }
 
+TEST(Diagnose, BundledConfigsLoad) {
+  // configs/diagnose/: the test-bed config (make demo) and the truck config, whose diagnosed
+  // model is a truck model carried over from another vehicle (the load acts through the final
+  // drive, which the simple model cannot carry).
+  const DiagnoseSpec tb = LoadDiagnoseSpec(kRoot + "/configs/diagnose/d12_testbed.json");
+  EXPECT_EQ(tb.max_effects, 3);
+  EXPECT_EQ(tb.fit.points.size(), 10u);
+  const DiagnoseSpec tr = LoadDiagnoseSpec(kRoot + "/configs/diagnose/d12_truck_moa.json");
+  EXPECT_EQ(tr.fit.points.size(), 8u);
+  int held = 0;
+  for (const auto& p : tr.fit.points) {
+    held += p.holdout;
+    for (const auto& s : p.signals) EXPECT_EQ(s.instrument, "s6");
+  }
+  EXPECT_EQ(held, 2);
+  const auto& reg = tr.fit.engine.model.registry;
+  EXPECT_GE(reg.Find("element.drive_shafts.damping"), 0);
+  EXPECT_GE(reg.Find("mass.rollers.inertia"), 0);
+}
+
 TEST(DiagnoseCli, CheckGatesOnADiagnosis) {
   // The CI gate on a diagnosis: on the simple model's own campaign, a turbo-compound torque
   // (a constant torque, which the energy balance absorbs) is not found: the "no significant
