@@ -24,7 +24,7 @@ SAN_BUILD ?= build-asan
 FUZZ_SECONDS ?= 60
 STARTS ?= 500
 
-.PHONY: all deps fuzz-deps configure build demo test sanitize sanitize-ci fuzz bench bench-fit bench-starts bench-diagnosis bench-mpi bench-cycle datasets clean
+.PHONY: all deps fuzz-deps configure build demo test sanitize sanitize-ci fuzz bench bench-fit bench-starts bench-diagnosis bench-diagnosis-null bench-mpi bench-cycle datasets clean
 
 all: build
 
@@ -126,6 +126,9 @@ bench-starts: build
 # fit each truth for its own chi2, and write $(BUILD)/bench-diagnosis/summary.md. Needs flywheel diagnose.
 bench-diagnosis: build
 	BUILD=$(BUILD) ./benchmarks/diagnosis/run.sh
+# Issue 11: the null p-values' KS check on 40 effect-free seeds (the suite runs 10 of them).
+bench-diagnosis-null: build
+	FLYWHEEL_NULL_SEEDS=40 ./$(BUILD)/flywheel_tests --gtest_filter=Diagnose.PValuesAreHonestUnderTheNull
 # Issue 14: batch throughput and fit --distributed at 1, 2 and 3 ranks (benchmarks/RESULTS.md).
 bench-mpi: build
 	./benchmarks/run_mpi_benchmarks.sh $(BUILD)

@@ -266,9 +266,12 @@ TEST(Diagnose, ScoreAgreesWithTheRefitsLikelihoodRatioForASmallEffect) {
 }
 
 TEST(Diagnose, PValuesAreHonestUnderTheNull) {
-  // The fitted model is the truth; AR(1) noise at the stated σ and ρ; ten seeds.
+  // The fitted model is the truth; AR(1) noise at the stated σ and ρ; ten seeds here, and
+  // FLYWHEEL_NULL_SEEDS of them in `make bench-diagnosis-null` (40: the full check).
+  unsigned seeds = 10;
+  if (const char* e = std::getenv("FLYWHEEL_NULL_SEEDS")) seeds = std::max(10, std::atoi(e));
   std::vector<double> score_p, cell_p;
-  for (unsigned seed = 1; seed <= 10; ++seed) {
+  for (unsigned seed = 1; seed <= seeds; ++seed) {
     DiagnoseSpec D = Diag(CaseSpec({"1500rpm_100pct"}, nlohmann::json::object(), {}, 100 + seed, 1.0),
                           {"aux_torque", "sensor_offset", "damper_law", "conrod", "parameter_error"}, 0);
     const Diagnosis d = RunDiagnosis(D);
