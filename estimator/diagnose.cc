@@ -942,13 +942,13 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
   const auto t_all = std::chrono::steady_clock::now();
   auto say = [&](const std::string& s) { ReportProgress(D.on_progress, D.progress, "diagnose", s); };
   double t_base = 0, t_gap = 0, t_score = 0, t_refit = 0;
-  double w_base = 0, w_score = 0, w_refit = 0;  // cycle equivalents per stage
-  // The cycles a problem's blocks integrated in one evaluation (they are fresh problems).
-  auto cycles_of = [](const std::vector<const SpeedBlock*>& blocks) {
-    double c = 0;
-    for (const SpeedBlock* b : blocks) c += b->total_cycle_equivalents();
-    return c;
-  };
+  // Cycle equivalents per stage (the score stage's problems are fresh: their blocks' totals
+  // are the one evaluation's).
+  double w_base = 0, w_score = 0, w_refit = 0;
+  // The winner's refit is remapped at its estimate, as a fit is (see MakeSpec).
+  bool remap_winner = false;
+  for (const PressureMapping& pm : D.fit.pressure_mapping)
+    remap_winner = remap_winner || (pm.mapped && D.fit.pressure_remaps > 0);
   // Stage 1: the baseline.
   auto t0 = std::chrono::steady_clock::now();
   FitSpec base = D.fit;
@@ -1058,11 +1058,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
         }
       A.problem = std::make_unique<FitProblem>(*A.spec);
       A.E = EvaluateAt(*A.spec, *A.problem, st, extra, D.fit.threads);
-      {
-        std::vector<const SpeedBlock*> bl;
-        for (const auto& bd : A.E.blocks) bl.push_back(bd.block);
-        w_score += cycles_of(bl);
-      }
+      for (const auto& bd : A.E.blocks) w_score += bd.block->total_cycle_equivalents();
       if (!A.E.ok) A.error = A.E.error;
       return A;
     };
@@ -1180,7 +1176,7 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
             gs = MakeSpec(D, st, lib[c].overlay, vals, {}, lib[c].bodies);
             const FitProblem GP(*gs);
             ge = GP.Evaluate(gs->start_x, false, {}, true, D.fit.threads);
-            w_score += cycles_of(ge.block);
+            for (const SpeedBlock* b : ge.block) w_score += b->total_cycle_equivalents();
           } catch (const std::exception& e) {
             ge.ok = false;
             ge.error = e.what();
@@ -1469,16 +1465,15 @@ Diagnosis RunDiagnosis(const DiagnoseSpec& D) {
     }
     // The winner's ranking refit stopped at the looser ranking tolerance: continue it at the
     // fit's own before it becomes the current model (its reported LR is the continued one).
-    bool remap = false;  // the winner's refit is remapped at its estimate, as a fit is
-    for (const PressureMapping& pm : D.fit.pressure_mapping) remap = remap || (pm.mapped && D.fit.pressure_remaps > 0);
-    if (win >= 0 && sc[win].refit_spec && (sc[win].refit_spec->function_tolerance > cur->function_tolerance || remap)) {
+    if (win >= 0 && sc[win].refit_spec &&
+        (sc[win].refit_spec->function_tolerance > cur->function_tolerance || remap_winner)) {
       Scored& w = sc[win];
       FitSpec more = WithFitPressure(*w.refit_spec, *w.refit);
       more.function_tolerance = cur->function_tolerance;
       more.pressure_remaps = D.fit.pressure_remaps;
       more.start_x = w.refit->x;
       say("step " + std::to_string(step) + ": continuing " + w.res.name + "'s refit to function_tolerance " +
-          Fmt("%g", more.function_tolerance) + (remap ? ", the pressure remapped at its estimate" : ""));
+          Fmt("%g", more.function_tolerance) + (remap_winner ? ", the pressure remapped at its estimate" : ""));
       auto tc = std::chrono::steady_clock::now();
       const FitResult rc = RunFit(more);
       t_refit += Seconds(tc);
